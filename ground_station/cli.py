@@ -1,6 +1,6 @@
 """`zenflock-gcs`: the ground station command line (a Zenoh client of the router).
 
-    zenflock-gcs [--connect EP | --config F.json5] [--swarm ID] [--scenario S] COMMAND
+    zenflock-gcs [--keys DIR | --insecure | --config F.json5] [--connect EP] [--swarm ID] [--scenario S] COMMAND
       status [--json]                     one row per UAV (liveliness + state + status)
       watch [--rate HZ] [--once]          live view (positions, separations, alerts)
       leader [--altitude M] [--heading DEG] [--airspeed MPS] [--goto X,Y]
@@ -11,6 +11,13 @@
       record --out FILE.mcap [--duration S]
       plot FILE.mcap|truth.csv --out DIR
       replay FILE.mcap [--speed X]        into --swarm (default '<orig>-replay')
+
+Security: ``--keys DIR`` (default ``$ZENFLOCK_KEYS``; a run of ``zenflock up`` keeps its
+folder in ``OUT/keys``) opens the session over mutual TLS as the ``gcs`` identity, the only
+one the swarm takes commands from; ``record`` runs as ``observer`` (read only) and
+``replay`` as ``replay`` (writes only into ``<swarm>-replay``); ``--identity`` overrides.
+``--config`` takes a complete Zenoh config (``OUT/zenoh-gcs.json5``); ``--insecure``
+talks plain tcp/ and says so.
 
 Frame: local ENU (x east, y north, h up) in metres, headings degrees clockwise from north.
 `--scenario` (a shipped name or a TOML file) gives the limits commands are checked
@@ -34,7 +41,9 @@ from ground_station.client import GroundStation, NoReplyError, fmt_opt
 from ground_station.validate import Limits
 from zenflock.errors import CommandRejectedError, ConfigError, SchemaError, ZenflockError
 from zenflock.messages import CommandReply, ObstacleSpec, SimReply
-from zenflock.net import DEFAULT_ROUTER_ENDPOINT, NetError
+from zenflock.net import NetError
+from zenflock.security import pki
+from zenflock.security.runtime import NetSecurity, add_security_args
 
 log = logging.getLogger("zenflock-gcs")
 DEFAULT_SWARM = "demo"
@@ -77,10 +86,13 @@ def _positive(text: str) -> float:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="zenflock-gcs", description=(__doc__ or "").splitlines()[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    net = p.add_mutually_exclusive_group()
-    net.add_argument("--connect", metavar="ENDPOINT", default=None,
-                     help=f"router endpoint (default {DEFAULT_ROUTER_ENDPOINT})")
-    net.add_argument("--config", metavar="FILE", default=None, help="Zenoh JSON5 client config (e.g. zenoh-client.json5)")
+    p.add_argument("--connect", metavar="ENDPOINT", default=None,
+                   help="router endpoint (default tls/127.0.0.1:7447, tcp/ with --insecure)")
+    p.add_argument("--config", metavar="FILE", default=None,
+                   help="complete Zenoh JSON5 client config (e.g. OUT/zenoh-gcs.json5), instead of --keys")
+    add_security_args(p)
+    p.add_argument("--identity", default=None, choices=("gcs", "observer", "replay"),
+                   help="certificate to use (default: gcs; record: observer; replay: replay)")
     p.add_argument("--swarm", default=None, help=f"swarm id (default: the scenario's, else {DEFAULT_SWARM!r})")
     p.add_argument("--scenario", default=None, help="shipped scenario name or TOML file: limits and swarm id")
     p.add_argument("--timeout", type=_positive, default=2.0, metavar="S", help="reply timeout (s), default 2")
@@ -151,9 +163,25 @@ def _limits(ns: argparse.Namespace) -> tuple[Limits, str]:
     return Limits.from_scenario(sc), ns.swarm or sc.swarm
 
 
+_DEFAULT_IDENTITY = {"record": pki.OBSERVER, "replay": pki.REPLAY}
+
+
+def _identity(ns: argparse.Namespace) -> str:
+    return ns.identity or _DEFAULT_IDENTITY.get(ns.command, pki.GCS)
+
+
+def _security(ns: argparse.Namespace, swarm: str) -> NetSecurity | None:
+    """None with --config (the file is the whole Zenoh config), else from --keys/--insecure."""
+    if ns.config is not None:
+        if ns.connect is not None:
+            raise UsageError("--connect and --config: the config file names its endpoints")
+        return None
+    return NetSecurity.from_args(ns, swarm=swarm, who="zenflock-gcs")
+
+
 def _station(ns: argparse.Namespace, limits: Limits, swarm: str, *, watch: bool = True) -> GroundStation:
-    return GroundStation(swarm=swarm, connect=ns.connect or DEFAULT_ROUTER_ENDPOINT, config_file=ns.config,
-                         limits=limits, reply_timeout_s=ns.timeout, watch=watch)
+    return GroundStation(swarm=swarm, security=_security(ns, swarm), connect=ns.connect, config_file=ns.config,
+                         identity=_identity(ns), limits=limits, reply_timeout_s=ns.timeout, watch=watch)
 
 
 def _print_replies(replies: Sequence[CommandReply]) -> None:
@@ -245,19 +273,21 @@ async def _run_network(ns: argparse.Namespace, limits: Limits, swarm: str) -> in
     raise UsageError(f"unknown command {cmd!r}")
 
 
-def _open_node(ns: argparse.Namespace) -> Any:
+def _open_node(ns: argparse.Namespace, swarm: str) -> Any:
     from pathlib import Path
 
-    from zenflock.net import ZenohNode, client_settings
+    from zenflock.net import ZenohNode
 
-    if ns.config is not None:
+    sec = _security(ns, swarm)
+    if sec is None:
         try:
             settings: Any = Path(ns.config).read_text(encoding="utf-8")
         except OSError as e:
             raise ConfigError("config", f"cannot read: {e.strerror or e}", source=ns.config) from None
     else:
-        settings = client_settings(connect=[ns.connect or DEFAULT_ROUTER_ENDPOINT])
-    return ZenohNode(settings, name="gcs")
+        eps = sec.check_endpoints("--connect", [ns.connect or sec.default_router])
+        settings = sec.client(_identity(ns), connect=eps)
+    return ZenohNode(settings, name=_identity(ns))
 
 
 async def _record(ns: argparse.Namespace, swarm: str) -> int:
@@ -268,7 +298,7 @@ async def _record(ns: argparse.Namespace, swarm: str) -> int:
               f"{st.dropped} dropped", file=sys.stderr, flush=True)
 
     stop = _stop_event()
-    async with _open_node(ns) as node:
+    async with _open_node(ns, swarm) as node:
         rec = Recorder(ns.out, swarm=swarm, status_period_s=ns.status_period or None)
         task = asyncio.create_task(rec.run(node, stop=stop, duration_s=ns.duration, progress=progress))
         ready = asyncio.create_task(rec.ready.wait())
@@ -284,10 +314,22 @@ async def _record(ns: argparse.Namespace, swarm: str) -> int:
 
 
 async def _replay(ns: argparse.Namespace) -> int:
-    from ground_station.replay import replay
+    from ground_station.recorder import iter_mcap
+    from ground_station.replay import replay, source_swarm
+    from zenflock.security.zenoh_secure import replay_swarm
 
+    try:
+        src = source_swarm(list(iter_mcap(ns.file)))
+    except OSError as e:
+        raise ConfigError("file", f"cannot read: {e.strerror or e}", source=ns.file) from None
+    if ns.config is None and not ns.insecure:
+        # the replay identity may write into <source>-replay and nowhere else
+        allowed = replay_swarm(src)
+        if ns.swarm is not None and ns.swarm != allowed:
+            raise UsageError(f"--swarm {ns.swarm!r}: a secure replay of {src!r} goes into {allowed!r} only "
+                             "(the replay identity's access control); --insecure for another target")
     stop = _stop_event()
-    async with _open_node(ns) as node:
+    async with _open_node(ns, src) as node:
         def ready(st: Any) -> None:
             print(f"REPLAYING {ns.file}: swarm {st.source_swarm!r} -> {st.target_swarm!r}, "
                   f"UAVs {list(st.uavs)}, speed x{ns.speed:g}", flush=True)

@@ -5,7 +5,8 @@ Frame: local ENU (x east, y north, h up), metres, m/s; headings degrees clockwis
 north. Ages are seconds of the ground station's monotonic clock since a sample arrived
 (stamps may be sim time in lockstep, so they are not compared with the wall clock).
 
-    async with GroundStation(swarm="demo", connect="tcp/127.0.0.1:7447") as gs:
+    sec = NetSecurity.secure("out/run/keys", "demo")      # or NetSecurity.insecure("demo")
+    async with GroundStation(swarm="demo", security=sec) as gs:
         rows = await gs.status(timeout_s=1.0)
         replies = await gs.leader(altitude_m=620.0)      # CommandRejectedError on reject
 
@@ -56,7 +57,9 @@ from zenflock.messages import (
     decode,
     encode,
 )
-from zenflock.net import DEFAULT_ROUTER_ENDPOINT, Reply, ZenohNode, client_settings
+from zenflock.net import Reply, ZenohNode
+from zenflock.security.pki import GCS
+from zenflock.security.runtime import NetSecurity
 
 log = logging.getLogger(__name__)
 
@@ -226,15 +229,21 @@ class GroundStation:
         self,
         *,
         swarm: str = "demo",
-        connect: str = DEFAULT_ROUTER_ENDPOINT,
+        security: NetSecurity | None = None,
+        connect: str | None = None,
         config_file: str | Path | None = None,
         settings: Any = None,
+        identity: str = GCS,
         limits: Limits | None = None,
         sender: str = SENDER,
         reply_timeout_s: float = 2.0,
         open_timeout_s: float = 10.0,
         watch: bool = True,
     ) -> None:
+        """Zenoh settings, first given wins: `settings` (a dict or JSON5 text),
+        `config_file` (e.g. a run's ``zenoh-gcs.json5``), or `security` (a client as
+        `identity` of `security`'s key folder, or insecure) towards `connect` (default: the
+        local router, tls/ or tcp/ by mode). ConfigError when none of them is given."""
         self.swarm_id = keys.validate_swarm(swarm)
         if settings is None:
             if config_file is not None:
@@ -242,8 +251,12 @@ class GroundStation:
                     settings = Path(config_file).read_text(encoding="utf-8")
                 except OSError as e:
                     raise ConfigError("config", f"cannot read: {e.strerror or e}", source=str(config_file)) from None
+            elif security is not None:
+                eps = security.check_endpoints("connect", [connect or security.default_router])
+                settings = security.client(identity, connect=eps)
             else:
-                settings = client_settings(connect=[connect])
+                raise ConfigError("security", "give settings, config_file or security "
+                                              "(NetSecurity.secure(keys_dir, swarm) or NetSecurity.insecure(swarm))")
         self.limits = limits or Limits()
         self.sender = sender
         self.reply_timeout_s = reply_timeout_s

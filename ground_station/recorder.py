@@ -293,7 +293,8 @@ class Recorder:
     """Record `zenflock/<swarm>/**`, liveliness of `uav/*/alive` and polled status replies
     of a swarm into `path` until `stop` is set or `duration_s` passed.
 
-        async with ZenohNode(client_settings(connect=[ep])) as node:
+        settings = NetSecurity.secure(keys_dir, "demo").client("observer", connect=[ep])
+        async with ZenohNode(settings) as node:
             stats = await Recorder("run.mcap", swarm="demo").run(node, stop=event)
 
     `progress(stats)` is called about once a second (the CLI prints it to stderr).

@@ -40,10 +40,16 @@ from zenflock.config import Scenario, load_scenario
 from zenflock.errors import CommandRejectedError, ConfigError, SchemaError, ZenflockError
 from zenflock.frames import GeodeticOrigin
 from zenflock.mav import codec
-from zenflock.mav.link import MavlinkEndpoint, signing_key_from_file
+from zenflock.mav.link import MavlinkEndpoint
 from zenflock.mav.ports import COMP_AUTOPILOT, COMP_ONBOARD, PortPlan
 from zenflock.net.node import ZenohNode
-from zenflock.net.zconfig import peer_settings
+from zenflock.security import pki
+from zenflock.security.runtime import (
+    NetSecurity,
+    add_security_args,
+    mavlink_signing_key,
+    security_report,
+)
 
 log = logging.getLogger("zenflock.agent")
 
@@ -132,6 +138,8 @@ class AgentOptions:
     peers: tuple[str, ...] = ()
     autoconnect: bool = True
     neighbour_delay_ticks: int = 0
+    #: Zenoh security (mutual TLS + access control as ``uav<k>``, or insecure)
+    security: NetSecurity | None = None
 
 
 class OnboardAgent:
@@ -155,6 +163,7 @@ class OnboardAgent:
         )
         self.dropped: dict[str, int] = defaultdict(int)
         self.rejected: dict[str, int] = defaultdict(int)
+        self.acl: Any = None  # AclDenialCounter of a secure run (set in run())
         self.states_sent = 0
         self.states_received: dict[int, int] = defaultdict(int)
         self.live: set[int] = set()
@@ -529,6 +538,8 @@ class OnboardAgent:
                     **{f"neighbours_{k}": v for k, v in core.neighbours.counters.items()}}
         rejected = {**dict(self.rejected), **{f"estimator_{k}": v for k, v in core.estimator.rejected.items() if v}}
         dropped = {**dict(self.dropped), "lockstep_timeouts": self.lockstep_timeouts}
+        if self.acl is not None:  # refused by this node's Zenoh access control (never decoded)
+            rejected["acl"] = self.acl.total()
         if self.mav is not None:
             for k, v in self.mav.counters.items():
                 if k.startswith("rx_") and k != "rx_ok" and v:
@@ -684,7 +695,10 @@ class OnboardAgent:
         o = self.opts
         self._boot = time.monotonic()
         extra = None if o.autoconnect else {"scouting/gossip/autoconnect": {"router": [], "peer": ["router"]}}
-        settings = peer_settings(listen=o.listen, connect=(*o.router, *o.peers), lease_s=o.lease_s, extra=extra)
+        sec = o.security or NetSecurity.insecure(self.swarm)
+        settings = sec.peer(pki.uav_identity(self.uav_id), listen=o.listen, connect=(*o.router, *o.peers),
+                            lease_s=o.lease_s, extra=extra)
+        self.acl = sec.count_refusals()
         tlog = o.out_dir / f"uav{self.uav_id}.tlog" if o.out_dir is not None else None
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -768,6 +782,7 @@ class OnboardAgent:
             "neighbour_counters": dict(self.core.neighbours.counters),
             "dropped": dict(self.dropped),
             "rejected": dict(self.rejected),
+            "zenoh_security": security_report(self.opts.security, self.acl),
             "estimator_rejected": dict(self.core.estimator.rejected),
             "mavlink": dict(self.mav.counters) if self.mav is not None else {},
             "loop": dataclasses.asdict(self.timer.stats()),
@@ -803,11 +818,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default="default", help="shipped scenario name or TOML file")
     p.add_argument("--swarm", default=None, help="swarm id (default: the scenario's)")
     p.add_argument("--clock", choices=("realtime", "lockstep"), default=None, help="default: the scenario's")
-    p.add_argument("--router", action="append", default=None, help="router endpoint (repeatable; default tcp/127.0.0.1:7447)")
-    p.add_argument("--listen", action="append", default=None, help="own Zenoh listen endpoint (default tcp/127.0.0.1:0)")
+    p.add_argument("--router", action="append", default=None,
+                   help="router endpoint (repeatable; default tls/127.0.0.1:7447, tcp/ with --insecure)")
+    p.add_argument("--listen", action="append", default=None,
+                   help="own Zenoh listen endpoint (default tls/127.0.0.1:0, tcp/ with --insecure)")
     p.add_argument("--port-offset", type=int, default=0, help="shift every MAVLink port by this much")
     p.add_argument("--out", default=None, help="folder for the tlog and the final report")
-    p.add_argument("--signing-key-file", default=None, help="MAVLink 2 signing: file with 32 raw bytes or a passphrase")
+    add_security_args(p)
+    p.add_argument("--signing-key-file", default=None,
+                   help="MAVLink 2 signing: file with 32 raw bytes or a passphrase (default: the key folder's "
+                        "mavlink.key; unsigned only with --insecure)")
     p.add_argument("--lockstep-timeout", type=float, default=2.0, help="wall seconds to wait for neighbours per tick")
     p.add_argument("--clock-offset", type=float, default=0.0, help="seconds added to this process's wall clock (skew injection)")
     p.add_argument("--lease", type=float, default=None, help="Zenoh link lease (s): how fast a silent agent is seen gone")
@@ -826,16 +846,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def read_signing_key(path: str | None) -> bytes | None:
-    """The MAVLink 2 signing key of --signing-key-file, or None without one."""
-    if path is None:
-        return None
-    try:
-        return signing_key_from_file(path)
-    except ConfigError as e:
-        raise ConfigError("--signing-key-file", e.reason) from None
-
-
 def options_from_args(ns: argparse.Namespace) -> AgentOptions:
     sc = load_scenario(ns.scenario)
     if ns.uav not in sc.uav_ids:
@@ -844,19 +854,24 @@ def options_from_args(ns: argparse.Namespace) -> AgentOptions:
         raise ConfigError("--lockstep-timeout", "must be > 0")
     if ns.neighbour_delay_ticks < 0:
         raise ConfigError("--neighbour-delay-ticks", "must be >= 0")
+    swarm = keys.validate_swarm(ns.swarm or sc.swarm)
+    sec = NetSecurity.from_args(ns, swarm=swarm, who=f"zenflock-agent uav{ns.uav}")
+    router = sec.check_endpoints("--router", ns.router or [sec.default_router])
+    listen = sec.check_endpoints("--listen", ns.listen or [sec.default_listen])
+    peers = sec.check_endpoints("--peer", ns.peer or [])
     out = Path(ns.out) if ns.out else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     return AgentOptions(
-        uav_id=ns.uav, scenario=sc, swarm=keys.validate_swarm(ns.swarm or sc.swarm),
-        clock=ns.clock or sc.clock, router=tuple(ns.router or ["tcp/127.0.0.1:7447"]),
-        listen=tuple(ns.listen or ["tcp/127.0.0.1:0"]), port_plan=PortPlan(port_offset=ns.port_offset),
-        out_dir=out, signing_key=read_signing_key(ns.signing_key_file),
+        uav_id=ns.uav, scenario=sc, swarm=swarm,
+        clock=ns.clock or sc.clock, router=tuple(router),
+        listen=tuple(listen), port_plan=PortPlan(port_offset=ns.port_offset),
+        out_dir=out, signing_key=mavlink_signing_key(ns.signing_key_file, sec),
         lockstep_timeout_s=ns.lockstep_timeout, clock_offset_s=ns.clock_offset, lease_s=ns.lease,
         avoidance=ns.avoidance, ground_timeout_s=ns.ground_timeout,
         mav_bind=ns.mav_bind, bridge_host=_resolve_host(ns.bridge_host),
-        peers=tuple(ns.peer or ()), autoconnect=not ns.no_autoconnect,
-        neighbour_delay_ticks=ns.neighbour_delay_ticks,
+        peers=tuple(peers), autoconnect=not ns.no_autoconnect,
+        neighbour_delay_ticks=ns.neighbour_delay_ticks, security=sec,
     )
 
 

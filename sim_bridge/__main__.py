@@ -20,9 +20,8 @@ from sim_bridge.bridge import LOOPBACK, Bridge, BridgeOptions
 from zenflock.config import load_scenario
 from zenflock.errors import ConfigError, SchemaError
 from zenflock.keys import validate_swarm
-from zenflock.mav.link import signing_key_from_file
 from zenflock.mav.ports import UAV_ID_MAX, UAV_ID_MIN, PortPlan
-from zenflock.net.zconfig import DEFAULT_PEER_LISTEN, DEFAULT_ROUTER_ENDPOINT
+from zenflock.security.runtime import NetSecurity, add_security_args, mavlink_signing_key
 
 
 def _number(*, lo: float | None = None, lo_open: bool = False, integer: bool = False) -> Callable[[str], float]:
@@ -57,10 +56,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port-offset", type=_number(integer=True), default=0, metavar="N",
                    help="shift every MAVLink UDP port by N")
     p.add_argument("--router", type=_endpoint, action="append", metavar="ENDPOINT",
-                   help=f"Zenoh router to connect to (repeatable), default {DEFAULT_ROUTER_ENDPOINT}")
+                   help="Zenoh router to connect to (repeatable), default tls/127.0.0.1:7447 (tcp/ with --insecure)")
     p.add_argument("--listen", type=_endpoint, action="append", metavar="ENDPOINT",
-                   help=f"the bridge peer's own Zenoh endpoint (repeatable), default {DEFAULT_PEER_LISTEN}")
-    p.add_argument("--signing-key-file", metavar="F", help="MAVLink 2 signing key: 32 raw bytes or a passphrase")
+                   help="the bridge peer's own Zenoh endpoint (repeatable), default tls/127.0.0.1:0 "
+                        "(tcp/ with --insecure)")
+    add_security_args(p)
+    p.add_argument("--signing-key-file", metavar="F",
+                   help="MAVLink 2 signing key: 32 raw bytes or a passphrase (default: the key folder's "
+                        "mavlink.key; unsigned only with --insecure)")
     p.add_argument("--lockstep-timeout", type=_number(lo=0.0, lo_open=True), default=2.0, metavar="S",
                    help="wall seconds a lockstep tick waits for the setpoints (default 2)")
     p.add_argument("--start-timeout", type=_number(lo=0.0), default=30.0, metavar="S",
@@ -108,12 +111,10 @@ def options_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser)
         lo, hi = base + UAV_ID_MIN + plan.port_offset, base + UAV_ID_MAX + plan.port_offset
         if lo <= gcs_port <= hi:
             parser.error(f"argument --gcs-port: {gcs_port} is inside the {name} ports {lo}..{hi}")
-    key = None
-    if args.signing_key_file is not None:
-        try:
-            key = signing_key_from_file(args.signing_key_file)
-        except ConfigError as exc:
-            parser.error(f"argument --signing-key-file: {exc.reason}")
+    sec = NetSecurity.from_args(args, swarm=swarm, who="zenflock-bridge")
+    router = sec.check_endpoints("--router", args.router or [sec.default_router])
+    listen = sec.check_endpoints("--listen", args.listen or [sec.default_listen])
+    key = mavlink_signing_key(args.signing_key_file, sec)
     return BridgeOptions(
         scenario=scenario,
         swarm=swarm,
@@ -122,8 +123,9 @@ def options_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser)
         seed=int(args.seed) if args.seed is not None else scenario.seed,
         plan=plan,
         gcs_port=gcs_port,
-        router=tuple(args.router or [DEFAULT_ROUTER_ENDPOINT]),
-        listen=tuple(args.listen or [DEFAULT_PEER_LISTEN]),
+        router=tuple(router),
+        listen=tuple(listen),
+        security=sec,
         signing_key=key,
         lockstep_timeout_s=float(args.lockstep_timeout),
         start_timeout_s=float(args.start_timeout),

@@ -85,7 +85,10 @@ from zenflock.frames import GeodeticOrigin, wrap_deg_360
 from zenflock.mav import codec
 from zenflock.mav.link import MavlinkEndpoint
 from zenflock.mav.ports import COMP_AUTOPILOT, COMP_ONBOARD, PortPlan
-from zenflock.net import NetError, Publisher, ZenohNode, peer_settings
+from zenflock.net import NetError, Publisher, ZenohNode
+from zenflock.security import pki
+from zenflock.security.runtime import NetSecurity, security_report
+from zenflock.security.zenoh_secure import AclDenialCounter
 
 log = logging.getLogger("zenflock.bridge")
 
@@ -237,6 +240,8 @@ class BridgeOptions:
     gcs_port: int
     router: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
     listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)
+    #: Zenoh security (mutual TLS + access control as ``bridge``); None = insecure
+    security: NetSecurity | None = None
     signing_key: bytes | None = None
     lockstep_timeout_s: float = 2.0
     start_timeout_s: float = 30.0
@@ -350,6 +355,7 @@ class Bridge:
         self.origin = GeodeticOrigin(lat_deg=o.lat_deg, lon_deg=o.lon_deg, alt_m=o.alt_m)
         self.links: dict[int, UavLink] = {}
         self.node: ZenohNode | None = None
+        self.acl: AclDenialCounter | None = None  # refusals of this node's access control (secure)
         self.gcs: MavlinkEndpoint | None = None
         self.live: set[int] = set()
         # realtime: re-read when the run starts
@@ -405,10 +411,10 @@ class Bridge:
             loop.add_signal_handler(sig, self._on_signal, sig)
         rc = 0
         try:
-            node = ZenohNode(
-                peer_settings(listen=list(self.opts.listen), connect=list(self.opts.router)),
-                name="bridge",
-            )
+            sec = self.opts.security or NetSecurity.insecure(self.swarm)
+            settings = sec.peer(pki.BRIDGE, listen=list(self.opts.listen), connect=list(self.opts.router))
+            self.acl = sec.count_refusals()
+            node = ZenohNode(settings, name="bridge")
             await node.open()
         except (NetError, ConfigError) as exc:
             print(f"zenflock-bridge: {exc}", file=sys.stderr)
@@ -1150,6 +1156,7 @@ class Bridge:
             "gcs_mavlink": dict(self.gcs.counters) if self.gcs is not None else {},
             "signing": self.opts.signing_key is not None,
             "zenoh": self.node.counters if self.node is not None else {},
+            "zenoh_security": security_report(self.opts.security, self.acl),
             "sim_commands": self.sim_commands[-200:],
             "realtime_overruns": self.overruns,
             "wall_time_s": wall,

@@ -4,8 +4,14 @@ on this machine, shows live progress, and leaves a report folder.
 
 Frame: local ENU metres; times are the run's clock (sim time in lockstep, wall clock in
 realtime). The report (DIR) holds `summary.json`, plots, `run.mcap`, the agents' tlogs and
-reports, `truth.csv` and `obstacles.csv` from the bridge, `logs/*.log` (one per process)
-and `zenoh-client.json5`, with which any Zenoh tool joins the run as a ground client.
+reports, `truth.csv` and `obstacles.csv` from the bridge, `logs/*.log` (one per process),
+`zenoh-client.json5` (the read-only ``observer`` identity: any Zenoh tool joins the run
+with it) and `zenoh-gcs.json5` (the ground station, the only identity that commands).
+
+Secure by default: the swarm's keys are made on first use in DIR/keys (`zenflock keys
+init`, idempotent: a later run keeps them); every Zenoh link is mutual TLS with the swarm's
+access control at every node, every MAVLink link signed with DIR/keys/mavlink.key.
+``--insecure`` (debugging) runs plain tcp/, unsigned, and says so.
 
 Scripted commands are real ground-station commands (Zenoh queries to the agents). So that a
 lockstep run stays deterministic, each is sent ahead of its time with `effective_s` = its
@@ -35,7 +41,9 @@ import numpy as np
 from zenflock.config import Scenario, load_scenario
 from zenflock.errors import ConfigError, ZenflockError
 from zenflock.jsonio import write_json
-from zenflock.net.zconfig import client_settings, write_json5
+from zenflock.net.zconfig import write_json5
+from zenflock.security import pki
+from zenflock.security.runtime import NetSecurity, check_endpoints, default_router, insecure_warning
 
 log = logging.getLogger("zenflock.up")
 
@@ -124,18 +132,8 @@ async def stop_child(child: Child, *, sig: int = signal.SIGINT, grace_s: float =
     return child.proc.returncode
 
 
-def mavlink_key(out: Path) -> Path:
-    """The run's MAVLink 2 signing key (32 random bytes, mode 0600), made on first use."""
-    path = out / "mavlink.key"
-    if not path.exists() or path.stat().st_size != 32:
-        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-        with os.fdopen(fd, "wb") as f:
-            f.write(os.urandom(32))
-    return path
-
-
 def endpoint_port_free(endpoint: str) -> bool:
-    """Whether the host:port of a tcp/ endpoint can be bound here."""
+    """Whether the host:port of a tcp/ or tls/ endpoint can be bound here."""
     try:
         host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
         with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
@@ -161,8 +159,9 @@ class UpOptions:
     extra_agent_args: tuple[str, ...] = ()
     #: link impairment spec (zenflock.netem.spec): relays of a link shaper on every link
     net: str | None = None
-    #: MAVLink 2 signing on every agent-bridge link with a per-run key (off: --insecure)
-    mavlink_signing: bool = True
+    #: secure (the default): Zenoh mutual TLS + access control and signed MAVLink, with the
+    #: swarm's keys in out/keys; False = --insecure
+    secure: bool = True
 
 
 class Run:
@@ -175,6 +174,7 @@ class Run:
         self.commands_sent: list[dict[str, Any]] = []
         self._last_plain = -math.inf
         self.net: Any = None  # zenflock.netem.runplan.RunNetPlan of a --net run
+        self.security = NetSecurity.insecure(opts.scenario.swarm)  # set in start()
 
     def _py(self, module: str, *args: str) -> list[str]:
         return [sys.executable, "-m", module, *args]
@@ -191,20 +191,31 @@ class Run:
 
             self.net = RunNetPlan.create(parse_spec(o.net), uav_ids=tuple(sc.uav_ids), port_offset=o.port_offset,
                                          router=o.router, seed=o.seed or 0)
-        signing: list[str] = []
-        if o.mavlink_signing:
-            signing = ["--signing-key-file", str(mavlink_key(o.out))]
+        if o.secure:
+            keys_dir = o.out / "keys"
+            report = pki.init_keys(keys_dir, uav_ids=sc.uav_ids)
+            self.security = NetSecurity.secure(keys_dir, sc.swarm)
+            security = ["--keys", str(keys_dir)]
+            made = [i for i in report.created if i != pki.MAVLINK_KEY]
+            self._say(f"secure: mutual TLS + access control, signed MAVLink; keys in {keys_dir} "
+                      f"({'made ' + str(len(made)) + ' certificates' if made else 'kept'})")
         else:
-            log.warning("INSECURE: MAVLink signing is off (--insecure): any process on this host can "
-                        "command the autopilots")
-            self._say("WARNING: --insecure: MAVLink links unsigned")
-        client_json = o.out / "zenoh-client.json5"
-        write_json5(client_json, client_settings(connect=[self.net.client_endpoint() if self.net else o.router]))
-        self.client_json = client_json.resolve()
+            self.security = NetSecurity.insecure(sc.swarm)
+            security = ["--insecure"]
+            msg = insecure_warning("zenflock up") + " MAVLink links are unsigned."
+            log.warning(msg)
+            self._say(msg)
+        ground_ep = self.net.client_endpoint() if self.net else o.router
+        client_json, gcs_json = o.out / "zenoh-client.json5", o.out / "zenoh-gcs.json5"
+        write_json5(client_json, self.security.client(pki.OBSERVER, connect=[ground_ep]))
+        write_json5(gcs_json, self.security.client(pki.GCS, connect=[ground_ep]))
+        self.client_json, self.gcs_json = client_json.resolve(), gcs_json.resolve()
         scen_arg = o.scenario_arg
         self._say(f"router {o.router}")
-        self.children["router"] = await spawn("router", self._py("zenflock.net.router", "--listen", o.router),
-                                              logs=self.logs, ready_prefix="ROUTER READY", timeout_s=20)
+        self.children["router"] = await spawn(
+            "router", self._py("zenflock.net.router", "--listen", o.router, "--swarm", sc.swarm, *security,
+                               "--report", str(o.out / "router.json")),
+            logs=self.logs, ready_prefix="ROUTER READY", timeout_s=20)
         if self.net is not None:
             self._say(f"link shaper: {o.net}")
             shaper = await spawn("shaper", self._py("zenflock.netem.shaper", *self.net.shaper_args(o.out)),
@@ -215,7 +226,7 @@ class Run:
         # makes only its own tick late, not every UAV's
         common = ["--scenario", scen_arg, "--swarm", sc.swarm, "--clock", o.clock, "--router", o.router,
                   "--port-offset", str(o.port_offset), "--lockstep-timeout", str(o.lockstep_timeout_s + 1.0),
-                  *signing]
+                  *security]
         self.children["recorder"] = await spawn(
             "recorder", self._py("ground_station", "--config", str(self.client_json), "--swarm", sc.swarm,
                                  "record", "--out", str(o.out / "run.mcap")),
@@ -228,7 +239,7 @@ class Run:
                                               ready_prefix="BRIDGE READY", timeout_s=30)
         agent_common = ["--scenario", scen_arg, "--swarm", sc.swarm, "--clock", o.clock, "--router", o.router,
                         "--port-offset", str(o.port_offset), "--lockstep-timeout", str(o.lockstep_timeout_s),
-                        "--out", str(o.out), *signing, *o.extra_agent_args]
+                        "--out", str(o.out), *security, *o.extra_agent_args]
         self._say(f"{len(sc.uav_ids)} agents: {', '.join(str(u) for u in sc.uav_ids)}")
         starts = [spawn(f"agent{u}", self._py("onboard", "--uav", str(u), *agent_common,
                                               *(self.net.agent_args(u) if self.net else ())), logs=self.logs,
@@ -250,7 +261,7 @@ class Run:
         t_wall0 = time.monotonic()
         t0_stamp: float | None = None
         last_print = 0.0
-        async with GroundStation(swarm=sc.swarm, config_file=self.client_json, watch=True,
+        async with GroundStation(swarm=sc.swarm, config_file=self.gcs_json, watch=True,
                                  reply_timeout_s=3.0) as gs:
             while bridge.running:
                 try:
@@ -376,6 +387,17 @@ def read_obstacles_csv(path: Path, ts: np.ndarray, *, t0: float = 0.0) -> dict[s
     return out
 
 
+def _security_summary(opts: UpOptions, agents: dict[str, Any], bridge: dict[str, Any]) -> dict[str, Any]:
+    """Mode and what each node's access control refused (a clean run refuses nothing)."""
+    router_path = opts.out / "router.json"
+    router = json.loads(router_path.read_text()) if router_path.exists() else {}
+    per = {"router": router.get("acl_refused"), "bridge": (bridge.get("zenoh_security") or {}).get("acl_refused")}
+    for u, a in agents.items():
+        per[f"agent{u}"] = ((a or {}).get("zenoh_security") or {}).get("acl_refused")
+    return {"secure": opts.secure, "mavlink_signed": opts.secure,
+            "keys": str(opts.out / "keys") if opts.secure else None, "acl_refused": per}
+
+
 def summarise(opts: UpOptions, run: Run, codes: dict[str, int | None]) -> dict[str, Any]:
     """summary.json from the bridge's truth, the agents' reports and the run's checks."""
     from zenflock.evaluation import (
@@ -424,6 +446,7 @@ def summarise(opts: UpOptions, run: Run, codes: dict[str, int | None]) -> dict[s
         "neighbour_age_used_s": {u: (a or {}).get("neighbour_age_used_s") for u, a in agents.items()},
         "late_commands": {u: (a or {}).get("late_commands") for u, a in agents.items()},
         "commands": run.commands_sent,
+        "zenoh_security": _security_summary(opts, agents, bridge),
         "exit_codes": codes,
         "bridge": bridge,
     }
@@ -500,7 +523,8 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--clock", choices=("realtime", "lockstep"), default=None, help="default: the scenario's")
     p.add_argument("--duration", type=float, default=None, help="seconds of flight (default: the scenario's)")
     p.add_argument("--out", default="out/run", help="report folder (default out/run)")
-    p.add_argument("--router", default="tcp/127.0.0.1:7447", help="router endpoint to start (default tcp/127.0.0.1:7447)")
+    p.add_argument("--router", default=None,
+                   help="router endpoint to start (default tls/127.0.0.1:7447; tcp/ with --insecure)")
     p.add_argument("--port-offset", type=int, default=0, help="shift every MAVLink port (parallel runs)")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--lockstep-timeout", type=float, default=2.0, help="wall seconds a lockstep tick waits for a silent peer")
@@ -509,7 +533,8 @@ def add_parser(sub: Any) -> None:
                    help="impair the links through a link shaper, e.g. 'mesh:delay=150ms,jitter=20ms,loss=5%%;"
                         "mavlink:delay=20ms' (docs/netem.md)")
     p.add_argument("--insecure", action="store_true",
-                   help="INSECURE, for debugging: unsigned MAVLink links (signing is on by default)")
+                   help="INSECURE, for debugging: plain tcp/ Zenoh without TLS or access control, unsigned "
+                        "MAVLink (secure is the default, keys in OUT/keys)")
     p.set_defaults(func=up_main)
 
 
@@ -525,8 +550,10 @@ def up_main(ns: argparse.Namespace) -> int:
 
         parse_spec(ns.net)  # errors name the part, before anything starts
     arg = str(Path(name).resolve()) if Path(name).suffix == ".toml" else name
+    secure = not ns.insecure
+    router = check_endpoints("--router", [ns.router or default_router(secure=secure)], secure=secure)[0]
     opts = UpOptions(scenario=sc, scenario_arg=arg, clock=ns.clock or sc.clock, duration_s=ns.duration or sc.duration_s,
-                     out=Path(ns.out).resolve(), router=ns.router, port_offset=ns.port_offset, seed=ns.seed,
+                     out=Path(ns.out).resolve(), router=router, port_offset=ns.port_offset, seed=ns.seed,
                      lockstep_timeout_s=ns.lockstep_timeout, quiet=ns.quiet, net=ns.net,
-                     mavlink_signing=not ns.insecure)
+                     secure=secure)
     return asyncio.run(up(opts))

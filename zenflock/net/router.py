@@ -1,9 +1,13 @@
-"""A Zenoh router as a Python process: ``python -m zenflock.net.router --listen EP``.
+"""A Zenoh router as a Python process: ``python -m zenflock.net.router --keys DIR --listen EP``.
 
 The rendezvous for the UAV peers (gossip of their locators; they then talk directly)
-and the gateway of the ground clients. Prints ``ROUTER READY <endpoint>`` on stdout once
-listening, exits 0 after closing its session on SIGINT/SIGTERM, 2 on a bad argument or
-config, 1 when the session cannot be opened.
+and the gateway of the ground clients. Secure by default: ``--keys DIR`` (identity
+``router``, mutual TLS, the swarm's access control list for ``--swarm``, which is what
+checks everything the ground clients send), ``--insecure`` for plain tcp/, or
+``--config FILE`` for a complete zenoh config of your own. Prints ``ROUTER READY
+<endpoint>`` on stdout once listening, exits 0 after closing its session on
+SIGINT/SIGTERM (writing ``--report FILE``: its access-control refusals), 2 on a bad
+argument or config, 1 when the session cannot be opened.
 """
 
 from __future__ import annotations
@@ -19,20 +23,23 @@ from types import FrameType
 
 import zenoh
 
-from zenflock.errors import ConfigError
-from zenflock.net.zconfig import DEFAULT_ROUTER_ENDPOINT, router_settings, to_config
+from zenflock.errors import ConfigError, ZenflockError
+from zenflock.jsonio import write_json
+from zenflock.net.zconfig import to_config
+from zenflock.security.runtime import NetSecurity, add_security_args, security_report
 
 log = logging.getLogger("zenflock.net.router")
 
 
 def build_config(
-    *, listen: Sequence[str], config_file: str | None, lease_s: float | None
+    *, listen: Sequence[str], config_file: str | None, lease_s: float | None, security: NetSecurity | None = None,
 ) -> zenoh.Config:
-    """The router's config: from `config_file` if given (listen/lease override it)."""
+    """The router's config: from `config_file` if given (listen/lease override it), else
+    from `security` (insecure when None)."""
     if config_file is None:
-        return to_config(
-            router_settings(listen=listen or [DEFAULT_ROUTER_ENDPOINT], lease_s=lease_s)
-        )
+        sec = security or NetSecurity.insecure("demo")
+        eps = sec.check_endpoints("--listen", listen or [sec.default_router])
+        return to_config(sec.router(listen=eps, lease_s=lease_s))
     try:
         cfg = zenoh.Config.from_file(config_file)
         cfg.insert_json5("mode", '"router"')
@@ -52,19 +59,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         action="append",
         default=[],
         metavar="ENDPOINT",
-        help=f"endpoint to listen on (repeatable), default {DEFAULT_ROUTER_ENDPOINT}",
+        help="endpoint to listen on (repeatable), default tls/127.0.0.1:7447 (tcp/ with --insecure)",
     )
-    parser.add_argument("--config", metavar="FILE", help="zenoh JSON5 config file")
+    parser.add_argument("--swarm", default="demo", help="swarm id the access control is written for (default demo)")
+    add_security_args(parser)
+    parser.add_argument("--config", metavar="FILE", help="zenoh JSON5 config file (instead of --keys/--insecure)")
     parser.add_argument("--lease-s", type=float, default=None, help="link lease announced (s)")
+    parser.add_argument("--report", metavar="FILE", help="write the refusals of its access control here at exit")
     parser.add_argument("--log-level", default="WARNING")
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(message)s")
 
     try:
-        cfg = build_config(listen=args.listen, config_file=args.config, lease_s=args.lease_s)
-    except ConfigError as exc:
+        sec = None if args.config else NetSecurity.from_args(args, swarm=args.swarm, who="router")
+        cfg = build_config(listen=args.listen, config_file=args.config, lease_s=args.lease_s, security=sec)
+    except ZenflockError as exc:
         print(f"router: {exc}", file=sys.stderr)
         return 2
+    acl = sec.count_refusals() if sec is not None else None
 
     stop = threading.Event()
 
@@ -90,6 +102,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             pass
     finally:
         session.close()
+        if args.report:
+            write_json(args.report, security_report(sec, acl))
+        if acl is not None and acl.total():
+            print(f"router: access control refused {acl.total()} message(s): {acl.snapshot()}", file=sys.stderr)
     return 0
 
 

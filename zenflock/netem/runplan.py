@@ -3,8 +3,10 @@ agents are started so that every UAV-UAV and agent-bridge link crosses one.
 
 Mesh: each agent listens on a fixed tcp port; for each UAV pair i < j a relay
 ``mesh/i-j`` listens on its own port and forwards to agent i's; agent j gets
-``--peer tcp/127.0.0.1:<relay>`` and every agent ``--no-autoconnect``, so UAV-UAV data
+``--peer tls/127.0.0.1:<relay>`` and every agent ``--no-autoconnect``, so UAV-UAV data
 flows only through the relays (agents still reach the router and the bridge directly).
+The endpoints take the router's scheme: ``tls/`` in a secure run (the relays forward TCP
+bytes, so mutual TLS runs end to end through them), ``tcp/`` with ``--insecure``.
 MAVLink: agents run with ``--port-offset B = A + AGENT_PORT_SHIFT`` while the bridge keeps
 A; relay ``mavlink/k`` binds vehicle_port_B(k) (agent side, forwarding to the bridge's
 vehicle_port_A(k) from agent_port_A(k)) and agent_port_A(k) (bridge side, forwarding to
@@ -84,18 +86,23 @@ class RunNetPlan:
             args += ["--spec", self.spec.text]
         return args
 
+    @property
+    def proto(self) -> str:
+        """The link scheme of every Zenoh endpoint of the run: the router's (tls or tcp)."""
+        return self.router.partition("/")[0]
+
     def agent_args(self, uav_id: int) -> list[str]:
         """Extra agent arguments (the later --port-offset wins over the common one)."""
-        args = ["--listen", f"tcp/{LOCALHOST}:{self.agent_listen[uav_id]}", "--no-autoconnect",
+        args = ["--listen", f"{self.proto}/{LOCALHOST}:{self.agent_listen[uav_id]}", "--no-autoconnect",
                 "--port-offset", str(self.agent_offset)]
         for (_i, j), port in self.mesh_relay.items():
             if j == uav_id:
-                args += ["--peer", f"tcp/{LOCALHOST}:{port}"]
+                args += ["--peer", f"{self.proto}/{LOCALHOST}:{port}"]
         return args
 
     def client_endpoint(self) -> str:
         """Where ground clients connect: the ground relay if there is one, else the router."""
-        return self.router if self.ground_relay is None else f"tcp/{LOCALHOST}:{self.ground_relay}"
+        return self.router if self.ground_relay is None else f"{self.proto}/{LOCALHOST}:{self.ground_relay}"
 
     @staticmethod
     def control_port_from(ready_line: str) -> int:

@@ -9,6 +9,7 @@ Identities are certificate common names (CN), which is what Zenoh's access contr
 | ``bridge`` | the sim bridge (the plant; the only writer of sim/**) |
 | ``gcs``    | the ground station (the only identity that commands)  |
 | ``observer`` | read-only tools: recorder, ``z_sub``, notebooks      |
+| ``replay`` | ``zenflock-gcs replay``: writes only into ``<swarm>-replay`` |
 | ``router`` | the Zenoh router (a TLS server and a trusted relay)   |
 
 Folder layout written by `init_keys` (private keys 0600, folders 0700)::
@@ -20,6 +21,11 @@ Folder layout written by `init_keys` (private keys 0600, folders 0700)::
     DIR/<identity>/ca.pem      a copy of the CA certificate, so that the one folder
                                DIR/<identity>/ is the complete bundle a process (or a
                                container's mounted secret) needs
+    DIR/mavlink.key            the swarm's MAVLink 2 signing key (32 random bytes, 0600),
+    DIR/{uav<k>,bridge}/mavlink.key   copied into the bundles of the MAVLink endpoints
+    DIR/swarm.json             the manifest: ``{"uav_ids": [...]}``, every UAV identity
+    DIR/<identity>/swarm.json  issued in DIR (public; the access control lists of every
+                               node are written from it, see `swarm_uav_ids`)
 
 Certificates: ECDSA P-256 / SHA-256, X.509 v3; leaves carry CN = identity, SANs (the
 identity as a DNS name, ``localhost``, 127.0.0.1, ::1 and any extra names given), EKU
@@ -34,6 +40,7 @@ from __future__ import annotations
 import dataclasses
 import datetime as dt
 import ipaddress
+import json
 import os
 import re
 from collections.abc import Iterable, Sequence
@@ -52,6 +59,7 @@ __all__ = [
     "BRIDGE",
     "GCS",
     "OBSERVER",
+    "REPLAY",
     "ROLES",
     "ROUTER",
     "Credentials",
@@ -61,7 +69,9 @@ __all__ = [
     "credentials",
     "identities_for",
     "init_keys",
+    "mavlink_key_path",
     "parse_identity",
+    "swarm_uav_ids",
     "uav_identity",
 ]
 
@@ -69,8 +79,11 @@ BRIDGE = "bridge"
 GCS = "gcs"
 OBSERVER = "observer"
 ROUTER = "router"
+REPLAY = "replay"
 #: Identities that are not UAVs, in the order `init_keys` issues them.
-ROLES: tuple[str, ...] = (BRIDGE, GCS, OBSERVER, ROUTER)
+ROLES: tuple[str, ...] = (BRIDGE, GCS, OBSERVER, REPLAY, ROUTER)
+MANIFEST = "swarm.json"
+MAVLINK_KEY = "mavlink.key"
 
 CA_CERT = "ca.pem"
 CA_KEY = "ca-key.pem"
@@ -419,4 +432,60 @@ def init_keys(
         _write_public(creds.cert_path, _cert_pem(cert))
         _write_public(creds.ca_path, ca_pem)
         report.created.append(identity)
+    _write_manifest(out)
+    _write_mavlink_key(out, report)
     return report
+
+
+def _write_mavlink_key(out: Path, report: InitReport) -> None:
+    """DIR/mavlink.key (kept when it holds 32 bytes) and its copies in the MAVLink bundles."""
+    path = out / MAVLINK_KEY
+    if not path.is_file() or path.stat().st_size != 32:
+        _write_private(path, os.urandom(32))
+        report.created.append(MAVLINK_KEY)
+    elif _fix_mode(path, 0o600):
+        report.permissions_fixed.append(str(path))
+    key = path.read_bytes()
+    for folder in out.iterdir():
+        if folder.is_dir() and (folder.name == BRIDGE or _UAV_RE.fullmatch(folder.name)):
+            copy = folder / MAVLINK_KEY
+            if not copy.is_file() or copy.read_bytes() != key:
+                _write_private(copy, key)
+
+
+def mavlink_key_path(keys_dir: str | Path) -> Path:
+    """The swarm's MAVLink signing key in a swarm folder or a UAV/bridge bundle (PkiError
+    when it is not there)."""
+    path = Path(keys_dir) / MAVLINK_KEY
+    if not path.is_file():
+        raise PkiError(f"missing {path} (run `zenflock keys init --out {keys_dir}`)")
+    return path
+
+
+def _write_manifest(out: Path) -> None:
+    """DIR/swarm.json and a copy in every identity folder: the UAVs issued in DIR."""
+    uav_ids = sorted(int(m.group(1)) for p in out.iterdir()
+                     if p.is_dir() and (m := _UAV_RE.fullmatch(p.name)) and (p / CERT).is_file())
+    data = (json.dumps({"uav_ids": uav_ids}) + "\n").encode()
+    for folder in [out, *(p for p in out.iterdir() if p.is_dir() and (p / CERT).is_file())]:
+        path = folder / MANIFEST
+        if not path.is_file() or path.read_bytes() != data:
+            _write_public(path, data)
+
+
+def swarm_uav_ids(keys_dir: str | Path) -> tuple[int, ...]:
+    """The UAV ids of the swarm whose keys are in `keys_dir` (a swarm folder or one
+    identity's bundle): its ``swarm.json``. Every node writes its access control list for
+    these UAVs (a UAV certificate not listed there gets no rights). PkiError when the
+    manifest is missing or malformed."""
+    path = Path(keys_dir) / MANIFEST
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        ids = data["uav_ids"]
+        if not isinstance(ids, list) or not ids:
+            raise TypeError("uav_ids must be a non-empty list")
+        return tuple(sorted({validate_uav_id(u) for u in ids}))
+    except FileNotFoundError:
+        raise PkiError(f"missing {path} (run `zenflock keys init --out {keys_dir}`)") from None
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise PkiError(f"{path}: not a swarm manifest ({e})") from None

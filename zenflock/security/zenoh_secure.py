@@ -30,11 +30,15 @@ Grants (``R`` = ``zenflock/<swarm>``):
 
 | identity  | put/delete, tokens          | queryables + replies                     | subscribe / watch tokens                         | query                                  |
 |-----------|-----------------------------|------------------------------------------|--------------------------------------------------|----------------------------------------|
-| uav<k>    | R/uav/k/**                  | R/uav/k/status, R/cmd/{leader,formation,swarm} | R/uav/*/{state,leader}, R/sim/obstacle/*, R/sim/clock / R/uav/*/alive, R/gcs/*/alive | R/uav/*/{state,alive}, R/sim/obstacle/*, R/sim/clock |
+| uav<k>    | R/uav/k/**                  | R/uav/k/{status,clock}, R/cmd/{leader,formation,swarm} | R/uav/*/{state,leader}, R/sim/obstacle/*, R/sim/clock / R/uav/*/alive, R/gcs/*/alive, R/sim/alive | R/uav/*/{state,alive,clock}, R/sim/obstacle/*, R/sim/clock |
 | bridge    | R/sim/**                    | R/sim/cmd                                | - / R/uav/*/alive                                 | -                                      |
-| gcs       | tokens R/gcs/*/alive        | -                                        | R/** / R/**                                      | R/cmd/{leader,formation,swarm}, R/sim/cmd, R/uav/*/status |
-| observer  | -                           | -                                        | R/** / R/**                                      | R/uav/*/status                         |
-| router    | R/** (relay)                | R/** (relay)                             | R/** / R/**                                      | R/** (relay)                           |
+| gcs       | tokens R/gcs/*/alive        | -                                        | R/**, RR/** / R/**, RR/**                        | R/cmd/{leader,formation,swarm}, R/sim/cmd, R/uav/*/status |
+| observer  | -                           | -                                        | R/**, RR/** / R/**, RR/**                        | R/uav/*/status, RR/uav/*/status        |
+| replay    | RR/**                       | RR/**                                    | -                                                | -                                      |
+| router    | R/**, RR/** (relay)         | R/**, RR/** (relay)                      | R/**, RR/** / R/**, RR/**                        | R/**, RR/** (relay)                    |
+
+``RR`` = ``zenflock/<swarm>-replay`` (`replay_swarm`): a replay writes there and nowhere
+else; gcs (which also reads RR/** and queries RR/uav/*/status) and observer read it.
 
 The router is a trusted relay: Zenoh carries no end-to-end origin, so a query from the
 ground station reaches the leader as a query from the router's identity. The router's
@@ -80,6 +84,7 @@ from zenflock.security.pki import (
     BRIDGE,
     GCS,
     OBSERVER,
+    REPLAY,
     ROUTER,
     Credentials,
     credentials,
@@ -100,6 +105,7 @@ __all__ = [
     "grants",
     "lines_counter",
     "parse_denial",
+    "replay_swarm",
     "secure_client_settings",
     "secure_peer_settings",
     "secure_router_settings",
@@ -140,11 +146,21 @@ class Grants:
     query: tuple[str, ...] = ()  # gets
 
 
+def replay_swarm(swarm: str) -> str:
+    """The swarm id a replay of `swarm` goes into under access control: ``<swarm>-replay``."""
+    return keys.validate_swarm(f"{keys.validate_swarm(swarm)}-replay")
+
+
 def grants(identity: str, swarm: str) -> Grants:
-    """The grants of `identity` in `swarm` (PkiError for an unknown identity)."""
+    """The grants of `identity` in `swarm` (PkiError for an unknown identity).
+
+    The ground station and the observer also read ``<swarm>-replay`` (see `replay_swarm`),
+    the only place the ``replay`` identity may write.
+    """
     role, uid = parse_identity(identity)
     r = f"{keys.ROOT}/{keys.validate_swarm(swarm)}"
-    everything = (f"{r}/**",)
+    rr = f"{keys.ROOT}/{replay_swarm(swarm)}"
+    everything = (f"{r}/**", f"{rr}/**")
     if role == "uav":
         assert uid is not None
         own = (f"{r}/uav/{uid}/**",)
@@ -152,10 +168,12 @@ def grants(identity: str, swarm: str) -> Grants:
         return Grants(
             put=own,
             token=own,
-            serve=(keys.status(swarm, uid), keys.cmd_leader(swarm), keys.cmd_formation(swarm), keys.cmd_swarm(swarm)),
+            serve=(keys.status(swarm, uid), keys.clock(swarm, uid), keys.cmd_leader(swarm),
+                   keys.cmd_formation(swarm), keys.cmd_swarm(swarm)),
             subscribe=reads,
-            watch=(keys.all_alive(swarm), keys.all_gcs_alive(swarm)),
-            query=(keys.all_states(swarm), keys.all_alive(swarm), keys.all_obstacles(swarm), keys.sim_clock(swarm)),
+            watch=(keys.all_alive(swarm), keys.all_gcs_alive(swarm), f"{r}/sim/alive"),
+            query=(keys.all_states(swarm), keys.all_alive(swarm), f"{r}/uav/*/clock", keys.all_obstacles(swarm),
+                   keys.sim_clock(swarm)),
         )
     if role == BRIDGE:
         return Grants(put=(f"{r}/sim/**",), token=(f"{r}/sim/**",), serve=(keys.sim_cmd(swarm),),
@@ -166,10 +184,12 @@ def grants(identity: str, swarm: str) -> Grants:
             subscribe=everything,
             watch=everything,
             query=(keys.cmd_leader(swarm), keys.cmd_formation(swarm), keys.cmd_swarm(swarm),
-                   keys.sim_cmd(swarm), keys.all_status(swarm)),
+                   keys.sim_cmd(swarm), keys.all_status(swarm), f"{rr}/uav/*/status"),
         )
     if role == OBSERVER:
-        return Grants(subscribe=everything, watch=everything, query=(keys.all_status(swarm),))
+        return Grants(subscribe=everything, watch=everything, query=(keys.all_status(swarm), f"{rr}/uav/*/status"))
+    if role == REPLAY:
+        return Grants(put=(f"{rr}/**",), token=(f"{rr}/**",), serve=(f"{rr}/**",))
     assert role == ROUTER
     return Grants(put=everything, token=everything, serve=everything, subscribe=everything,
                   watch=everything, query=everything)
@@ -188,9 +208,9 @@ def swarm_acl(swarm: str, uav_ids: Iterable[int]) -> dict[str, Any]:
     """
     keys.validate_swarm(swarm)
     identities = [uav_identity(u) for u in sorted({keys.validate_uav_id(u) for u in uav_ids})]
-    identities += [BRIDGE, GCS, OBSERVER, ROUTER]
-    everything = f"{keys.ROOT}/{swarm}/**"
-    rules: list[dict[str, Any]] = [_rule("egress-own-declarations", "egress", _OWN_DECLARATIONS, [everything])]
+    identities += [BRIDGE, GCS, OBSERVER, REPLAY, ROUTER]
+    everything = [f"{keys.ROOT}/{swarm}/**", f"{keys.ROOT}/{replay_swarm(swarm)}/**"]
+    rules: list[dict[str, Any]] = [_rule("egress-own-declarations", "egress", _OWN_DECLARATIONS, everything)]
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
     for ident in identities:
