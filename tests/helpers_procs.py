@@ -5,13 +5,22 @@
 and on exit terminates the process (SIGTERM, then SIGKILL after a grace period), even
 when the test fails. Stdout lines are collected by a reader thread; stderr goes to a
 temp file that is quoted in error messages.
+
+Security, as in production: every child gets ``$ZENFLOCK_KEYS`` = one key folder for the
+whole test session (`swarm_keys`, UAVs 1..10), so agents, bridge and ground tools open
+mutual TLS with the swarm's access control unless a test passes ``--insecure``;
+`secure_endpoint` gives a free ``tls/`` endpoint, `security(swarm)` the in-process
+settings. `loopback_endpoint` (plain ``tcp/``) is for the tests of the Zenoh layer itself.
 """
 
 from __future__ import annotations
 
+import atexit
 import contextlib
+import functools
 import os
 import queue
+import shutil
 import signal
 import socket
 import subprocess
@@ -22,7 +31,26 @@ import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
+from zenflock.security import pki
+from zenflock.security.runtime import KEYS_ENV, NetSecurity
+
 REPO_ROOT = Path(__file__).resolve().parent.parent
+#: the UAVs the test session's keys are issued for (every shipped scenario fits)
+TEST_UAV_IDS = tuple(range(1, 11))
+
+
+@functools.cache
+def swarm_keys() -> Path:
+    """The test session's key folder (made once per test process, removed at exit)."""
+    d = Path(tempfile.mkdtemp(prefix="zenflock-test-keys-"))
+    pki.init_keys(d, uav_ids=TEST_UAV_IDS)
+    atexit.register(shutil.rmtree, d, True)
+    return d
+
+
+def security(swarm: str) -> NetSecurity:
+    """Secure settings of the test session's keys for `swarm` (``.client("gcs", ...)``)."""
+    return NetSecurity.secure(swarm_keys(), swarm)
 
 
 def free_port() -> int:
@@ -33,7 +61,13 @@ def free_port() -> int:
 
 
 def loopback_endpoint() -> str:
+    """A free plain ``tcp/`` endpoint (Zenoh-layer tests; insecure)."""
     return f"tcp/127.0.0.1:{free_port()}"
+
+
+def secure_endpoint() -> str:
+    """A free ``tls/`` endpoint (the swarm's processes, secure by default)."""
+    return f"tls/127.0.0.1:{free_port()}"
 
 
 class Proc:
@@ -44,6 +78,7 @@ class Proc:
         self._stderr = tempfile.TemporaryFile(mode="w+b")
         full_env = dict(os.environ)
         full_env["PYTHONUNBUFFERED"] = "1"
+        full_env.setdefault(KEYS_ENV, str(swarm_keys()))
         full_env["PYTHONPATH"] = os.pathsep.join(
             [str(REPO_ROOT), *filter(None, [full_env.get("PYTHONPATH")])]
         )
@@ -175,12 +210,16 @@ def running(
 
 
 @contextlib.contextmanager
-def router(endpoint: str, *extra: str, timeout_s: float = 15.0) -> Iterator[Proc]:
-    """A `zenflock.net.router` process listening on `endpoint`."""
+def router(endpoint: str, *extra: str, swarm: str = "demo", timeout_s: float = 15.0) -> Iterator[Proc]:
+    """A `zenflock.net.router` process listening on `endpoint`: secure (the session's
+    keys, the access control of `swarm`) for a ``tls/`` endpoint, ``--insecure`` for
+    ``tcp/``."""
+    mode = ["--insecure"] if endpoint.startswith("tcp/") else ["--keys", str(swarm_keys()), "--swarm", swarm]
     with running(
         "zenflock.net.router",
         "--listen",
         endpoint,
+        *mode,
         *extra,
         ready="ROUTER READY",
         timeout_s=timeout_s,

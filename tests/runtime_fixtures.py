@@ -19,7 +19,6 @@ import math
 import os
 import re
 import signal
-import sys
 import time
 from collections.abc import AsyncIterator, Callable, Iterable
 from datetime import datetime
@@ -28,7 +27,7 @@ from pathlib import Path
 from ground_station.client import GroundStation, SwarmView
 from onboard.core.horizontal import slot_offsets, slot_position
 from onboard.core.types import KinematicState
-from tests.helpers_procs import free_port
+from tests.helpers_procs import secure_endpoint
 from zenflock.config import load_scenario
 from zenflock.launch import Child, Run, UpOptions, spawn, stop_child
 from zenflock.messages import Truth
@@ -41,10 +40,10 @@ STOP_TIMEOUT_S = 30.0
 
 def up_options(out: Path, *, port_offset: int, duration_s: float, scenario: str = "default",
                extra_agent_args: Iterable[str] = ()) -> UpOptions:
-    """Options of a quiet realtime run on a fresh loopback router endpoint."""
+    """Options of a quiet, secure realtime run on a fresh loopback router endpoint."""
     sc = load_scenario(scenario)
     return UpOptions(scenario=sc, scenario_arg=scenario, clock="realtime", duration_s=duration_s,
-                     out=out, router=f"tcp/127.0.0.1:{free_port()}", port_offset=port_offset, seed=None,
+                     out=out, router=secure_endpoint(), port_offset=port_offset, seed=None,
                      lockstep_timeout_s=2.0, quiet=True, extra_agent_args=tuple(extra_agent_args))
 
 
@@ -113,8 +112,7 @@ async def respawn_agent(run: Run, uav_id: int, argv: list[str]) -> Child:
 async def restart_router(run: Run) -> tuple[Child, float]:
     """A new router on the run's endpoint (replacing the dead one in Run.children);
     returns it and the monotonic time it printed ROUTER READY."""
-    child = await spawn("router", [sys.executable, "-m", "zenflock.net.router", "--listen", run.o.router],
-                        logs=run.logs, ready_prefix="ROUTER READY", timeout_s=20)
+    child = await spawn("router", run.router_argv(), logs=run.logs, ready_prefix="ROUTER READY", timeout_s=20)
     ready = time.monotonic()
     run.children["router"] = child
     return child, ready
@@ -137,7 +135,7 @@ async def stop_clean(child: Child, grace_s: float = 5.0) -> int | None:
 @contextlib.asynccontextmanager
 async def watch(run: Run) -> AsyncIterator[GroundStation]:
     """A real ground station client of the run's router, watching the swarm."""
-    async with GroundStation(swarm=run.o.scenario.swarm, config_file=run.client_json, watch=True,
+    async with GroundStation(swarm=run.o.scenario.swarm, config_file=run.gcs_json, watch=True,
                              reply_timeout_s=1.0) as gs:
         await gs.wait_for_states(10.0)
         yield gs

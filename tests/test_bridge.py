@@ -3,6 +3,12 @@ loopback, with stub agents (tests/mav_agent_stub.py) in this process.
 
 Each test gets its own swarm id and MAVLink port offset; every process is stopped at the
 end, also when the test fails.
+
+Zenoh runs ``--insecure`` here, on purpose: the stub agents of one test are three UAVs on
+ONE Zenoh node (their liveliness tokens), which the swarm's access control forbids (uav<k>
+holds tokens only under uav/k/), and each test has its own swarm id on one module router.
+The MAVLink links are signed where a test says so. The bridge under mutual TLS and access
+control runs in every `zenflock up` test (tests/test_runtime_*.py, tests/test_security_runtime.py).
 """
 
 from __future__ import annotations
@@ -59,7 +65,7 @@ def swarm_id(name: str) -> str:
 
 @pytest.fixture(scope="module")
 def router_ep() -> Iterator[str]:
-    ep = loopback_endpoint()
+    ep = loopback_endpoint()  # tcp/: an insecure router (see the module docstring)
     with router(ep):
         yield ep
 
@@ -67,7 +73,7 @@ def router_ep() -> Iterator[str]:
 @contextlib.contextmanager
 def bridge(router_ep: str, swarm: str, offset: int, *args: str) -> Iterator[Proc]:
     proc = start_module(
-        "sim_bridge", "--scenario", "default", "--swarm", swarm, "--router", router_ep,
+        "sim_bridge", "--scenario", "default", "--swarm", swarm, "--router", router_ep, "--insecure",
         "--port-offset", str(offset), "--gcs-port", str(free_udp_port()), *args,
         ready="BRIDGE READY", timeout_s=20,
     )
@@ -119,9 +125,10 @@ def read_json(path: Path) -> dict:
 # ---------------------------------------------------------------------- command line
 
 
-def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "sim_bridge", *args], capture_output=True, text=True,
-                          timeout=30, cwd=str(REPO_ROOT))
+def run_cli(*args: str, insecure: bool = True) -> subprocess.CompletedProcess[str]:
+    env = {k: v for k, v in os.environ.items() if k != "ZENFLOCK_KEYS"}
+    return subprocess.run([sys.executable, "-m", "sim_bridge", *args, *(["--insecure"] if insecure else [])],
+                          capture_output=True, text=True, timeout=30, cwd=str(REPO_ROOT), env=env)
 
 
 @pytest.mark.parametrize(("args", "named"), [
@@ -132,13 +139,24 @@ def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
     (("--scenario", "default", "--port-offset", "60000"), "--port-offset"),
     (("--scenario", "default", "--signing-key-file", "/nonexistent/key"), "--signing-key-file"),
     (("--clock", "lockstep"), "--scenario"),
+    (("--scenario", "default", "--router", "tls/127.0.0.1:7447"), "--router"),  # tls/ needs keys
+    (("--scenario", "default", "--keys", "/nonexistent/keys"), "--keys"),
 ])
 def test_bad_argument_exits_2_naming_it(args: tuple[str, ...], named: str) -> None:
     # GIVEN a bad command line WHEN the bridge starts THEN exit 2, the argument named
-    res = run_cli(*args)
+    res = run_cli(*args, insecure="--keys" not in args)
     assert res.returncode == 2, res.stderr
     assert named in res.stderr
     assert "Traceback" not in res.stderr
+    assert "BRIDGE READY" not in res.stdout
+
+
+def test_no_keys_and_no_insecure_refuses_to_start() -> None:
+    # GIVEN neither --keys nor $ZENFLOCK_KEYS nor --insecure WHEN the bridge starts
+    res = run_cli("--scenario", "default", insecure=False)
+    # THEN it exits 2 naming --keys and how to make keys: no silent open swarm
+    assert res.returncode == 2, res.stderr
+    assert "'--keys'" in res.stderr and "zenflock keys init" in res.stderr and "--insecure" in res.stderr
     assert "BRIDGE READY" not in res.stdout
 
 
@@ -426,7 +444,7 @@ async def test_gcs_stream_shows_every_vehicle(router_ep: str) -> None:
     reader = asyncio.create_task(asyncio.to_thread(_read_gcs, port, 8.0))
     await asyncio.sleep(0.2)
     # WHEN the bridge runs (GCS stream to that port)
-    proc = start_module("sim_bridge", "--scenario", "default", "--swarm", swarm, "--router", router_ep,
+    proc = start_module("sim_bridge", "--scenario", "default", "--swarm", swarm, "--router", router_ep, "--insecure",
                         "--port-offset", str(off), "--gcs-port", str(port), "--clock", "realtime",
                         "--start-timeout", "0", "--duration", "60", ready="BRIDGE READY", timeout_s=20)
     try:

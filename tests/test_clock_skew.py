@@ -11,11 +11,10 @@ import json
 import time
 from pathlib import Path
 
-from tests.helpers_procs import free_port, router, running
+from tests.helpers_procs import free_port, router, running, security
 from zenflock import keys
 from zenflock import messages as msgs
 from zenflock.net.node import ZenohNode
-from zenflock.net.zconfig import client_settings
 
 #: injected skew per process (s): agents +0.2, -0.2 and 0, the bridge -0.1
 OFFSETS_S = {1: 0.2, 2: -0.2, 3: 0.0}
@@ -37,11 +36,11 @@ async def _statuses(node: ZenohNode, swarm: str) -> dict[int, msgs.Status]:
 
 
 def test_reported_ages_within_20ms_under_400ms_skew(tmp_path: Path) -> None:
-    ep = f"tcp/127.0.0.1:{free_port()}"
+    ep = f"tls/127.0.0.1:{free_port()}"  # secure, the session's keys (tests/helpers_procs.py)
     swarm = "skew"
     common = ["--scenario", "default", "--swarm", swarm, "--clock", "realtime", "--router", ep,
               "--port-offset", str(PORT_OFFSET)]
-    with router(ep), running("sim_bridge", *common, "--duration", str(RUN_S + 20.0), "--clock-offset",
+    with router(ep, swarm=swarm), running("sim_bridge", *common, "--duration", str(RUN_S + 20.0), "--clock-offset",
                                str(BRIDGE_OFFSET_S), "--out", str(tmp_path), ready="BRIDGE READY", timeout_s=30):
         agents = [running("onboard", "--uav", str(u), *common, "--clock-offset", str(off), "--out", str(tmp_path),
                           ready="AGENT READY", timeout_s=60) for u, off in OFFSETS_S.items()]
@@ -82,7 +81,7 @@ def test_reported_ages_within_20ms_under_400ms_skew(tmp_path: Path) -> None:
 async def _watch(ep: str, swarm: str) -> list[dict[int, msgs.Status]]:
     """Poll the agents' status for RUN_S once all three report every peer."""
     out: list[dict[int, msgs.Status]] = []
-    async with ZenohNode(client_settings(connect=[ep]), name="skew-test") as node:
+    async with ZenohNode(security(swarm).client("observer", connect=[ep]), name="skew-test") as node:
         t_end = time.monotonic() + 30.0
         t_stop: float | None = None
         while time.monotonic() < t_end:

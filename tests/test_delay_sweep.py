@@ -136,10 +136,10 @@ def test_real_process_lockstep_run_with_loop_delay_matches_the_harness(tmp_path:
     sc = load_scenario("default")
     n = _ticks(1.3 * margin["loop_delay_margin_effective_s"])
     dur = 15.0
-    ep = f"tcp/127.0.0.1:{free_port()}"
+    ep = f"tls/127.0.0.1:{free_port()}"  # secure, the session's keys (tests/helpers_procs.py)
     common = ["--scenario", "default", "--swarm", "loopdelay", "--clock", "lockstep", "--router", ep,
               "--port-offset", "790"]
-    with router(ep):
+    with router(ep, swarm="loopdelay"):
         with running("sim_bridge", *common, "--duration", str(dur), "--loop-delay-ticks", str(n), "--lockstep-timeout",
                      "5", "--exit-at-end", "--out", str(tmp_path), ready="BRIDGE READY", timeout_s=30) as bridge:
             agents = [running("onboard", "--uav", str(u), *common, "--lockstep-timeout", "4", "--out", str(tmp_path),

@@ -3,6 +3,12 @@ standing in for the agents (and the bridge's sim/cmd).
 
 The CLI runs in-process (`ground_station.cli.main`, its own asyncio.run) for speed, and as
 `python -m ground_station` where the exit code and the absence of tracebacks matter.
+
+Zenoh runs ``--insecure`` here, on purpose: the fake swarm plays several UAVs on ONE Zenoh
+node, which the swarm's access control forbids (uav<k> may speak only as k), and two
+swarms share the module's router. The CLI's secure path (``--config OUT/zenoh-*.json5``,
+``--keys``) runs against real agents in tests/test_runtime_runs.py and
+tests/test_security_runtime.py.
 """
 
 from __future__ import annotations
@@ -47,7 +53,7 @@ def refusing(router_ep: str) -> Iterator[Proc]:
 
 
 def gcs(capsys: pytest.CaptureFixture[str], ep: str, *args: str) -> tuple[int, str, str]:
-    rc = main(["--connect", ep, *args])
+    rc = main(["--insecure", "--connect", ep, *args])
     out = capsys.readouterr()
     return rc, out.out, out.err
 
@@ -178,7 +184,7 @@ def test_watch_once_prints_every_uav_and_alerts(
 def test_bad_arguments_exit_2_naming_them(capsys: pytest.CaptureFixture[str], args: list[str], needle: str) -> None:
     """GIVEN a bad argument WHEN the CLI parses it THEN exit 2 and stderr names it."""
     with pytest.raises(SystemExit) as ei:
-        rc = main(["--connect", "tcp/127.0.0.1:1", *args])
+        rc = main(["--insecure", "--connect", "tcp/127.0.0.1:1", *args])
         raise SystemExit(rc)
     assert ei.value.code == 2
     err = capsys.readouterr().err
@@ -186,7 +192,7 @@ def test_bad_arguments_exit_2_naming_them(capsys: pytest.CaptureFixture[str], ar
 
 
 def _run_module(*args: str, timeout_s: float = 30.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "ground_station", *args], cwd=REPO_ROOT,
+    return subprocess.run([sys.executable, "-m", "ground_station", "--insecure", *args], cwd=REPO_ROOT,
                           capture_output=True, text=True, timeout=timeout_s)
 
 
@@ -208,7 +214,7 @@ def test_watch_redraws_until_sigint_then_exits_0(router_ep: str, swarm: Proc) ->
 
     from tests.helpers_procs import start_module
 
-    proc = start_module("ground_station", "--connect", router_ep, "--swarm", "demo", "watch", "--rate", "5",
+    proc = start_module("ground_station", "--insecure", "--connect", router_ep, "--swarm", "demo", "watch", "--rate", "5",
                         ready="zenflock watch")
     try:
         proc.wait_line("zenflock watch", 5.0)  # a second frame: it redraws
@@ -226,14 +232,15 @@ async def test_ground_station_api(router_ep: str, swarm: Proc, refusing: Proc) -
     returns them instead), and a local rejection raises before sending."""
     from ground_station.client import AgentRejectedError, GroundStation
     from zenflock.errors import CommandRejectedError
+    from zenflock.security.runtime import NetSecurity
 
-    async with GroundStation(swarm="demo", connect=router_ep) as gs:
+    async with GroundStation(swarm="demo", security=NetSecurity.insecure("demo"), connect=router_ep) as gs:
         replies = await gs.leader(airspeed_mps=60.0)
         assert [r.uav_id for r in replies] == [1] and replies[0].seq == gs.sent[-1].seq
         rows = await gs.formation("v", 15.0, {2: 1.0})
         assert sorted(r.uav_id for r in rows) == [1, 2, 3]
         first_seq = gs.sent[0].seq
-    async with GroundStation(swarm="nay", connect=router_ep) as gs2:
+    async with GroundStation(swarm="nay", security=NetSecurity.insecure("nay"), connect=router_ep) as gs2:
         with pytest.raises(AgentRejectedError) as ei:
             await gs2.leader(altitude_m=620.0)
         assert REJECT_REASON in ei.value.reason and ei.value.replies[0].uav_id == 4

@@ -2,6 +2,10 @@
 
 Recordings are read back with mcap's own reader (complete files) and with
 `ground_station.recorder.iter_mcap` (also files cut short by SIGKILL).
+
+Zenoh runs ``--insecure`` here (the fake swarm plays several UAVs on one node, which the
+access control forbids). The recorder as ``observer`` and the replay as ``replay`` under
+mutual TLS and access control: tests/test_security_runtime.py.
 """
 
 from __future__ import annotations
@@ -148,7 +152,7 @@ def test_unfinished_unchunked_file_reads_up_to_the_tail(tmp_path: Path) -> None:
 
 
 def _record_proc(ep: str, out: Path, swarm: str = "rec") -> Proc:
-    proc = Proc([__import__("sys").executable, "-m", "ground_station", "--connect", ep, "--swarm", swarm,
+    proc = Proc([__import__("sys").executable, "-m", "ground_station", "--insecure", "--connect", ep, "--swarm", swarm,
                  "record", "--out", str(out)])
     proc.wait_line("RECORDING", 20.0)
     return proc
@@ -260,6 +264,7 @@ async def test_replay_serves_status_and_watch_sees_it(router_ep: str, recording:
     """GIVEN a replay running at x1 into 'rec-watch' WHEN the GroundStation asks for status
     THEN every UAV shows up alive with a state and its recorded health."""
     from ground_station.client import GroundStation
+    from zenflock.security.runtime import NetSecurity
 
     path, _ = recording
     stop = asyncio.Event()
@@ -267,7 +272,8 @@ async def test_replay_serves_status_and_watch_sees_it(router_ep: str, recording:
         task = asyncio.create_task(replay(pub_node, path, target_swarm="rec-watch", stop=stop))
         try:
             await asyncio.sleep(1.2)
-            async with GroundStation(swarm="rec-watch", connect=router_ep) as gs:
+            async with GroundStation(swarm="rec-watch", security=NetSecurity.insecure("rec-watch"),
+                                     connect=router_ep) as gs:
                 rows = await gs.status(timeout_s=2.0)
         finally:
             stop.set()
@@ -281,7 +287,7 @@ def test_replay_cli(router_ep: str, recording: tuple[Path, object]) -> None:
     """GIVEN the recording WHEN `zenflock-gcs replay FILE --speed 8` runs THEN it reports
     the swarm rewrite and exits 0."""
     path, _ = recording
-    with running("ground_station", "--connect", router_ep, "replay", str(path), "--speed", "8",
+    with running("ground_station", "--insecure", "--connect", router_ep, "replay", str(path), "--speed", "8",
                  ready="REPLAYING") as proc:
         line = proc.lines[0]
         assert "'rec' -> 'rec-replay'" in line and "[1, 2, 3]" in line

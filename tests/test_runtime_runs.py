@@ -82,7 +82,13 @@ class UpRun:
 
     @property
     def client_json(self) -> Path:
+        """The observer's config (read only)."""
         return self.out / "zenoh-client.json5"
+
+    @property
+    def gcs_json(self) -> Path:
+        """The ground station's config (the identity that commands)."""
+        return self.out / "zenoh-gcs.json5"
 
     def log_tail(self) -> str:
         try:
@@ -159,7 +165,7 @@ class UpRun:
 async def zenflock_up(out: Path, *, clock: str, duration_s: float, port_offset: int,
                       seed: int | None = None, scenario: str = "default") -> AsyncIterator[UpRun]:
     """`python -m zenflock.cli up ... --quiet` on its own router port and port offset."""
-    router = f"tcp/127.0.0.1:{free_port()}"
+    router = f"tls/127.0.0.1:{free_port()}"
     argv = [sys.executable, "-m", "zenflock.cli", "up", "--scenario", scenario, "--clock", clock,
             "--duration", f"{duration_s:g}", "--out", str(out), "--router", router,
             "--port-offset", str(port_offset), "--quiet"]
@@ -397,7 +403,7 @@ def scenario_without_scripted_commands(tmp_path: Path) -> Path:
 @pytest.mark.timeout(100)
 async def test_ground_commands_reach_the_leader_and_bad_ones_are_refused(tmp_path: Path) -> None:
     """GIVEN a realtime run of the default scenario without scripted commands and a
-    ground station on the run's zenoh-client.json5
+    ground station on the run's zenoh-gcs.json5
     WHEN it commands altitudes and airspeeds outside the envelope
     THEN the ground station refuses them locally naming the field and sends nothing; sent
     anyway (no local check), the leader's agent refuses them naming the field, counts them,
@@ -409,7 +415,7 @@ async def test_ground_commands_reach_the_leader_and_bad_ones_are_refused(tmp_pat
     async with zenflock_up(tmp_path / "cmd", clock="realtime", duration_s=duration_s, port_offset=560,
                            scenario=str(scen)) as run:
         await run.wait_ready()
-        async with GroundStation(swarm=SWARM, config_file=run.client_json, reply_timeout_s=3.0) as gs:
+        async with GroundStation(swarm=SWARM, config_file=run.gcs_json, reply_timeout_s=3.0) as gs:
             await wait_until(lambda: all(gs.view.uav(k).truth is not None and gs.view.uav(k).state is not None
                                          for k in UAVS), 15, "truth and states of every UAV")
 

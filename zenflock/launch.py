@@ -179,6 +179,15 @@ class Run:
     def _py(self, module: str, *args: str) -> list[str]:
         return [sys.executable, "-m", module, *args]
 
+    def security_args(self) -> list[str]:
+        """``--keys DIR`` of a secure run, ``--insecure`` otherwise (every child gets it)."""
+        return ["--keys", str(self.security.keys_dir)] if self.security.is_secure else ["--insecure"]
+
+    def router_argv(self) -> list[str]:
+        """The router's command line (also to start it again on the same endpoint)."""
+        return self._py("zenflock.net.router", "--listen", self.o.router, "--swarm", self.o.scenario.swarm,
+                        *self.security_args(), "--report", str(self.o.out / "router.json"))
+
     async def start(self) -> None:
         o, sc = self.o, self.o.scenario
         o.out.mkdir(parents=True, exist_ok=True)
@@ -195,16 +204,15 @@ class Run:
             keys_dir = o.out / "keys"
             report = pki.init_keys(keys_dir, uav_ids=sc.uav_ids)
             self.security = NetSecurity.secure(keys_dir, sc.swarm)
-            security = ["--keys", str(keys_dir)]
             made = [i for i in report.created if i != pki.MAVLINK_KEY]
             self._say(f"secure: mutual TLS + access control, signed MAVLink; keys in {keys_dir} "
                       f"({'made ' + str(len(made)) + ' certificates' if made else 'kept'})")
         else:
             self.security = NetSecurity.insecure(sc.swarm)
-            security = ["--insecure"]
             msg = insecure_warning("zenflock up") + " MAVLink links are unsigned."
             log.warning(msg)
             self._say(msg)
+        security = self.security_args()
         ground_ep = self.net.client_endpoint() if self.net else o.router
         client_json, gcs_json = o.out / "zenoh-client.json5", o.out / "zenoh-gcs.json5"
         write_json5(client_json, self.security.client(pki.OBSERVER, connect=[ground_ep]))
@@ -212,10 +220,8 @@ class Run:
         self.client_json, self.gcs_json = client_json.resolve(), gcs_json.resolve()
         scen_arg = o.scenario_arg
         self._say(f"router {o.router}")
-        self.children["router"] = await spawn(
-            "router", self._py("zenflock.net.router", "--listen", o.router, "--swarm", sc.swarm, *security,
-                               "--report", str(o.out / "router.json")),
-            logs=self.logs, ready_prefix="ROUTER READY", timeout_s=20)
+        self.children["router"] = await spawn("router", self.router_argv(), logs=self.logs,
+                                              ready_prefix="ROUTER READY", timeout_s=20)
         if self.net is not None:
             self._say(f"link shaper: {o.net}")
             shaper = await spawn("shaper", self._py("zenflock.netem.shaper", *self.net.shaper_args(o.out)),
