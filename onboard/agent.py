@@ -167,6 +167,10 @@ class OnboardAgent:
         self.states_sent = 0
         self.states_received: dict[int, int] = defaultdict(int)
         self.live: set[int] = set()
+        # lockstep: the scenario's UAVs not seen alive yet; the first tick waits (bounded) for
+        # them too, since their liveliness may reach us after the bridge's start (it arrives
+        # on our direct link to them, which mutual TLS makes slower to set up than the router's)
+        self.not_seen_yet: set[int] = set(sc.uav_ids) - {opts.uav_id}
         self.latest_stamp: dict[int, float] = {}
         self.timer = LoopTimer()
         self.lockstep_timeouts = 0
@@ -302,6 +306,7 @@ class OnboardAgent:
                 continue
             if ev.kind == "put":
                 self.live.add(uid)
+                self.not_seen_yet.discard(uid)
                 self.core.on_peer_alive(uid)
                 log.info("UAV %d is alive", uid)
             else:
@@ -652,21 +657,26 @@ class OnboardAgent:
 
     async def _wait_for_neighbours(self, t: float) -> None:
         """Lockstep: hold the tick until every live UAV's state stamped >= t is in,
-        bounded by --lockstep-timeout (liveliness loss ends the wait at once)."""
+        bounded by --lockstep-timeout (liveliness loss ends the wait at once). The first
+        tick also waits for the scenario's UAVs not seen alive yet (once: a UAV that never
+        starts costs one timeout)."""
         deadline = time.monotonic() + self.opts.lockstep_timeout_s
+        first = bool(self.not_seen_yet)
         while True:
-            missing = [u for u in self.live if self.latest_stamp.get(u, -math.inf) < t - 1e-9]
+            expected = self.live | self.not_seen_yet if first else self.live
+            missing = [u for u in expected if self.latest_stamp.get(u, -math.inf) < t - 1e-9]
             if not missing:
-                return
+                break
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 self.lockstep_timeouts += 1
                 self._ratelog.warning("ls-timeout", f"tick t={t:.3f}: no state from {missing} in time")
-                return
+                break
             self._wake.clear()
             with contextlib.suppress(TimeoutError):
                 async with asyncio.timeout(remaining):
                     await self._wake.wait()
+        self.not_seen_yet.clear()
 
     async def _heartbeat_loop(self) -> None:
         while not self._stop.is_set():

@@ -47,7 +47,8 @@ from zenflock import keys
 from zenflock import messages as msgs
 from zenflock.config import load_scenario
 from zenflock.launch import Run
-from zenflock.net import ZenohNode, peer_settings
+from zenflock.net import ZenohNode
+from zenflock.security import pki
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -369,7 +370,8 @@ async def test_router_sigkill_mesh_keeps_flying_and_ground_station_reconnects(tm
     async def body() -> None:
         opts = up_options(tmp_path, port_offset=460, duration_s=60.0)
         async with live_run(opts) as run, watch(run) as gs, \
-                ZenohNode(peer_settings(connect=[run.o.router]), name="observer") as obs:
+                ZenohNode(run.security.peer(pki.OBSERVER, listen=["tls/127.0.0.1:0"], connect=[run.o.router]),
+                          name="observer") as obs:
             with monitor(gs) as mon:
                 await settled(mon)
             await wait_until(lambda: len(obs.info().peers) >= 4, 5.0, "observer linked to agents and bridge",

@@ -133,7 +133,11 @@ def delta(after: Mapping[str, int], before: Mapping[str, int]) -> dict[str, int]
 
 @pytest.mark.timeout(90)
 async def test_agents_drop_and_count_bad_input_and_fly_on(tmp_path: Path) -> None:
-    """GIVEN a realtime run of the default scenario and a test Zenoh peer in its mesh
+    """Defence in depth: the agents' own checks, with the access control out of the way.
+
+    GIVEN a realtime run of the default scenario with --insecure (no TLS, no access
+    control: in a secure run this peer could not even join, tests/test_security_runtime.py)
+    and a test Zenoh peer in its mesh
     WHEN the peer publishes garbage, truncated JSON, another message type and NaN on
     uav/77/state, uav/2/state and sim/obstacle/junk, impostor states (uav_id not the
     key's), a state of a UAV not in the scenario, and sends the same kinds of payload as
@@ -142,7 +146,8 @@ async def test_agents_drop_and_count_bad_input_and_fly_on(tmp_path: Path) -> Non
     reason in its status, and the swarm flies on: truth advancing, formation mode, no
     contact, every process exits 0."""
     duration_s = 18.0
-    async with zenflock_up(tmp_path / "bad", clock="realtime", duration_s=duration_s, port_offset=600) as run:
+    async with zenflock_up(tmp_path / "bad", clock="realtime", duration_s=duration_s, port_offset=600,
+                           insecure=True) as run:
         await run.wait_ready()
         async with ZenohNode(peer_settings(connect=[run.router]), name="intruder") as node:
             states = node.subscribe(keys.all_states(SWARM), maxsize=4096)

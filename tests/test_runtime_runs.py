@@ -163,12 +163,14 @@ class UpRun:
 
 @contextlib.asynccontextmanager
 async def zenflock_up(out: Path, *, clock: str, duration_s: float, port_offset: int,
-                      seed: int | None = None, scenario: str = "default") -> AsyncIterator[UpRun]:
-    """`python -m zenflock.cli up ... --quiet` on its own router port and port offset."""
-    router = f"tls/127.0.0.1:{free_port()}"
+                      seed: int | None = None, scenario: str = "default",
+                      insecure: bool = False) -> AsyncIterator[UpRun]:
+    """`python -m zenflock.cli up ... --quiet` on its own router port and port offset;
+    secure (its keys in OUT/keys) unless `insecure`."""
+    router = f"{'tcp' if insecure else 'tls'}/127.0.0.1:{free_port()}"
     argv = [sys.executable, "-m", "zenflock.cli", "up", "--scenario", scenario, "--clock", clock,
             "--duration", f"{duration_s:g}", "--out", str(out), "--router", router,
-            "--port-offset", str(port_offset), "--quiet"]
+            "--port-offset", str(port_offset), "--quiet", *(["--insecure"] if insecure else [])]
     if seed is not None:
         argv += ["--seed", str(seed)]
     log_path = out.parent / f"{out.name}-up.log"
