@@ -43,6 +43,7 @@ from zenflock.mav import codec
 from zenflock.mav.link import MavlinkEndpoint
 from zenflock.mav.ports import COMP_AUTOPILOT, COMP_ONBOARD, PortPlan
 from zenflock.net.node import ZenohNode
+from zenflock.ratelimit import TokenBucket
 from zenflock.security import pki
 from zenflock.security.runtime import (
     NetSecurity,
@@ -164,6 +165,7 @@ class OnboardAgent:
         self.dropped: dict[str, int] = defaultdict(int)
         self.rejected: dict[str, int] = defaultdict(int)
         self.acl: Any = None  # AclDenialCounter of a secure run (set in run())
+        self.command_bucket = TokenBucket()
         self.states_sent = 0
         self.states_received: dict[int, int] = defaultdict(int)
         self.live: set[int] = set()
@@ -402,7 +404,14 @@ class OnboardAgent:
         """Every command queryable: decode (malformed: refused and counted), answer a
         repeated seq with its first reply without executing it, refuse what `check(cmd)`
         raises CommandRejectedError for (counted as out of envelope), schedule
-        `apply(cmd)` (at once or at its effective_s) and remember the reply."""
+        `apply(cmd)` (at once or at its effective_s) and remember the reply. Before all
+        that, a token bucket over every command queryable (`zenflock.ratelimit`) refuses a
+        flood unread (counted as command_rate_limited)."""
+        if not self.command_bucket.allow(time.monotonic()):
+            self.rejected["command_rate_limited"] += 1
+            b = self.command_bucket
+            return self._reply(0, False, f"rate limited: more than {b.burst} commands at once or "
+                                         f"{b.rate_per_s:g}/s on average")
         try:
             cmd = msgs.decode(payload, cls)
         except SchemaError as e:

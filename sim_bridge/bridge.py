@@ -86,6 +86,7 @@ from zenflock.mav import codec
 from zenflock.mav.link import MavlinkEndpoint
 from zenflock.mav.ports import COMP_AUTOPILOT, COMP_ONBOARD, PortPlan
 from zenflock.net import NetError, Publisher, ZenohNode
+from zenflock.ratelimit import TokenBucket
 from zenflock.security import pki
 from zenflock.security.runtime import NetSecurity, security_report
 from zenflock.security.zenoh_secure import AclDenialCounter
@@ -256,6 +257,10 @@ class BridgeOptions:
     gcs_host: str = LOOPBACK
 
 
+#: MAVLink counters of packets the signing check refused (zenflock.mav.link.SignatureVerdict)
+_SIGNING_REFUSALS = ("rx_unsigned", "rx_bad_signature", "rx_replay")
+
+
 def agent_host_for(template: str, uid: int) -> str:
     """The host of UAV uid's agent: `template` with ``{id}`` replaced (``uav{id}`` ->
     ``uav3``); a template without ``{id}`` is one host for every UAV."""
@@ -356,6 +361,7 @@ class Bridge:
         self.links: dict[int, UavLink] = {}
         self.node: ZenohNode | None = None
         self.acl: AclDenialCounter | None = None  # refusals of this node's access control (secure)
+        self.sim_cmd_bucket = TokenBucket()
         self.gcs: MavlinkEndpoint | None = None
         self.live: set[int] = set()
         # realtime: re-read when the run starts
@@ -908,6 +914,9 @@ class Bridge:
 
     async def _on_sim_cmd(self, _key: str, payload: bytes) -> bytes:
         stamp = self.stamp(self.t_s)
+        if not self.sim_cmd_bucket.allow(time.monotonic()):  # a flood is refused unread
+            self._rl.warning("simcmd-rate", "sim/cmd: rate limited")
+            return msgs.encode(msgs.SimReply(seq=0, stamp_s=stamp, accepted=False, reason="rate limited"))
         try:
             cmd = msgs.decode(payload, msgs.SimCommand)
         except SchemaError as exc:
@@ -1104,11 +1113,14 @@ class Bridge:
             rate = (self.tick - last_tick) / max(now - last_wall, 1e-9)
             last_tick, last_wall = self.tick, now
             state = "waiting for agents" if not self.started else ("finished" if self.finished else "running")
-            log.info("%s: t=%.2f s tick=%d (%.0f ticks/s) live=%s hb=%s hold=%s timeouts=%s", state, self.t_s,
-                     self.tick, rate, sorted(self.live),
+            refused = {u: {k: v for k, v in li.endpoint.counters.items() if k in _SIGNING_REFUSALS and v}
+                       for u, li in self.links.items()}
+            log.info("%s: t=%.2f s tick=%d (%.0f ticks/s) live=%s hb=%s hold=%s timeouts=%s mavlink_refused=%s",
+                     state, self.t_s, self.tick, rate, sorted(self.live),
                      [u for u, li in self.links.items() if li.hb_alive],
                      [u for u, li in self.links.items() if li.failsafe],
-                     {u: li.timeouts for u, li in self.links.items() if li.timeouts})
+                     {u: li.timeouts for u, li in self.links.items() if li.timeouts},
+                     {u: r for u, r in refused.items() if r})
 
     # ---------------------------------------------------------------- report
 
@@ -1158,6 +1170,7 @@ class Bridge:
             "zenoh": self.node.counters if self.node is not None else {},
             "zenoh_security": security_report(self.opts.security, self.acl),
             "sim_commands": self.sim_commands[-200:],
+            "sim_commands_rate_limited": self.sim_cmd_bucket.refused,
             "realtime_overruns": self.overruns,
             "wall_time_s": wall,
             "rtf": rtf,
