@@ -39,7 +39,8 @@ def test_init_lays_out_one_bundle_per_identity(tmp_path: Path) -> None:
     report = pki.init_keys(out, uav_ids=[3, 1, 2])
     # THEN a CA and one bundle per identity, in a fixed order
     assert report.ca_created and report.kept == []
-    assert report.created == ["uav1", "uav2", "uav3", "bridge", "gcs", "observer", "router"]
+    assert report.created == ["uav1", "uav2", "uav3", "bridge", "gcs", "observer", "replay", "router"]
+    assert report.mavlink_key_created
     assert mode(out) == 0o700 and mode(out / "ca-key.pem") == 0o600
     ca = x509.load_pem_x509_certificate((out / "ca.pem").read_bytes())
     assert ca.extensions.get_extension_for_class(x509.BasicConstraints).value.ca
@@ -94,11 +95,11 @@ def test_invalid_material_is_reissued(tmp_path: Path) -> None:
     # WHEN the leaves expire (a year on) THEN they are reissued under the same CA
     later = dt.datetime.now(dt.UTC) + dt.timedelta(days=400)
     aged = pki.init_keys(out, uav_ids=[1, 2], now=later)
-    assert not aged.ca_created and len(aged.created) == 6
+    assert not aged.ca_created and len(aged.created) == 7
     # WHEN the CA is replaced THEN every leaf is reissued under the new one
     (out / "ca-key.pem").unlink()
     fresh = pki.init_keys(out, uav_ids=[1, 2])
-    assert fresh.ca_created and len(fresh.created) == 6
+    assert fresh.ca_created and len(fresh.created) == 7
     ca = x509.load_pem_x509_certificate((out / "ca.pem").read_bytes())
     x509.load_pem_x509_certificate((out / "gcs" / "cert.pem").read_bytes()).verify_directly_issued_by(ca)
 

@@ -204,7 +204,7 @@ class Run:
             keys_dir = o.out / "keys"
             report = pki.init_keys(keys_dir, uav_ids=sc.uav_ids)
             self.security = NetSecurity.secure(keys_dir, sc.swarm)
-            made = [i for i in report.created if i != pki.MAVLINK_KEY]
+            made = report.created
             self._say(f"secure: mutual TLS + access control, signed MAVLink; keys in {keys_dir} "
                       f"({'made ' + str(len(made)) + ' certificates' if made else 'kept'})")
         else:

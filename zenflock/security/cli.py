@@ -54,6 +54,7 @@ def _init(ns: argparse.Namespace) -> int:
         print(f"  created {ident}")
     for ident in report.kept:
         print(f"  kept    {ident}")
+    print(f"  {'created' if report.mavlink_key_created else 'kept   '} mavlink.key (MAVLink 2 signing)")
     for path in report.permissions_fixed:
         print(f"  chmod 600 {path}")
     return 0

@@ -156,6 +156,7 @@ class InitReport:
     created: list[str] = dataclasses.field(default_factory=list)
     kept: list[str] = dataclasses.field(default_factory=list)
     permissions_fixed: list[str] = dataclasses.field(default_factory=list)
+    mavlink_key_created: bool = False
 
 
 # -- helpers ------------------------------------------------------------------------------
@@ -442,7 +443,7 @@ def _write_mavlink_key(out: Path, report: InitReport) -> None:
     path = out / MAVLINK_KEY
     if not path.is_file() or path.stat().st_size != 32:
         _write_private(path, os.urandom(32))
-        report.created.append(MAVLINK_KEY)
+        report.mavlink_key_created = True
     elif _fix_mode(path, 0o600):
         report.permissions_fixed.append(str(path))
     key = path.read_bytes()
