@@ -49,10 +49,14 @@ DOCKER_FILE     := $(if $(filter default,$(SCENARIO)),docker/compose.yaml,build/
 docker-build: $(STAMP)
 	docker/build-image
 
+DOCKER_KEYS     ?= $(abspath docker/keys)
+
 docker-up: docker-build
 	test "$(SCENARIO)" = default || $(BIN)/python docker/gen_compose.py --scenario $(SCENARIO) -o $(DOCKER_FILE)
-	ZENFLOCK_ROUTER_PORT=$(DOCKER_ROUTER_PORT) $(DOCKER_COMPOSE) -f $(DOCKER_FILE) -p $(DOCKER_PROJECT) up -d
-	@echo "watch: $(BIN)/zenflock-gcs --connect tcp/127.0.0.1:$(DOCKER_ROUTER_PORT) watch"
+	$(BIN)/zenflock keys init --out $(DOCKER_KEYS) --scenario $(SCENARIO)
+	ZENFLOCK_KEYS_DIR=$(DOCKER_KEYS) ZENFLOCK_ROUTER_PORT=$(DOCKER_ROUTER_PORT) \
+		$(DOCKER_COMPOSE) -f $(DOCKER_FILE) -p $(DOCKER_PROJECT) up -d
+	@echo "watch: $(BIN)/zenflock-gcs --keys $(DOCKER_KEYS) --connect tls/127.0.0.1:$(DOCKER_ROUTER_PORT) watch"
 
 docker-down:
 	$(DOCKER_COMPOSE) -f docker/compose.yaml -p $(DOCKER_PROJECT) down --volumes --remove-orphans --timeout 3

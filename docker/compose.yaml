@@ -14,7 +14,9 @@ services:
   router:
     <<: *zenflock
     hostname: router
-    command: ["python", "-m", "zenflock.net.router", "--listen", "tcp/0.0.0.0:7447", "--log-level", "INFO"]
+    command: ["python", "-m", "zenflock.net.router", "--listen", "tls/0.0.0.0:7447", "--swarm", "demo", "--keys", "/run/secrets/zenflock", "--log-level", "INFO"]
+    volumes:
+      - "${ZENFLOCK_KEYS_DIR:-./keys}/router:/run/secrets/zenflock:ro"
     ports:
       - "127.0.0.1:${ZENFLOCK_ROUTER_PORT:-7447}:7447"
 
@@ -22,28 +24,36 @@ services:
     <<: *zenflock
     hostname: bridge
     depends_on: [router]
-    command: ["zenflock-bridge", "--scenario", "default", "--swarm", "demo", "--clock", "${ZENFLOCK_CLOCK:-realtime}", "--duration", "${ZENFLOCK_DURATION:-86400}", "--router", "tcp/router:7447", "--listen", "tcp/0.0.0.0:7448", "--mav-bind", "0.0.0.0", "--agent-host", "uav{id}", "--start-timeout", "120", "--log-level", "${ZENFLOCK_LOG_LEVEL:-INFO}"]
+    command: ["zenflock-bridge", "--scenario", "default", "--swarm", "demo", "--clock", "${ZENFLOCK_CLOCK:-realtime}", "--duration", "${ZENFLOCK_DURATION:-86400}", "--router", "tls/router:7447", "--listen", "tls/0.0.0.0:7448", "--mav-bind", "0.0.0.0", "--agent-host", "uav{id}", "--start-timeout", "120", "--keys", "/run/secrets/zenflock", "--log-level", "${ZENFLOCK_LOG_LEVEL:-INFO}"]
+    volumes:
+      - "${ZENFLOCK_KEYS_DIR:-./keys}/bridge:/run/secrets/zenflock:ro"
 
   uav1:  # leader
     <<: *zenflock
     hostname: uav1
     depends_on: [router, bridge]
     cap_add: [NET_ADMIN]
-    command: ["zenflock-agent", "--uav", "1", "--scenario", "default", "--swarm", "demo", "--clock", "${ZENFLOCK_CLOCK:-realtime}", "--router", "tcp/router:7447", "--listen", "tcp/0.0.0.0:7448", "--mav-bind", "0.0.0.0", "--bridge-host", "bridge", "--lease", "${ZENFLOCK_LEASE:-20}"]
+    command: ["zenflock-agent", "--uav", "1", "--scenario", "default", "--swarm", "demo", "--clock", "${ZENFLOCK_CLOCK:-realtime}", "--router", "tls/router:7447", "--listen", "tls/0.0.0.0:7448", "--mav-bind", "0.0.0.0", "--bridge-host", "bridge", "--lease", "${ZENFLOCK_LEASE:-20}", "--keys", "/run/secrets/zenflock"]
+    volumes:
+      - "${ZENFLOCK_KEYS_DIR:-./keys}/uav1:/run/secrets/zenflock:ro"
 
   uav2:  # follower
     <<: *zenflock
     hostname: uav2
     depends_on: [router, bridge]
     cap_add: [NET_ADMIN]
-    command: ["zenflock-agent", "--uav", "2", "--scenario", "default", "--swarm", "demo", "--clock", "${ZENFLOCK_CLOCK:-realtime}", "--router", "tcp/router:7447", "--listen", "tcp/0.0.0.0:7448", "--mav-bind", "0.0.0.0", "--bridge-host", "bridge", "--lease", "${ZENFLOCK_LEASE:-20}"]
+    command: ["zenflock-agent", "--uav", "2", "--scenario", "default", "--swarm", "demo", "--clock", "${ZENFLOCK_CLOCK:-realtime}", "--router", "tls/router:7447", "--listen", "tls/0.0.0.0:7448", "--mav-bind", "0.0.0.0", "--bridge-host", "bridge", "--lease", "${ZENFLOCK_LEASE:-20}", "--keys", "/run/secrets/zenflock"]
+    volumes:
+      - "${ZENFLOCK_KEYS_DIR:-./keys}/uav2:/run/secrets/zenflock:ro"
 
   uav3:  # follower
     <<: *zenflock
     hostname: uav3
     depends_on: [router, bridge]
     cap_add: [NET_ADMIN]
-    command: ["zenflock-agent", "--uav", "3", "--scenario", "default", "--swarm", "demo", "--clock", "${ZENFLOCK_CLOCK:-realtime}", "--router", "tcp/router:7447", "--listen", "tcp/0.0.0.0:7448", "--mav-bind", "0.0.0.0", "--bridge-host", "bridge", "--lease", "${ZENFLOCK_LEASE:-20}"]
+    command: ["zenflock-agent", "--uav", "3", "--scenario", "default", "--swarm", "demo", "--clock", "${ZENFLOCK_CLOCK:-realtime}", "--router", "tls/router:7447", "--listen", "tls/0.0.0.0:7448", "--mav-bind", "0.0.0.0", "--bridge-host", "bridge", "--lease", "${ZENFLOCK_LEASE:-20}", "--keys", "/run/secrets/zenflock"]
+    volumes:
+      - "${ZENFLOCK_KEYS_DIR:-./keys}/uav3:/run/secrets/zenflock:ro"
 
   recorder:  # docker compose --profile recorder up -d recorder
     <<: *zenflock
@@ -52,7 +62,8 @@ services:
     depends_on: [router]
     volumes:
       - "${ZENFLOCK_RECORD_DIR:-./out}:/data"
-    command: ["zenflock-gcs", "--connect", "tcp/router:7447", "--swarm", "demo", "record", "--out", "/data/run.mcap"]
+      - "${ZENFLOCK_KEYS_DIR:-./keys}/observer:/run/secrets/zenflock:ro"
+    command: ["zenflock-gcs", "--connect", "tls/router:7447", "--keys", "/run/secrets/zenflock", "--swarm", "demo", "record", "--out", "/data/run.mcap"]
 
 networks:
   flock: {}

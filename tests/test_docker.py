@@ -89,8 +89,13 @@ def test_compose_has_a_service_per_uav(scenario: str, n: int) -> None:
         assert f"\n  uav{u}:" in text
     assert f"\n  uav{n + 1}:" not in text
     assert text.count("cap_add: [NET_ADMIN]") == n
-    assert text.count('"--listen", "tcp/0.0.0.0:7448"') == n + 1  # agents + bridge
-    assert text.count('"--router", "tcp/router:7447"') == n + 1
+    assert text.count('"--listen", "tls/0.0.0.0:7448"') == n + 1  # agents + bridge
+    assert text.count('"--router", "tls/router:7447"') == n + 1
+    # secure: every service mounts only its own identity's bundle, read-only
+    assert text.count('"--keys", "/run/secrets/zenflock"') == n + 3  # agents, bridge, router, recorder
+    for ident in ["router", "bridge", "observer", *(f"uav{k}" for k in range(1, n + 1))]:
+        assert text.count(f'/{ident}:/run/secrets/zenflock:ro"') == 1, ident
+    assert "tcp/" not in text
     assert '"127.0.0.1:${ZENFLOCK_ROUTER_PORT:-7447}:7447"' in text
     assert "profiles: [recorder]" in text
     assert "\nversion:" not in text and "\nname:" not in text  # docker-compose 1.x and v2 alike
@@ -170,10 +175,11 @@ class ComposeProject:
     """docker/compose.yaml under a unique project name; `down()` removes every container,
     network and volume of it (falling back to the labels) and says what is left."""
 
-    def __init__(self, *, image: str, router_port: int) -> None:
+    def __init__(self, *, image: str, router_port: int, keys_dir: Path) -> None:
         self.name = f"zft{os.getpid()}{uuid.uuid4().hex[:6]}"
         self.compose = compose_command()
-        self.env = {**os.environ, "ZENFLOCK_IMAGE": image, "ZENFLOCK_ROUTER_PORT": str(router_port)}
+        self.env = {**os.environ, "ZENFLOCK_IMAGE": image, "ZENFLOCK_ROUTER_PORT": str(router_port),
+                    "ZENFLOCK_KEYS_DIR": str(keys_dir)}
 
     def cmd(self, *args: str, timeout_s: float = 180.0, check: bool = True) -> subprocess.CompletedProcess[str]:
         return _run([*self.compose, "-f", str(COMPOSE_FILE), "-p", self.name, *args], timeout_s=timeout_s,
@@ -339,11 +345,13 @@ async def _fresh_states(gs: object, ids: Sequence[int], *, max_age_s: float = 1.
 
 @pytest.mark.slow
 @pytest.mark.timeout(2400)
-async def test_compose_swarm_end_to_end(capsys: pytest.CaptureFixture[str]) -> None:
+async def test_compose_swarm_end_to_end(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     why = _docker_answers()
     if why is not None:
         pytest.skip(why)
     from ground_station.client import GroundStation
+    from zenflock.security import pki
+    from zenflock.security.runtime import NetSecurity
 
     timings = Timings()
     ids = [LEADER, *FOLLOWERS]
@@ -352,13 +360,15 @@ async def test_compose_swarm_end_to_end(capsys: pytest.CaptureFixture[str]) -> N
         image = proc.stdout.strip().splitlines()[-1]
         print(proc.stderr.strip(), flush=True)
     port = free_port()
-    project = ComposeProject(image=image, router_port=port)
+    keys_dir = pki.init_keys(tmp_path / "keys", uav_ids=ids).out_dir  # each service mounts its own bundle
+    project = ComposeProject(image=image, router_port=port, keys_dir=keys_dir)
     failed = True
     notes: list[str] = []
     try:
         with timings.phase("compose up"):
             await asyncio.to_thread(project.cmd, "up", "-d")
-        async with GroundStation(swarm=SWARM, connect=f"tcp/127.0.0.1:{port}", open_timeout_s=30.0,
+        async with GroundStation(swarm=SWARM, security=NetSecurity.secure(keys_dir, SWARM),
+                                 connect=f"tls/127.0.0.1:{port}", open_timeout_s=30.0,
                                  reply_timeout_s=5.0) as gs:
             mon = Monitor(gs)
             with timings.phase("start-up: every UAV's state seen"):
