@@ -20,6 +20,11 @@ first block of each is warm-up), so machine noise hits them alike:
 - "udp_async": the same bytes over an asyncio datagram endpoint (the MAVLink links' I/O),
   the floor of a lockstep tick's two MAVLink hops.
 
+`run(secure=True)` runs the same pair over mutual TLS with the swarm's access control (the
+default of every run): both sides as their UAV identities (ping uav2, pong uav3) from a
+fresh key folder, the "mesh" path with the ACL, the raw paths over mTLS without it (their
+keys are outside the swarm's key space). The bench prints both side by side.
+
 `run()` (in the bench process) starts both children, collects ping's JSON line, and
 stops them: a "stop" put on the control key, SIGTERM after a grace period, SIGKILL last.
 """
@@ -82,8 +87,9 @@ class Side:
     """One process of the pair: the agent's node, a raw session, a UDP endpoint."""
 
     def __init__(self, role: str, agent_ep: str, raw_ep: str, connect_agent: str | None,
-                 connect_raw: str | None) -> None:
+                 connect_raw: str | None, keys_dir: str | None = None) -> None:
         self.role = role
+        self.keys_dir = keys_dir
         self.agent_ep, self.raw_ep = agent_ep, raw_ep
         self.connect_agent, self.connect_raw = connect_agent, connect_raw
         self.me, self.peer = ("ping", "pong") if role == "ping" else ("pong", "ping")
@@ -99,8 +105,18 @@ class Side:
         loop = asyncio.get_running_loop()
         uid = PING_ID if self.role == "ping" else PONG_ID
         agent = _agent(uid)
-        settings = peer_settings(listen=[self.agent_ep], connect=[self.connect_agent] if self.connect_agent else [])
-        raw_settings = peer_settings(listen=[self.raw_ep], connect=[self.connect_raw] if self.connect_raw else [])
+        a_conn = [self.connect_agent] if self.connect_agent else []
+        r_conn = [self.connect_raw] if self.connect_raw else []
+        if self.keys_dir:
+            from zenflock.security.pki import uav_identity
+            from zenflock.security.runtime import NetSecurity
+
+            sec, ident = NetSecurity.secure(self.keys_dir, SWARM), uav_identity(uid)
+            settings = sec.peer(ident, listen=[self.agent_ep], connect=a_conn)
+            raw_settings = sec.peer(ident, listen=[self.raw_ep], connect=r_conn, acl=False)
+        else:
+            settings = peer_settings(listen=[self.agent_ep], connect=a_conn)
+            raw_settings = peer_settings(listen=[self.raw_ep], connect=r_conn)
         raw = await loop.run_in_executor(None, zenoh.open, to_config(raw_settings))
         try:
             async with ZenohNode(settings, name=f"bench-{self.role}") as node:
@@ -311,12 +327,34 @@ def _stop(p: subprocess.Popen[str], grace_s: float = 5.0) -> None:
                 p.wait(timeout=5.0)
 
 
-def run(*, rounds: int = 2000, block: int = 200, timeout_s: float = 120.0) -> dict[str, Any]:
-    """Start pong and ping, return the figures (the issue's keys at the top level)."""
-    a_ep = f"tcp/127.0.0.1:{free_tcp_port()}"
-    r_ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+def run(*, rounds: int = 2000, block: int = 200, timeout_s: float = 120.0, secure: bool = False) -> dict[str, Any]:
+    """Start pong and ping, return the figures (the issue's keys at the top level);
+    `secure`: mutual TLS + access control (see the module docstring)."""
+    import shutil
+    import tempfile
+
+    proto = "tls" if secure else "tcp"
+    a_ep = f"{proto}/127.0.0.1:{free_tcp_port()}"
+    r_ep = f"{proto}/127.0.0.1:{free_tcp_port()}"
     udp = free_tcp_port()  # a UDP port: any number free on TCP is almost always free on UDP
-    pong = _child(["pong", "--agent-ep", a_ep, "--raw-ep", r_ep, "--udp-port", str(udp)])
+    keys: list[str] = []
+    tmp = None
+    if secure:
+        from zenflock.security.pki import init_keys
+
+        tmp = tempfile.mkdtemp(prefix="zfbench-keys-")
+        init_keys(tmp, uav_ids=[PING_ID, PONG_ID])
+        keys = ["--keys", tmp]
+    try:
+        return _run_pair(a_ep, r_ep, udp, keys, rounds=rounds, block=block, timeout_s=timeout_s)
+    finally:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _run_pair(a_ep: str, r_ep: str, udp: int, keys: list[str], *, rounds: int, block: int,
+              timeout_s: float) -> dict[str, Any]:
+    pong = _child(["pong", "--agent-ep", a_ep, "--raw-ep", r_ep, "--udp-port", str(udp), *keys])
     ping: subprocess.Popen[str] | None = None
     try:
         assert pong.stdout is not None
@@ -324,7 +362,7 @@ def run(*, rounds: int = 2000, block: int = 200, timeout_s: float = 120.0) -> di
         if not line.startswith("PONG READY"):
             raise RuntimeError(f"mesh pong did not start: {line!r} {pong.stderr.read() if pong.stderr else ''}")
         ping = _child(["ping", "--connect-agent", a_ep, "--connect-raw", r_ep, "--peer-udp", str(udp),
-                       "--rounds", str(rounds), "--block", str(block)])
+                       "--rounds", str(rounds), "--block", str(block), *keys])
         try:
             out, err = ping.communicate(timeout=timeout_s)
         except subprocess.TimeoutExpired:
@@ -352,6 +390,7 @@ def run(*, rounds: int = 2000, block: int = 200, timeout_s: float = 120.0) -> di
         "udp_async_latency_us_p50": res["udp_async"]["one_way_us_p50"],
         "mesh_latency_ratio_vs_raw": mesh / raw_async,
         "mesh_latency_ratio_vs_raw_blocking": mesh / res["raw_blocking"]["one_way_us_p50"],
+        "udp_async_latency_us_p99": res["udp_async"]["one_way_us_p99"],
         "detail": res,
     }
 
@@ -367,8 +406,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--peer-udp", type=int)
     p.add_argument("--rounds", type=int, default=2000)
     p.add_argument("--block", type=int, default=200)
+    p.add_argument("--keys", default=None, help="key folder: mutual TLS + access control")
     ns = p.parse_args(argv)
-    side = Side(ns.role, ns.agent_ep, ns.raw_ep, ns.connect_agent, ns.connect_raw)
+    if ns.keys:  # ping's own listen endpoints (defaults) over TLS too
+        from zenflock.security.runtime import swap_scheme
+
+        ns.agent_ep, ns.raw_ep = swap_scheme(ns.agent_ep, "tls"), swap_scheme(ns.raw_ep, "tls")
+    side = Side(ns.role, ns.agent_ep, ns.raw_ep, ns.connect_agent, ns.connect_raw, ns.keys)
 
     async def go() -> dict[str, Any] | None:
         loop = asyncio.get_running_loop()

@@ -119,6 +119,15 @@ def run_all(sizes: Sizes, *, budget_s: float, workdir: Path, partial: Path | Non
     if m:
         out.update({k: v for k, v in m.items() if k != "detail"})
         out["mesh"] = m["detail"]
+    # 3b. the same over mutual TLS + access control (the default of every run)
+    ms = _section("mesh latency, secure", lambda: mesh.run(rounds=sizes.mesh_rounds, block=sizes.mesh_block,
+                                                           secure=True), errors)
+    if ms:
+        out["mesh_secure"] = {k: v for k, v in ms.items() if k != "detail"}
+        out["mesh_secure"]["detail"] = ms["detail"]
+        out["mesh_latency_secure_us_p50"] = ms["mesh_latency_us_p50"]
+        if m:
+            out["mesh_latency_secure_vs_insecure"] = ms["mesh_latency_us_p50"] / m["mesh_latency_us_p50"]
 
     # 5. harness
     hr = _section("harness", lambda: {n: sim.harness_rtf(n, d) for n, d in sizes.harness}, errors) or {}
@@ -240,6 +249,12 @@ def table(doc: dict[str, Any]) -> str:
             f"UDP {_f(doc['udp_async_latency_us_p50'])}")
         add("mesh latency ratio vs raw (asyncio)", _f(doc["mesh_latency_ratio_vs_raw"], ".2f"),
             f"vs blocking {_f(doc['mesh_latency_ratio_vs_raw_blocking'], '.2f')}")
+    sm = doc.get("mesh_secure")
+    if sm:
+        add("secure mesh (mTLS + ACL) one-way p50 / p99 us",
+            f"{_f(sm['mesh_latency_us_p50'])} / {_f(sm['mesh_latency_us_p99'])}",
+            f"x{_f(doc.get('mesh_latency_secure_vs_insecure'), '.2f')} of insecure; raw zenoh mTLS "
+            f"{_f(sm['raw_zenoh_latency_us_p50'])}, blocking {_f(sm['raw_zenoh_blocking_latency_us_p50'])}")
     for n, r in (doc.get("harness") or {}).items():
         add(f"harness {n} UAVs: sim s / wall s", _f(r["rtf"], ".3g"),
             f"{_f(r['us_per_uav_tick'], '.0f')} us per UAV-tick, {r['sim_s']:g} s simulated")
