@@ -7,7 +7,8 @@ from zenflock import messages as msgs
 
 
 def agent(uav: int) -> OnboardAgent:
-    return OnboardAgent(options_from_args(build_parser().parse_args(["--uav", str(uav)])))
+    # not started: no session opens, so no keys are needed (--insecure keeps the check quiet)
+    return OnboardAgent(options_from_args(build_parser().parse_args(["--uav", str(uav), "--insecure"])))
 
 
 def reply(raw: bytes) -> msgs.CommandReply:
@@ -49,3 +50,15 @@ async def test_malformed_out_of_envelope_and_not_leading_are_refused_and_counted
     r = reply(await foll._on_leader_cmd("k", ok))
     assert not r.accepted and "does not lead" in r.reason and foll.rejected["command_not_leader"] == 1
     assert reply(await lead._on_leader_cmd("k", ok)).accepted and lead.core.command.altitude_m == 640.0
+
+
+async def test_a_command_flood_is_rate_limited_and_counted() -> None:
+    """GIVEN a follower WHEN 60 distinct commands arrive at once THEN the first 40 (the
+    burst) are served and the other 20 answered "rate limited" unread and counted."""
+    a = agent(3)
+    replies = [reply(await a._on_swarm_cmd("k", msgs.encode(
+        msgs.SwarmCommand(seq=100 + i, stamp_s=0.0, sender="gcs", action="hold")))) for i in range(60)]
+    limited = [r for r in replies if "rate limited" in r.reason]
+    assert len(limited) == 20 and all(not r.accepted for r in limited)
+    assert all(r.accepted for r in replies[:40])
+    assert a.rejected["command_rate_limited"] == 20
