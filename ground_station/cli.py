@@ -319,7 +319,8 @@ async def _replay(ns: argparse.Namespace) -> int:
     from zenflock.security.zenoh_secure import replay_swarm
 
     try:
-        src = source_swarm(list(iter_mcap(ns.file)))
+        recording = list(iter_mcap(ns.file))  # read once: its swarm decides the identity's rights
+        src = source_swarm(recording)
     except OSError as e:
         raise ConfigError("file", f"cannot read: {e.strerror or e}", source=ns.file) from None
     if ns.config is None and not ns.insecure:
@@ -334,7 +335,8 @@ async def _replay(ns: argparse.Namespace) -> int:
             print(f"REPLAYING {ns.file}: swarm {st.source_swarm!r} -> {st.target_swarm!r}, "
                   f"UAVs {list(st.uavs)}, speed x{ns.speed:g}", flush=True)
 
-        stats = await replay(node, ns.file, target_swarm=ns.swarm, speed=ns.speed, stop=stop, on_ready=ready)
+        stats = await replay(node, ns.file, target_swarm=ns.swarm, speed=ns.speed, stop=stop, on_ready=ready,
+                             messages=recording)
     print(f"replayed {stats.published} samples, {stats.liveliness_events} liveliness events into "
           f"{stats.target_swarm!r}", flush=True)
     return 0

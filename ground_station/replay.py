@@ -80,12 +80,14 @@ async def replay(
     stop: asyncio.Event | None = None,
     on_ready: Callable[[ReplayStats], None] | None = None,
     lead_in_s: float = 0.3,
+    messages: list[RecordedMessage] | None = None,
 ) -> ReplayStats:
     """Replay `path` through `node` (see the module doc). `lead_in_s`: pause after the
-    tokens are declared, so subscribers see the UAVs before their first states."""
+    tokens are declared, so subscribers see the UAVs before their first states.
+    `messages`: the recording already read from `path` (`iter_mcap`), not read again."""
     if not speed > 0:
         raise ReplayError(f"speed must be > 0, got {speed}")
-    messages = sorted(iter_mcap(path), key=lambda m: m.log_time_ns)
+    messages = sorted(iter_mcap(path) if messages is None else messages, key=lambda m: m.log_time_ns)
     if not messages:
         raise ReplayError(f"{path}: no messages")
     src = source_swarm(messages)

@@ -670,9 +670,8 @@ class OnboardAgent:
         tick also waits for the scenario's UAVs not seen alive yet (once: a UAV that never
         starts costs one timeout)."""
         deadline = time.monotonic() + self.opts.lockstep_timeout_s
-        first = bool(self.not_seen_yet)
         while True:
-            expected = self.live | self.not_seen_yet if first else self.live
+            expected = self.live | self.not_seen_yet  # not_seen_yet is empty after the first tick
             missing = [u for u in expected if self.latest_stamp.get(u, -math.inf) < t - 1e-9]
             if not missing:
                 break

@@ -83,7 +83,7 @@ from zenflock.config import Scenario
 from zenflock.errors import ConfigError, SchemaError, ZenflockError
 from zenflock.frames import GeodeticOrigin, wrap_deg_360
 from zenflock.mav import codec
-from zenflock.mav.link import MavlinkEndpoint
+from zenflock.mav.link import MavlinkEndpoint, SignatureVerdict
 from zenflock.mav.ports import COMP_AUTOPILOT, COMP_ONBOARD, PortPlan
 from zenflock.net import NetError, Publisher, ZenohNode
 from zenflock.ratelimit import TokenBucket
@@ -257,8 +257,8 @@ class BridgeOptions:
     gcs_host: str = LOOPBACK
 
 
-#: MAVLink counters of packets the signing check refused (zenflock.mav.link.SignatureVerdict)
-_SIGNING_REFUSALS = ("rx_unsigned", "rx_bad_signature", "rx_replay")
+#: MAVLink counters of packets the signing check refused
+_SIGNING_REFUSALS = tuple(v.value for v in SignatureVerdict if v is not SignatureVerdict.OK)
 
 
 def agent_host_for(template: str, uid: int) -> str:

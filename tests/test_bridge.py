@@ -151,15 +151,6 @@ def test_bad_argument_exits_2_naming_it(args: tuple[str, ...], named: str) -> No
     assert "BRIDGE READY" not in res.stdout
 
 
-def test_no_keys_and_no_insecure_refuses_to_start() -> None:
-    # GIVEN neither --keys nor $ZENFLOCK_KEYS nor --insecure WHEN the bridge starts
-    res = run_cli("--scenario", "default", insecure=False)
-    # THEN it exits 2 naming --keys and how to make keys: no silent open swarm
-    assert res.returncode == 2, res.stderr
-    assert "'--keys'" in res.stderr and "zenflock keys init" in res.stderr and "--insecure" in res.stderr
-    assert "BRIDGE READY" not in res.stdout
-
-
 def test_bad_scenario_exits_2_with_the_config_error(tmp_path: Path) -> None:
     # GIVEN a scenario with a misspelt field, and a name that is not shipped
     bad = tmp_path / "bad.toml"

@@ -352,4 +352,5 @@ def test_key_parsers(key: Any) -> None:
         except SchemaError:
             continue
         if parse is keys.uav_id_from_key:
-            assert 1 <= out <= 254 and keys.state("s", out)  # a parsed id builds a key again
+            assert 1 <= out <= 254
+            assert keys.uav_id_from_key(keys.state("s", out)) == out  # a parsed id builds a key again

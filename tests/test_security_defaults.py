@@ -116,6 +116,7 @@ def test_every_process_refuses_to_start_without_keys(module: str) -> None:
     env = {k: v for k, v in os.environ.items() if k != KEYS_ENV}
     res = subprocess.run([sys.executable, "-m", module, *args], capture_output=True, text=True, timeout=60,
                          cwd=str(REPO_ROOT), env=env)
-    # THEN exit 2, the message names --keys, nothing opened
+    # THEN exit 2, the message names --keys, how to make keys and the way out; nothing opened
     assert res.returncode == 2, (res.returncode, res.stderr)
-    assert "--keys" in res.stderr and "Traceback" not in res.stderr
+    assert "'--keys'" in res.stderr and "zenflock keys init" in res.stderr and "--insecure" in res.stderr
+    assert "Traceback" not in res.stderr and "READY" not in res.stdout

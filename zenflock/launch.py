@@ -204,9 +204,8 @@ class Run:
             keys_dir = o.out / "keys"
             report = pki.init_keys(keys_dir, uav_ids=sc.uav_ids)
             self.security = NetSecurity.secure(keys_dir, sc.swarm)
-            made = report.created
-            self._say(f"secure: mutual TLS + access control, signed MAVLink; keys in {keys_dir} "
-                      f"({'made ' + str(len(made)) + ' certificates' if made else 'kept'})")
+            made = f"made {len(report.created)} certificates" if report.created else "kept"
+            self._say(f"secure: mutual TLS + access control, signed MAVLink; keys in {keys_dir} ({made})")
         else:
             self.security = NetSecurity.insecure(sc.swarm)
             msg = insecure_warning("zenflock up") + " MAVLink links are unsigned."

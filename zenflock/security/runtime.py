@@ -29,7 +29,13 @@ from typing import Any
 
 from zenflock import keys
 from zenflock.errors import ConfigError
-from zenflock.net.zconfig import client_settings, peer_settings, router_settings
+from zenflock.net.zconfig import (
+    DEFAULT_PEER_LISTEN,
+    DEFAULT_ROUTER_ENDPOINT,
+    client_settings,
+    peer_settings,
+    router_settings,
+)
 from zenflock.security import pki
 from zenflock.security import zenoh_secure as zs
 
@@ -38,7 +44,6 @@ __all__ = ["KEYS_ENV", "NetSecurity", "add_security_args", "check_endpoints", "d
            "security_report", "swap_scheme"]
 
 KEYS_ENV = "ZENFLOCK_KEYS"
-LOCAL_ROUTER_PORT = 7447
 
 
 def add_security_args(p: argparse.ArgumentParser) -> None:
@@ -68,7 +73,7 @@ def check_endpoints(field: str, endpoints: Sequence[str], *, secure: bool) -> li
 
 def default_router(*, secure: bool) -> str:
     """The local router endpoint of a mode: ``tls/127.0.0.1:7447`` or ``tcp/...``."""
-    return f"{'tls' if secure else 'tcp'}/127.0.0.1:{LOCAL_ROUTER_PORT}"
+    return zs.DEFAULT_SECURE_ROUTER_ENDPOINT if secure else DEFAULT_ROUTER_ENDPOINT
 
 
 def mavlink_signing_key(path: str | None, sec: NetSecurity | None) -> bytes | None:
@@ -131,7 +136,7 @@ class NetSecurity:
         for `who` (a process name)."""
         keys_dir = getattr(ns, "keys", None)
         insecure = bool(getattr(ns, "insecure", False))
-        if insecure and keys_dir and not os.environ.get(KEYS_ENV) == keys_dir:
+        if insecure and keys_dir and os.environ.get(KEYS_ENV) != keys_dir:
             raise ConfigError("--insecure", "given together with --keys: pick one")
         if insecure:
             print(insecure_warning(who), file=sys.stderr, flush=True)
@@ -157,16 +162,14 @@ class NetSecurity:
         """The link protocol of every endpoint: ``tls`` (secure) or ``tcp``."""
         return "tls" if self.is_secure else "tcp"
 
-    def endpoint(self, host: str = "127.0.0.1", port: int = LOCAL_ROUTER_PORT) -> str:
-        return f"{self.proto}/{host}:{port}"
-
     @property
     def default_router(self) -> str:
-        return self.endpoint()
+        return default_router(secure=self.is_secure)
 
     @property
     def default_listen(self) -> str:
-        return self.endpoint(port=0)
+        """A peer's own listen endpoint (any free port on loopback)."""
+        return zs.DEFAULT_SECURE_PEER_LISTEN if self.is_secure else DEFAULT_PEER_LISTEN
 
     def check_endpoints(self, field: str, endpoints: Sequence[str]) -> list[str]:
         """`check_endpoints` in this mode."""
