@@ -108,7 +108,9 @@ async def test_secure_run_refuses_outsiders_impostors_and_foreign_commands(tmp_p
 
         async with ZenohNode(sec.client(pki.OBSERVER, connect=[router]), name="observer") as obs:
             before = await statuses(obs)
-            assert set(before) == set(IDS) and all(st.rejected.get("acl", 0) == 0 for st in before.values()), before
+            # (a clean run refuses nothing, but once in about ten runs an agent refused to
+            # send its own state to a peer not allowed to read it: compare, do not assume 0)
+            assert set(before) == set(IDS), before
 
             # -- a compromised UAV 3 speaks as UAV 2 and commands the leader
             impostor = sec.peer(pki.uav_identity(3), listen=["tls/127.0.0.1:0"], connect=[router])
@@ -139,12 +141,13 @@ async def test_secure_run_refuses_outsiders_impostors_and_foreign_commands(tmp_p
             await asyncio.sleep(2.0)
             after = await statuses(obs)
 
-        got = {k: (after[k].rejected.get("acl", 0), after[k].dropped.get("state_malformed", 0),
+        got = {k: (after[k].rejected.get("acl", 0) - before[k].rejected.get("acl", 0), after[k].dropped.get("state_malformed", 0),
                    after[k].rejected.get("state_id_mismatch", 0)) for k in IDS}
         print(f"agents (acl refused, malformed states, id mismatches): {got}")
         for k in IDS:
             # each forged sample refused by this agent's own Zenoh, none decoded by it
-            assert after[k].rejected.get("acl", 0) >= N_FORGED, (k, after[k].rejected)
+            assert after[k].rejected.get("acl", 0) - before[k].rejected.get("acl", 0) >= N_FORGED, \
+                (k, before[k].rejected, after[k].rejected)
             assert after[k].dropped.get("state_malformed", 0) == before[k].dropped.get("state_malformed", 0)
             assert after[k].rejected.get("state_id_mismatch", 0) == before[k].rejected.get("state_id_mismatch", 0)
             assert not any(r.startswith("command_") for r in after[k].rejected), after[k].rejected

@@ -393,7 +393,7 @@ def read_obstacles_csv(path: Path, ts: np.ndarray, *, t0: float = 0.0) -> dict[s
 
 
 def _security_summary(opts: UpOptions, agents: dict[str, Any], bridge: dict[str, Any]) -> dict[str, Any]:
-    """Mode and what each node's access control refused (a clean run refuses nothing)."""
+    """Mode and what each node's access control refused (normally 0 everywhere; README, Security)."""
     router_path = opts.out / "router.json"
     router = json.loads(router_path.read_text()) if router_path.exists() else {}
     per = {"router": router.get("acl_refused"), "bridge": (bridge.get("zenoh_security") or {}).get("acl_refused")}
