@@ -4,34 +4,50 @@
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
-STAMP  := $(VENV)/.installed
+RUN_STAMP  := $(VENV)/.installed-run
+TEST_STAMP := $(VENV)/.installed-test
 OUT    ?= out/run
+# pip's own configuration on a machine may add find-links or an extra index: the runtime
+# install must come from wheels on the index alone (no compiler, no system headers).
+PIP_WHEELS_ONLY := --only-binary=:all:
 
-.PHONY: run test bench paper lint clean
+.PHONY: run test bench paper lint clean system-packages
 
-$(STAMP): pyproject.toml
+# make run: the runtime dependencies, every one from a wheel (no C compiler needed).
+$(RUN_STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test]'
-	touch $(STAMP)
+	$(BIN)/python -m pip install --quiet $(PIP_WHEELS_ONLY) -e .
+	touch $(RUN_STAMP)
 
-run: $(STAMP)
+# make test: the test extras too; netfilterqueue (NFQUEUE fault injection) builds from
+# its sdist against Debian's libnetfilter-queue-dev, which scripts/system-packages installs.
+$(TEST_STAMP): $(RUN_STAMP) pyproject.toml
+	scripts/system-packages test --python $(BIN)/python
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	touch $(TEST_STAMP)
+
+system-packages:
+	scripts/system-packages test --python $(PYTHON)
+
+run: $(RUN_STAMP)
 	$(BIN)/zenflock up --out $(OUT)
 
-paper: $(STAMP)
+paper: $(RUN_STAMP)
 	$(BIN)/zenflock paper --out out/paper
 
-test: $(STAMP)
+test: $(TEST_STAMP)
+	scripts/system-packages test --python $(BIN)/python
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 
-lint: $(STAMP)
+lint: $(TEST_STAMP)
 	$(BIN)/ruff check .
 
 clean:
 	rm -rf out .pytest_cache
 
-bench: $(STAMP)
+bench: $(RUN_STAMP)
 	$(BIN)/zenflock bench --out out/bench.json
 
 # docker/: the same processes as containers, one per UAV (docker/README.md).
@@ -46,7 +62,7 @@ DOCKER_FILE     := $(if $(filter default,$(SCENARIO)),docker/compose.yaml,build/
 
 .PHONY: docker-build docker-up docker-down
 
-docker-build: $(STAMP)
+docker-build: $(RUN_STAMP)
 	docker/build-image
 
 DOCKER_KEYS     ?= $(abspath docker/keys)
