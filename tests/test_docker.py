@@ -122,7 +122,7 @@ def _run(argv: Sequence[str], *, timeout_s: float = 120.0, env: dict[str, str] |
     return proc
 
 
-def _docker_answers() -> str | None:
+def docker_answers() -> str | None:
     """None when a Docker Engine answers, else why not."""
     if os.environ.get("ZENFLOCK_SKIP_DOCKER") == "1":
         return "ZENFLOCK_SKIP_DOCKER=1"
@@ -346,7 +346,7 @@ async def _fresh_states(gs: object, ids: Sequence[int], *, max_age_s: float = 1.
 @pytest.mark.slow
 @pytest.mark.timeout(2400)
 async def test_compose_swarm_end_to_end(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
-    why = _docker_answers()
+    why = docker_answers()
     if why is not None:
         pytest.skip(why)
     from ground_station.client import GroundStation
