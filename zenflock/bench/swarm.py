@@ -157,24 +157,33 @@ def _window_loop_stats(a: dict[int, Any], b: dict[int, Any], window_s: float, ra
 
 
 async def fly(sc: Scenario, scenario_arg: str, *, clock: str, duration_s: float, out: Path,
-              realtime_window: bool = False, lockstep_timeout_s: float = 2.0) -> dict[str, Any]:
-    """One `zenflock up` run; returns timing, CPU, memory, loop and separation figures."""
+              realtime_window: bool = False, lockstep_timeout_s: float = 2.0, secure: bool = True) -> dict[str, Any]:
+    """One `zenflock up` run; returns timing, CPU, memory, loop and separation figures.
+
+    `secure` (the default, as `zenflock up`'s): a tls/ router endpoint on a free port, the
+    swarm's keys made for this run in `out`/keys, mutual TLS + access control and signed
+    MAVLink; False = ``--insecure`` (plain tcp/)."""
     from zenflock import keys
     from zenflock.launch import Run, UpOptions, summarise
     from zenflock.net.node import ZenohNode
-    from zenflock.net.zconfig import client_settings
+    from zenflock.security import pki
+    from zenflock.security.runtime import check_endpoints
 
-    router = f"tcp/127.0.0.1:{free_tcp_port()}"
+    proto = "tls" if secure else "tcp"
+    router = check_endpoints("router", [f"{proto}/127.0.0.1:{free_tcp_port()}"], secure=secure)[0]
     opts = UpOptions(scenario=sc, scenario_arg=scenario_arg, clock=clock, duration_s=duration_s, out=out.resolve(),
                      router=router, port_offset=pick_port_offset(sc.uav_ids), seed=None,
-                     lockstep_timeout_s=lockstep_timeout_s, quiet=True)
+                     lockstep_timeout_s=lockstep_timeout_s, quiet=True, secure=secure)
     run = Run(opts)
     t_spawn = time.monotonic()
     codes: dict[str, int | None] = {}
-    res: dict[str, Any] = {"uavs": len(sc.uav_ids), "scenario": sc.name, "clock": clock, "duration_s": duration_s}
+    res: dict[str, Any] = {"uavs": len(sc.uav_ids), "scenario": sc.name, "clock": clock, "duration_s": duration_s,
+                           "secure": secure}
     stop = asyncio.Event()
     cpu = CpuWindow()
     window: dict[str, Any] = {}
+    window_error: str | None = None
+    watcher: asyncio.Task[None] | None = None
     try:
         await run.start()
         t_ready = time.monotonic()
@@ -182,9 +191,9 @@ async def fly(sc: Scenario, scenario_arg: str, *, clock: str, duration_s: float,
         pids = {name: ch.proc.pid for name, ch in run.children.items()}
         sampler = _Sampler(pids, period_s=0.25)
         sampling = asyncio.create_task(sampler.loop(stop))
-        watcher = None
-        if realtime_window:
-            watcher = asyncio.create_task(_realtime_window(client_settings(connect=[router]), sc, duration_s,
+        if realtime_window:  # the read-only observer identity, as any tool joining the run
+            watch_settings = run.security.client(pki.OBSERVER, connect=[router])
+            watcher = asyncio.create_task(_realtime_window(watch_settings, sc, duration_s,
                                                            cpu, window, sampler, ZenohNode, keys))
         cpu.start()
         t_fly = time.monotonic()
@@ -193,14 +202,16 @@ async def fly(sc: Scenario, scenario_arg: str, *, clock: str, duration_s: float,
         if not realtime_window:
             cpu.stop()
         if watcher is not None:
-            with contextlib.suppress(Exception):
+            try:
                 await asyncio.wait_for(watcher, timeout=5.0)
-            if not watcher.done():
-                watcher.cancel()
+            except Exception as e:  # no window: realtime() reports it as the run's error
+                window_error = f"{type(e).__name__}: {e}"
         stop.set()
         await sampling
     finally:
         stop.set()
+        if watcher is not None and not watcher.done():
+            watcher.cancel()
         codes = await run.stop()
     res["exit_codes"] = codes
     bridge = json.loads((out / "bridge.json").read_text()) if (out / "bridge.json").exists() else {}
@@ -240,6 +251,8 @@ async def fly(sc: Scenario, scenario_arg: str, *, clock: str, duration_s: float,
         res["memory"]["agents"] = len(mem)
     if realtime_window:
         res["window"] = {k: v for k, v in window.items() if k not in ("t0", "t1")}
+        if window_error is not None:
+            res["window_error"] = window_error
     try:
         summary = summarise(opts, run, codes)
         pairs = summary.get("pairs", {})
@@ -248,6 +261,7 @@ async def fly(sc: Scenario, scenario_arg: str, *, clock: str, duration_s: float,
         res["overlap_time_s"] = sum(p.get("overlap_time_s", 0.0) for p in pairs.values())
         res["separation_ok"] = res["contacts"] == 0 and res["overlap_time_s"] == 0.0
         res["max_formation_error_m"] = summary.get("max_formation_error_m")
+        res["acl_refused"] = (summary.get("zenoh_security") or {}).get("acl_refused")
     except Exception as e:  # no truth: the run failed before the first tick
         res["separation_ok"] = None
         res["summary_error"] = repr(e)
@@ -281,19 +295,50 @@ def _median(v: list[float]) -> float:
     return s[len(s) // 2] if len(s) % 2 else 0.5 * (s[len(s) // 2 - 1] + s[len(s) // 2])
 
 
-def lockstep(n: int, *, duration_s: float, workdir: Path) -> dict[str, Any]:
+class BenchRunError(RuntimeError):
+    """A whole-swarm run ended without the figures it exists for (the bench records it)."""
+
+
+def _log_tail(out: Path, name: str, lines: int = 3) -> str:
+    p = out / "logs" / f"{name}.log"
+    if not p.exists():
+        return ""
+    tail = [ln for ln in p.read_text(errors="replace").splitlines() if ln.strip()][-lines:]
+    return f"; {name}.log: " + " | ".join(tail) if tail else ""
+
+
+def _run_dir(workdir: Path, clock: str, n: int, secure: bool) -> Path:
+    return workdir / f"{clock}{n}{'' if secure else '_insecure'}"
+
+
+def lockstep(n: int, *, duration_s: float, workdir: Path, secure: bool = True) -> dict[str, Any]:
+    """A lockstep `zenflock up` run of n agents (secure by default, as `zenflock up`);
+    BenchRunError when the bridge reported no rtf."""
     sc, arg = scenario_for(n, workdir, clock="lockstep")
-    return asyncio.run(fly(sc, arg, clock="lockstep", duration_s=duration_s, out=workdir / f"lockstep{n}"))
+    out = _run_dir(workdir, "lockstep", n, secure)
+    res = asyncio.run(fly(sc, arg, clock="lockstep", duration_s=duration_s, out=out, secure=secure))
+    rtf = res.get("rtf")
+    if not (isinstance(rtf, int | float) and rtf > 0):
+        raise BenchRunError(f"lockstep {n} ({'secure' if secure else 'insecure'}): no rtf from the bridge "
+                            f"(exit codes {res.get('exit_codes')}){_log_tail(out, 'bridge')}")
+    return res
 
 
-def realtime(n: int, *, duration_s: float, workdir: Path) -> dict[str, Any]:
+def realtime(n: int, *, duration_s: float, workdir: Path, secure: bool = True) -> dict[str, Any]:
+    """A realtime 20 Hz run of n agents (secure by default); `sustained`: < 1 % deadlines
+    missed by every agent reporting, separation kept. BenchRunError when no deadline window
+    could be measured (the status snapshots failed): that is a broken run, not a miss."""
     sc, arg = scenario_for(n, workdir, clock="realtime")
-    res = asyncio.run(fly(sc, arg, clock="realtime", duration_s=duration_s, out=workdir / f"realtime{n}",
-                          realtime_window=True))
+    out = _run_dir(workdir, "realtime", n, secure)
+    res = asyncio.run(fly(sc, arg, clock="realtime", duration_s=duration_s, out=out,
+                          realtime_window=True, secure=secure))
     w = res.get("window", {})
     miss = w.get("miss_rate")
-    res["sustained"] = bool(miss is not None and miss < 0.01 and w.get("agents_reporting") == n
-                            and res.get("separation_ok"))
+    if miss is None:
+        raise BenchRunError(f"realtime {n} ({'secure' if secure else 'insecure'}): no deadline window "
+                            f"({res.get('window_error') or 'no agent status'}; exit codes {res.get('exit_codes')})"
+                            f"{_log_tail(out, 'bridge')}")
+    res["sustained"] = bool(miss < 0.01 and w.get("agents_reporting") == n and res.get("separation_ok"))
     return res
 
 
