@@ -6,7 +6,9 @@ Frame: local ENU metres; times are the run's clock (sim time in lockstep, wall c
 realtime). The report (DIR) holds `summary.json`, plots, `run.mcap`, the agents' tlogs and
 reports, `truth.csv` and `obstacles.csv` from the bridge, `logs/*.log` (one per process),
 `zenoh-client.json5` (the read-only ``observer`` identity: any Zenoh tool joins the run
-with it) and `zenoh-gcs.json5` (the ground station, the only identity that commands).
+with it) and `zenoh-gcs.json5` (the ground station, the only identity that commands); their
+``//`` header says which key expressions work (``zenflock/<swarm>/**``, or wider:
+``zenflock/**``, ``**``).
 
 Secure by default: the swarm's keys are made on first use in DIR/keys (`zenflock keys
 init`, idempotent: a later run keeps them); every Zenoh link is mutual TLS with the swarm's
@@ -38,11 +40,13 @@ from typing import Any
 
 import numpy as np
 
+from zenflock import keys
 from zenflock.config import Scenario, load_scenario
 from zenflock.errors import ConfigError, ZenflockError
 from zenflock.jsonio import write_json
-from zenflock.net.zconfig import write_json5
+from zenflock.net.zconfig import to_json5
 from zenflock.security import pki
+from zenflock.security import zenoh_secure as zs
 from zenflock.security.runtime import NetSecurity, check_endpoints, default_router, insecure_warning
 
 log = logging.getLogger("zenflock.up")
@@ -144,6 +148,29 @@ def endpoint_port_free(endpoint: str) -> bool:
         return False
 
 
+def client_config_header(identity: str, swarm: str, *, secure: bool) -> str:
+    """The ``//`` comment at the top of a generated client config (`zenoh-client.json5`,
+    `zenoh-gcs.json5`): who it is and which key expressions a Zenoh tool can use with it
+    (from `zenoh_secure.grants`)."""
+    who = {pki.OBSERVER: "read-only: reads everything, writes and commands nothing",
+           pki.GCS: "the ground station, the only identity that may command"}[identity]
+    lines = [f"zenflock up: Zenoh client config for swarm {swarm!r} as '{identity}' ({who})."]
+    if secure:
+        g = zs.grants(identity, swarm)
+        reads = " and ".join(g.subscribe)
+        lines += [
+            "Mutual TLS to the run's router; the swarm's access control is in this file and at every node.",
+            f"Subscribers and liveliness subscribers work on {reads},",
+            f"and on any wider key expression (e.g. {keys.ROOT}/**, {keys.ROOT}/*/**, **), which receive",
+            f"the samples and tokens under {reads} and nothing else.",
+            f"Queries (get) allowed on: {', '.join(g.query)}.",
+        ]
+    else:
+        lines += ["INSECURE (--insecure): plain tcp/, no access control: any key expression works, e.g. "
+                  f"{keys.ROOT}/{swarm}/** or {keys.ROOT}/**."]
+    return "".join(f"// {line}\n" for line in lines)
+
+
 @dataclasses.dataclass(frozen=True)
 class UpOptions:
     scenario: Scenario
@@ -214,8 +241,10 @@ class Run:
         security = self.security_args()
         ground_ep = self.net.client_endpoint() if self.net else o.router
         client_json, gcs_json = o.out / "zenoh-client.json5", o.out / "zenoh-gcs.json5"
-        write_json5(client_json, self.security.client(pki.OBSERVER, connect=[ground_ep]))
-        write_json5(gcs_json, self.security.client(pki.GCS, connect=[ground_ep]))
+        for path, identity in ((client_json, pki.OBSERVER), (gcs_json, pki.GCS)):
+            settings = self.security.client(identity, connect=[ground_ep])
+            path.write_text(client_config_header(identity, sc.swarm, secure=self.security.is_secure)
+                            + to_json5(settings), encoding="utf-8")
         self.client_json, self.gcs_json = client_json.resolve(), gcs_json.resolve()
         scen_arg = o.scenario_arg
         self._say(f"router {o.router}")

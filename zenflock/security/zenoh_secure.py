@@ -26,16 +26,34 @@ freely (the receiving node decides). Zenoh matches a rule when its key expressio
 or wider). Each node therefore enforces the rules on what it receives itself: UAV-to-UAV
 traffic never passes the router.
 
+Wide subscriptions (verified with 1.10.2, tests/test_security_wide_subscriptions.py): a
+subscriber's declaration is checked twice, at its own node's egress (``egress-own-
+subscriptions``) and at the receiving node's ingress (``<identity>-in-subscribe``), and a
+rule on ``zenflock/<swarm>/**`` does not include ``zenflock/**`` or ``**``, so a tool
+subscribing to ``zenflock/**`` with the generated client config used to receive nothing,
+without a word (its own node dropped the declaration). Declarations of subscribers,
+liveliness subscribers and liveliness queries therefore go out on any key expression
+(`WIDE`, ``**``), and gcs and observer may declare them on ``**`` at the router: what such
+a subscriber receives is still limited by the sending node's *egress* data rules
+(``out-data``, ``out-token``: R/** and RR/**), so ``zenflock/**`` or ``**`` delivers the
+swarm's samples and tokens and nothing else. (A peer sends every put to its router
+whether or not anything subscribed, so the router's relay of a client subscription needs
+no rule at the peers in 1.10.2; the router subject may declare on ``**`` there anyway.)
+
 Grants (``R`` = ``zenflock/<swarm>``):
 
-| identity  | put/delete, tokens          | queryables + replies                     | subscribe / watch tokens                         | query                                  |
-|-----------|-----------------------------|------------------------------------------|--------------------------------------------------|----------------------------------------|
-| uav<k>    | R/uav/k/**                  | R/uav/k/{status,clock}, R/cmd/{leader,formation,swarm} | R/uav/*/{state,leader}, R/sim/obstacle/*, R/sim/clock / R/uav/*/alive, R/gcs/*/alive, R/sim/alive | R/uav/*/{state,alive,clock}, R/sim/obstacle/*, R/sim/clock |
-| bridge    | R/sim/**                    | R/sim/cmd                                | - / R/uav/*/alive                                 | -                                      |
-| gcs       | tokens R/gcs/*/alive        | -                                        | R/**, RR/** / R/**, RR/**                        | R/cmd/{leader,formation,swarm}, R/sim/cmd, R/uav/*/status |
-| observer  | -                           | -                                        | R/**, RR/** / R/**, RR/**                        | R/uav/*/status, RR/uav/*/status        |
-| replay    | RR/**                       | RR/**                                    | -                                                | -                                      |
-| router    | R/**, RR/** (relay)         | R/**, RR/** (relay)                      | R/**, RR/** / R/**, RR/**                        | R/**, RR/** (relay)                    |
+| identity  | put/delete, tokens          | queryables + replies                     | receives data / tokens                           | declares subscribers / watches on | query                                  |
+|-----------|-----------------------------|------------------------------------------|--------------------------------------------------|-----------------------------------|----------------------------------------|
+| uav<k>    | R/uav/k/**                  | R/uav/k/{status,clock}, R/cmd/{leader,formation,swarm} | R/uav/*/{state,leader}, R/sim/obstacle/*, R/sim/clock / R/uav/*/alive, R/gcs/*/alive, R/sim/alive | the same as it receives | R/uav/*/{state,alive,clock}, R/sim/obstacle/*, R/sim/clock |
+| bridge    | R/sim/**                    | R/sim/cmd                                | - / R/uav/*/alive                                 | the same as it receives           | -                                      |
+| gcs       | tokens R/gcs/*/alive        | -                                        | R/**, RR/** / R/**, RR/**                        | ** / **                           | R/cmd/{leader,formation,swarm}, R/sim/cmd, R/uav/*/status, RR/uav/*/status |
+| observer  | -                           | -                                        | R/**, RR/** / R/**, RR/**                        | ** / **                           | R/uav/*/status, RR/uav/*/status        |
+| replay    | RR/**                       | RR/**                                    | -                                                | -                                 | -                                      |
+| router    | R/**, RR/** (relay)         | R/**, RR/** (relay)                      | R/**, RR/** / R/**, RR/**                        | ** / ** (relay)                   | R/**, RR/** (relay)                    |
+
+"receives" are the egress rules of every node towards that identity (``out-data``,
+``out-token``), "declares" the ingress rules on its subscriber and liveliness subscriber
+declarations and liveliness queries (``in-subscribe``, ``in-watch``; `Grants.subscribe_decl`).
 
 ``RR`` = ``zenflock/<swarm>-replay`` (`replay_swarm`): a replay writes there and nowhere
 else; gcs (which also reads RR/** and queries RR/uav/*/status) and observer read it.
@@ -128,22 +146,45 @@ _SERVE = ("declare_queryable", "reply")
 _SUBSCRIBE = ("declare_subscriber",)
 _WATCH = ("declare_liveliness_subscriber", "liveliness_query")
 _QUERY = ("query",)
-_OWN_DECLARATIONS = (
-    "declare_subscriber", "declare_queryable", "declare_liveliness_subscriber",
-    "liveliness_query", "query",
-)
+#: What the ground identities (and the router relaying for them) may declare subscribers and
+#: liveliness subscribers on: any key expression; what they receive stays the swarm's.
+WIDE = ("**",)
+# Our own declarations and queries (checked at our egress, decided by the receiver's
+# ingress): subscribers, liveliness subscribers and liveliness queries on any key
+# expression (`WIDE`), queryables and gets in the swarm's two trees.
+_OWN_SUBSCRIPTIONS = ("declare_subscriber", "declare_liveliness_subscriber", "liveliness_query")
+_OWN_DECLARATIONS = ("declare_queryable", "query")
 
 
 @dataclasses.dataclass(frozen=True)
 class Grants:
-    """What one identity may do, as Zenoh key expressions (see the module table)."""
+    """What one identity may do, as Zenoh key expressions (see the module table).
+
+    `subscribe` / `watch` are what it may *receive* (the samples and tokens a node sends
+    it); the key expressions it may *declare* its subscribers / liveliness subscribers
+    and liveliness queries on are `subscribe_on` / `watch_on`, the same unless given (a
+    wider declaration, e.g. ``**``, still receives only what `subscribe` / `watch` allow:
+    see `subscribe_decl`).
+    """
 
     put: tuple[str, ...] = ()  # put and delete
     token: tuple[str, ...] = ()  # liveliness tokens it may hold
     serve: tuple[str, ...] = ()  # queryables it may declare and the keys it may reply on
-    subscribe: tuple[str, ...] = ()  # subscribers (what data it may receive)
-    watch: tuple[str, ...] = ()  # liveliness subscribers and liveliness queries
+    subscribe: tuple[str, ...] = ()  # the data it may receive
+    watch: tuple[str, ...] = ()  # the liveliness tokens it may see
     query: tuple[str, ...] = ()  # gets
+    subscribe_on: tuple[str, ...] = ()  # subscriber declarations (default: `subscribe`)
+    watch_on: tuple[str, ...] = ()  # liveliness subscribers and queries (default: `watch`)
+
+    @property
+    def subscribe_decl(self) -> tuple[str, ...]:
+        """The key expressions its subscriber declarations may use."""
+        return self.subscribe_on or self.subscribe
+
+    @property
+    def watch_decl(self) -> tuple[str, ...]:
+        """The key expressions its liveliness subscribers and liveliness queries may use."""
+        return self.watch_on or self.watch
 
 
 def replay_swarm(swarm: str) -> str:
@@ -183,16 +224,19 @@ def grants(identity: str, swarm: str) -> Grants:
             token=(keys.all_gcs_alive(swarm),),
             subscribe=everything,
             watch=everything,
+            subscribe_on=WIDE,
+            watch_on=WIDE,
             query=(keys.cmd_leader(swarm), keys.cmd_formation(swarm), keys.cmd_swarm(swarm),
                    keys.sim_cmd(swarm), keys.all_status(swarm), f"{rr}/uav/*/status"),
         )
     if role == OBSERVER:
-        return Grants(subscribe=everything, watch=everything, query=(keys.all_status(swarm), f"{rr}/uav/*/status"))
+        return Grants(subscribe=everything, watch=everything, subscribe_on=WIDE, watch_on=WIDE,
+                      query=(keys.all_status(swarm), f"{rr}/uav/*/status"))
     if role == REPLAY:
         return Grants(put=(f"{rr}/**",), token=(f"{rr}/**",), serve=(f"{rr}/**",))
     assert role == ROUTER
     return Grants(put=everything, token=everything, serve=everything, subscribe=everything,
-                  watch=everything, query=everything)
+                  watch=everything, query=everything, subscribe_on=WIDE, watch_on=WIDE)
 
 
 def _rule(rid: str, flow: str, messages: Sequence[str], key_exprs: Sequence[str]) -> dict[str, Any]:
@@ -210,7 +254,8 @@ def swarm_acl(swarm: str, uav_ids: Iterable[int]) -> dict[str, Any]:
     identities = [uav_identity(u) for u in sorted({keys.validate_uav_id(u) for u in uav_ids})]
     identities += [BRIDGE, GCS, OBSERVER, REPLAY, ROUTER]
     everything = [f"{keys.ROOT}/{swarm}/**", f"{keys.ROOT}/{replay_swarm(swarm)}/**"]
-    rules: list[dict[str, Any]] = [_rule("egress-own-declarations", "egress", _OWN_DECLARATIONS, everything)]
+    rules: list[dict[str, Any]] = [_rule("egress-own-subscriptions", "egress", _OWN_SUBSCRIPTIONS, WIDE),
+                                   _rule("egress-own-declarations", "egress", _OWN_DECLARATIONS, everything)]
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
     for ident in identities:
@@ -228,15 +273,16 @@ def swarm_acl(swarm: str, uav_ids: Iterable[int]) -> dict[str, Any]:
         add("in-put", "ingress", _PUT, g.put)
         add("in-token", "ingress", _TOKEN, g.token)
         add("in-serve", "ingress", _SERVE, g.serve)
-        add("in-subscribe", "ingress", _SUBSCRIBE, g.subscribe)
-        add("in-watch", "ingress", _WATCH, g.watch)
+        add("in-subscribe", "ingress", _SUBSCRIBE, g.subscribe_decl)
+        add("in-watch", "ingress", _WATCH, g.watch_decl)
         add("in-query", "ingress", _QUERY, g.query)
         # What we may send the remote: data it may read, replies to queries it may make.
         add("out-data", "egress", _PUT, g.subscribe)
         add("out-token", "egress", _TOKEN, g.watch)
         add("out-reply", "egress", ("reply",), g.query)
         subjects.append({"id": ident, "cert_common_names": [ident]})
-        policies.append({"id": f"{ident}-policy", "rules": ["egress-own-declarations", *ids], "subjects": [ident]})
+        policies.append({"id": f"{ident}-policy", "rules": ["egress-own-subscriptions", "egress-own-declarations", *ids],
+                         "subjects": [ident]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}
 
