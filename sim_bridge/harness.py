@@ -26,7 +26,7 @@ from onboard.core.graph import FormationGraph
 from onboard.core.monitors import applies, theorem1_margins, theorem2_margin
 from onboard.core.types import KinematicState, LeaderCommand, Obstacle
 from sim_bridge.plant import Airframe, AirframeState
-from sim_bridge.sensors import SensorSuite
+from sim_bridge.sensors import SensorSuite, Transponder, transponder_rng
 from sim_bridge.wind import WindModel
 from zenflock.config import Scenario
 from zenflock.evaluation import (
@@ -55,6 +55,7 @@ class HarnessResult:
     theorem1: dict[str, np.ndarray] = field(default_factory=dict)  # oid -> (T, 2) margins
     theorem2: dict[str, np.ndarray] = field(default_factory=dict)  # oid -> (T, 2) margin, parallel
     counters: dict[int, dict[str, int]] = field(default_factory=dict)
+    lost_at_s: dict[int, float] = field(default_factory=dict)  # uav -> when its agent was lost
 
     def summary(self) -> dict:
         """The brief's run measures as plain JSON-able numbers."""
@@ -129,8 +130,12 @@ class Harness:
                 neighbour_max_age_s=sc.neighbour_max_age_s, avoidance=avoidance,
                 neighbour_delay_ticks=self.delay.neighbour_ticks, predict_neighbours=self.delay.predict_neighbours,
             )
+        self.transponders = {u: Transponder(u, sc.sensors, transponder_rng(self.seed, u)) for u in self.ids}
         self.obstacles: list[tuple[float, Obstacle]] = [(ob.appear_s, ob.to_obstacle()) for ob in sc.obstacles]
         self.commands = sorted(sc.commands, key=lambda c: c.at_s)
+        # faults: "agent_lost" = the agent stops for good at at_s (its airframe holds)
+        self.faults = list(sc.faults)
+        self.lost_at: dict[int, float] = {}
         # MAVLink path of the delay model: sensor batches and setpoints held n ticks
         self._sensor_lines = {u: DelayLine[list](self.delay.sensor_ticks) for u in self.ids}
         self._setpoint_lines = {u: DelayLine[object](self.delay.setpoint_ticks) for u in self.ids}
@@ -181,16 +186,29 @@ class Harness:
             while cmd_i < len(self.commands) and self.commands[cmd_i].at_s <= t + 1e-9:
                 self._apply_command(self.commands[cmd_i])
                 cmd_i += 1
+            while self.faults and self.faults[0].at_s <= t + 1e-9:
+                self._lose_agent(self.faults.pop(0).uav, t)
             live_obs = [ob.at(t) for t0, ob in self.obstacles if t >= t0 - 1e-9]
             truth = {uid: af.true_state(uid, t, wind) for uid, af in self.airframes.items()}
             # 1. sensor data for t_k
             d = self.delay
-            for uid, agent in self.agents.items():
+            for uid in self.ids:
+                # sampled for every airframe (as the bridge does), delivered to live agents
                 batch = self._sensor_lines[uid].step(self.sensors[uid].sample(t, truth[uid], self.airframes[uid].state))
+                agent = self.agents.get(uid)
+                if agent is None:
+                    continue
                 for m in batch or ():
                     if d.mavlink_loss > 0.0 and self._loss_rng.random() < d.mavlink_loss:
                         continue
                     agent.on_measurement(m)
+            # the autopilots' own broadcasts, forwarded to every other live agent
+            for uid in self.ids:
+                rep = self.transponders[uid].sample(t, truth[uid])
+                if rep is not None:
+                    for j, agent in self.agents.items():
+                        if j != uid:
+                            agent.on_traffic(rep)
             # 2. every agent publishes its estimate stamped t_k
             est = {uid: agent.estimate(t) for uid, agent in self.agents.items()}
             for uid, agent in self.agents.items():
@@ -210,6 +228,11 @@ class Harness:
                     s = truth[uid]
                     pos[sample, n] = (s.x_m, s.y_m, s.h_m)
                     vel[sample, n] = (s.vx_mps, s.vy_mps, s.vh_mps)
+                    if uid not in self.agents:  # its agent is lost: no estimate, no setpoint
+                        epos[sample, n] = evel[sample, n] = acc[sample, n] = np.nan
+                        ecov[sample, n] = np.nan
+                        fca[sample, n] = np.nan
+                        continue
                     e = est[uid]
                     epos[sample, n] = (e.x_m, e.y_m, e.h_m)
                     evel[sample, n] = (e.vx_mps, e.vy_mps, e.vh_mps)
@@ -240,7 +263,21 @@ class Harness:
             est_cov=ecov[:sample], accel_cmd=acc[:sample], f_ca=fca[:sample],
             theorem1={k: v[:sample] for k, v in th1.items()}, theorem2={k: v[:sample] for k, v in th2.items()},
             counters={uid: dict(a.counters) for uid, a in self.agents.items()},
+            lost_at_s=dict(self.lost_at),
         )
+
+    def _lose_agent(self, uid: int, t_s: float) -> None:
+        """Fault "agent_lost": the agent stops for good at t_s; the others see its
+        liveliness end at once (as on loopback, ~ms); its autopilot holds heading,
+        altitude and airspeed from this tick (the bridge's lockstep "agent liveliness
+        lost" failsafe)."""
+        if uid not in self.agents:
+            return
+        del self.agents[uid]
+        self.lost_at[uid] = t_s
+        self.airframes[uid].hold()
+        for agent in self.agents.values():
+            agent.on_peer_lost(uid)
 
     def _monitor(self, sample: int, truth: dict[int, KinematicState], lid: int, live_obs: list[Obstacle],
                  th1: dict, th2: dict, obs_series: dict) -> None:

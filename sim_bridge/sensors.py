@@ -22,7 +22,14 @@ import math
 
 import numpy as np
 
-from onboard.core.measurements import AirspeedMeas, BaroAltitude, GpsFix, HeadingMeas, Measurement
+from onboard.core.measurements import (
+    AirspeedMeas,
+    BaroAltitude,
+    GpsFix,
+    HeadingMeas,
+    Measurement,
+    TrafficReport,
+)
 from onboard.core.types import KinematicState
 from sim_bridge.plant import AirframeState
 from zenflock.params import SensorParams
@@ -165,3 +172,47 @@ class SensorSuite:
             tas = airframe_state.airspeed_mps + p.airspeed_sigma_mps * float(rng.standard_normal())
             out.append(AirspeedMeas(stamp_s=t_s, airspeed_mps=tas, sigma_mps=p.airspeed_sigma_mps))
         return out
+
+
+#: Stream key of the transponders' noise (kept apart from the sensor streams, so adding a
+#: transponder changed no existing sensor sequence).
+TRANSPONDER_STREAM = 0x7A5
+
+
+def transponder_rng(seed: int, uav_id: int) -> np.random.Generator:
+    """The noise stream of UAV uav_id's transponder for the run seed `seed` (the bridge's
+    World and the harness use this same function, so both draw the same reports)."""
+    return np.random.default_rng([int(seed), TRANSPONDER_STREAM, int(uav_id)])
+
+
+class Transponder:
+    """One autopilot's own position broadcast (ADS-B out / Remote ID style).
+
+    It comes from the autopilot and its own GPS, independent of the onboard agent: a
+    UAV whose agent is dead keeps broadcasting. Due at k / transponder_rate_hz (k = 0,
+    1, ...; rate 0 = none); position noise transponder_pos_sigma_m per horizontal axis,
+    altitude noise transponder_alt_sigma_m, velocity noise gps_vel_sigma_mps. The other
+    UAVs' autopilots receive it and forward it to their agents (MAVLink ADSB_VEHICLE)."""
+
+    def __init__(self, uav_id: int, params: SensorParams, rng: np.random.Generator) -> None:
+        self.uav_id = uav_id
+        self.params = params
+        self._rng = rng
+        self._due = _Schedule(params.transponder_rate_hz) if params.transponder_rate_hz > 0.0 else None
+
+    def sample(self, t_s: float, truth: KinematicState) -> TrafficReport | None:
+        """The broadcast due at t_s (s) of the given truth, or None."""
+        if self._due is None or not self._due.due(t_s):
+            return None
+        p = self.params
+        n = self._rng.standard_normal(6)
+        return TrafficReport(
+            uav_id=self.uav_id, stamp_s=t_s,
+            x_m=truth.x_m + p.transponder_pos_sigma_m * float(n[0]),
+            y_m=truth.y_m + p.transponder_pos_sigma_m * float(n[1]),
+            h_m=truth.h_m + p.transponder_alt_sigma_m * float(n[2]),
+            vx_mps=truth.vx_mps + p.gps_vel_sigma_mps * float(n[3]),
+            vy_mps=truth.vy_mps + p.gps_vel_sigma_mps * float(n[4]),
+            vh_mps=truth.vh_mps + p.gps_vel_sigma_mps * float(n[5]),
+            pos_sigma_m=p.transponder_pos_sigma_m, alt_sigma_m=p.transponder_alt_sigma_m,
+        )

@@ -130,6 +130,22 @@ class ObstacleSpec:
                         vy_mps=self.vy_mps, stamp_s=0.0)
 
 
+FaultKind = Literal["agent_lost"]
+
+
+@dataclass(frozen=True, slots=True)
+class FaultSpec:
+    """A fault of the run at at_s: ``agent_lost`` = UAV `uav`'s onboard agent dies for
+    good (SIGKILL, not restarted: a crashed companion computer). Its airframe flies on
+    under the autopilot's lost-link behaviour. `zenflock up` kills the agent process when
+    the simulation clock reaches at_s; the in-process harness stops stepping that agent
+    at the tick of at_s and tells the others it is lost (the liveliness loss)."""
+
+    kind: FaultKind = _req(doc="'agent_lost'")  # noqa: RUF009 (a field specifier)
+    uav: int = _req(lo=1, hi=254, doc="the UAV whose agent is lost")
+    at_s: float = _req(unit="s", lo=0.0, hi=1e6, doc="run time of the fault")
+
+
 @dataclass(frozen=True, slots=True)
 class ScriptedCommand:
     """A command the ground station sends at at_s: `message` is the validated wire message
@@ -195,6 +211,7 @@ class Scenario:
         "codec": (lambda v: v, lambda v: v),  # decoded apart: each table is a wire message
     })
     expect: Expectations = field(default_factory=Expectations, metadata={"doc": "pass/fail criteria"})
+    faults: tuple[FaultSpec, ...] = field(default=(), metadata={"doc": "faults of the run, as [[fault]] tables (sorted by at_s)", "key": "fault"})
 
     @property
     def leader_id(self) -> int:
@@ -352,6 +369,17 @@ def _resolve(sc: Scenario, source: str | None) -> Scenario:
         if ob.oid in seen_oid:
             raise _err(f"obstacle[{k}].oid", f"duplicate obstacle id {ob.oid!r}", source)
         seen_oid.add(ob.oid)
+    lost_seen: set[int] = set()
+    for k, ft in enumerate(sc.faults):
+        if ft.uav not in ids:
+            raise _err(f"fault[{k}].uav", f"unknown UAV id {ft.uav} (ids: {sorted(ids)})", source)
+        if ft.uav in lost_seen:
+            raise _err(f"fault[{k}].uav", f"the agent of UAV {ft.uav} is already lost by an earlier fault", source)
+        lost_seen.add(ft.uav)
+        if ft.at_s > sc.duration_s:
+            raise _err(f"fault[{k}].at_s", f"{ft.at_s:g} s is after the end of the run ({sc.duration_s:g} s)", source)
+    if lost_seen and lost_seen >= ids:
+        raise _err("fault", "every agent is lost: nothing would fly the formation", source)
     for k, c in enumerate(sc.commands):
         if c.at_s > sc.duration_s:
             raise _err(f"command[{k}].at_s", f"{c.at_s:g} s is after the end of the run ({sc.duration_s:g} s)", source)
@@ -363,7 +391,8 @@ def _resolve(sc: Scenario, source: str | None) -> Scenario:
         heading_deg=leader.heading_deg if lc.heading_deg is None else lc.heading_deg,
         airspeed_mps=leader.airspeed_mps if lc.airspeed_mps is None else lc.airspeed_mps,
     )
-    return dataclasses.replace(sc, edges=edges, leader_command=lc)
+    return dataclasses.replace(sc, edges=edges, leader_command=lc,
+                               faults=tuple(sorted(sc.faults, key=lambda f: (f.at_s, f.uav))))
 
 
 def scenario_to_dict(sc: Scenario) -> dict[str, Any]:

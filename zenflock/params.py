@@ -17,6 +17,7 @@ from typing import Any, Literal
 
 OverlapTest = Literal["and", "or"]
 FormationShape = Literal["triangle", "v"]
+LostPeerPolicy = Literal["avoid", "drop"]
 
 
 def param(
@@ -121,6 +122,9 @@ class SensorParams:
     heading_rate_hz: float = param(25.0, unit="Hz", lo=0.1, hi=200.0, doc="heading (attitude yaw) rate")
     heading_sigma_deg: float = param(1.0, unit="deg", lo=0.0, hi=45.0, doc="heading noise (1 sigma)")
     airspeed_sigma_mps: float = param(0.3, unit="m/s", lo=0.0, hi=10.0, doc="airspeed noise (1 sigma)")
+    transponder_rate_hz: float = param(1.0, unit="Hz", lo=0.0, hi=50.0, doc="each autopilot's own position broadcast (ADS-B out / Remote ID style), received by the others' autopilots and forwarded as ADSB_VEHICLE; 0 = none")
+    transponder_pos_sigma_m: float = param(1.5, unit="m", lo=0.0, hi=100.0, doc="noise of the broadcast horizontal position (1 sigma, per axis)")
+    transponder_alt_sigma_m: float = param(3.0, unit="m", lo=0.0, hi=100.0, doc="noise of the broadcast altitude (1 sigma)")
 
 
 @dataclass(frozen=True, slots=True)
@@ -147,3 +151,6 @@ class SafetyParams:
     geofence_radius_m: float = param(20000.0, unit="m", lo=10.0, hi=1e7, doc="horizontal geofence: circle around the origin")
     settle_time_s: float = param(20.0, unit="s", lo=0.0, hi=3600.0, doc="formation error is judged after this time")
     max_formation_error_m: float = param(15.0, unit="m", lo=0.0, hi=10000.0, doc="safety criterion on formation error after settling")
+    lost_peer_policy: LostPeerPolicy = param("avoid", choices=("avoid", "drop"), doc="'avoid': a peer whose agent is lost or silent stays an airborne hazard (predicted by its autopilot's lost-link behaviour, corrected by its broadcast), blocks the slot it flies in, and followers re-slot by least travel without crossings; 'drop': the old behaviour (lost peers leave the avoidance, re-slot by sorted ids), kept to show the collision it causes")
+    lost_drift_mps: float = param(1.0, unit="m/s", lo=0.0, hi=50.0, doc="growth rate of a lost airframe's horizontal uncertainty radius (gusts, heading-hold error)")
+    slot_block_margin_m: float = param(1.0, unit="m", lo=0.0, hi=100.0, doc="a slot is blocked while a lost airframe is predicted within 2r + its uncertainty + this margin of it; released beyond 3 m more")

@@ -22,7 +22,9 @@ from onboard.core.controller import ControlOutput, FlightController
 from onboard.core.delay import DelayLine
 from onboard.core.estimator import OwnStateEstimator
 from onboard.core.graph import FormationGraph
-from onboard.core.measurements import AirspeedMeas, BaroAltitude, GpsFix, HeadingMeas
+from onboard.core.hazards import AirframeTrack, Hazard, LostLinkModel
+from onboard.core.measurements import AirspeedMeas, BaroAltitude, GpsFix, HeadingMeas, TrafficReport
+from onboard.core.slots import SlotPlan, slot_offset
 from onboard.core.types import AccelSetpoint, KinematicState, LeaderCommand, Obstacle
 from zenflock.params import (
     AirframeParams,
@@ -178,7 +180,16 @@ class AgentCore:
         self.home_xy: tuple[float, float] | None = None  # launch point (first estimate)
         self._loiter_centre: tuple[float, float] | None = None
         self.geofence_active = False
+        # Silent peers' airframes (onboard.core.hazards) and the slot plan (onboard.core.slots).
+        self.lost_policy = safety.lost_peer_policy
+        self.lost_model = LostLinkModel(drift_mps=safety.lost_drift_mps)
+        self.tracks: dict[int, AirframeTrack] = {}
+        self.traffic: dict[int, TrafficReport] = {}
+        self.slot_plan = SlotPlan(policy="min_travel" if self.lost_policy == "avoid" else "sorted")
+        self.blocks: dict[int, int] = {}  # slot index -> the lost UAV whose airframe blocks it
+        self.hazards_now: list[Hazard] = []
         self.counters: dict[str, int] = {
+            "traffic_reports": 0, "rejected_traffic": 0, "lost_tracks": 0,
             "geofence_breaches": 0,
             "measurements": 0, "rejected_measurements": 0, "states_used": 0,
             "ticks": 0, "ticks_with_all_neighbours": 0, "leader_changes": 0, "leader_adoptions": 0,
@@ -211,14 +222,106 @@ class AgentCore:
         """A peer's liveliness token appeared (at start, or after a restart)."""
         self.alive.add(uav_id)
         self.neighbours.mark_alive(uav_id)
+        self.tracks.pop(uav_id, None)
+        self.blocks = {k: u for k, u in self.blocks.items() if u != uav_id}
 
     def on_peer_lost(self, uav_id: int) -> None:
-        """A peer disappeared (liveliness); if it led, the lead passes by the rule."""
+        """A peer disappeared (liveliness): it leaves the law; if it led, the lead passes by
+        the rule. Under the "avoid" policy its airframe stays avoided: a track from its last
+        state (or broadcast) is predicted by the lost-link model, and the slot it flew in
+        stays blocked while the airframe is predicted in it."""
+        if uav_id == self.uav_id:
+            return
+        entry = self.neighbours.entries.get(uav_id)
         self.alive.discard(uav_id)
         self.peer_leader.pop(uav_id, None)
         self.neighbours.mark_lost(uav_id)
+        if self.lost_policy == "avoid" and uav_id not in self.tracks:
+            track = None
+            if entry is not None:
+                track = AirframeTrack.from_state(entry.state, silent_since_s=entry.state.stamp_s,
+                                                 model=self.lost_model)
+            rep = self.traffic.get(uav_id)
+            if rep is not None:
+                if track is None:
+                    track = AirframeTrack.from_report(rep)
+                else:
+                    track.correct(rep)
+            if track is not None:
+                self.tracks[uav_id] = track
+                self.counters["lost_tracks"] += 1
+            k = self.slot_plan.assignment.get(uav_id)
+            if k is not None and uav_id != self.leader_id:
+                self.blocks[k] = uav_id
         if uav_id == self.leader_id:
             self.elect_leader()
+
+    def on_traffic(self, report: TrafficReport) -> bool:
+        """Another aircraft's own broadcast (its autopilot's, ADSB_VEHICLE): kept per UAV
+        (the newest) and used to correct the track of a peer whose agent is silent.
+        Non-finite or own reports are refused and counted."""
+        if report.uav_id == self.uav_id or not report.is_finite():
+            self.counters["rejected_traffic"] += 1
+            return False
+        old = self.traffic.get(report.uav_id)
+        if old is not None and report.stamp_s < old.stamp_s:
+            self.counters["rejected_traffic"] += 1
+            return False
+        self.traffic[report.uav_id] = report
+        self.counters["traffic_reports"] += 1
+        tr = self.tracks.get(report.uav_id)
+        if tr is not None:
+            tr.correct(report)
+        elif self.lost_policy == "avoid" and report.uav_id in self.neighbours.lost:
+            self.tracks[report.uav_id] = AirframeTrack.from_report(report)
+            self.counters["lost_tracks"] += 1
+        return True
+
+    def hazards(self, t_s: float) -> list[Hazard]:
+        """The predicted airframes of every silent peer at t_s (policy "avoid"; none
+        under "drop"): lost ones (liveliness gone) and live ones whose latest state is
+        older than neighbour_max_age_s or invalid, in ascending id."""
+        if self.lost_policy != "avoid":
+            return []
+        out = [self.tracks[u].predict(t_s, self.lost_model) for u in sorted(self.tracks)]
+        for uid in sorted(self.neighbours.entries):
+            st = self.neighbours.entries[uid].state
+            if st.valid and t_s - st.stamp_s <= self.neighbours.max_age_s:
+                continue
+            tr = AirframeTrack.from_state(st, silent_since_s=st.stamp_s, model=self.lost_model)
+            rep = self.traffic.get(uid)
+            if rep is not None:
+                tr.correct(rep)
+            out.append(tr.predict(t_s, self.lost_model))
+        return sorted(out, key=lambda h: h.state.uav_id)
+
+    def _update_blocks(self, leader: KinematicState | None, hazards: list[Hazard], n_followers: int) -> None:
+        """Slots a lost airframe is predicted in: blocked while within 2r + u + margin of the
+        slot, released 3 m beyond (hysteresis); the lost follower's own slot is blocked from
+        the loss until its airframe has left it."""
+        if leader is None:
+            return
+        spacing = self.controller.formation.spacing_m
+        two_r = 2.0 * self.controller.vertical.safe_radius_m
+        margin = self.safety.slot_block_margin_m
+        n_slots = n_followers + len(hazards) + 2
+        rel = {h.state.uav_id: (hz.to_leader_frame(leader, h.state.x_m, h.state.y_m), h.uncertainty_m)
+               for h in hazards if h.state.uav_id != self.leader_id}
+        blocks: dict[int, int] = {}
+        for k in range(n_slots):
+            sx, sy = slot_offset(k, spacing)
+            holder = self.blocks.get(k)
+            for uid, ((a, r), u) in rel.items():
+                d = math.hypot(a - sx, r - sy)
+                on = two_r + u + margin
+                if d < on or (holder == uid and d < on + 3.0):
+                    blocks[k] = uid
+                    break
+        # a blocked slot whose lost UAV has no prediction (no state ever) stays blocked
+        for k, uid in self.blocks.items():
+            if uid not in rel and uid not in self.alive and k not in blocks:
+                blocks[k] = uid
+        self.blocks = blocks
 
     def live_ids(self) -> list[int]:
         """This UAV and every peer whose state it holds and that is not lost."""
@@ -352,10 +455,19 @@ class AgentCore:
                                          airspeed_mps=self.command.airspeed_mps, waypoint=None)
         cmd = self.effective_command(own) if (self.is_leader or leader_state is None) else self.command
         live_followers = [u for u in self.live_ids() if u != self.leader_id and u not in self.neighbours.lost]
+        hazards = self.hazards(t_s)
+        self.hazards_now = hazards
+        if self.lost_policy == "avoid":
+            self._update_blocks(leader_state, hazards, len(live_followers))
+        plan = self.slot_plan.update(leader_id=self.leader_id, followers=live_followers, blocked=self.blocks,
+                                     spacing_m=self.controller.formation.spacing_m)
+        k = plan.get(self.uav_id)
+        slot = slot_offset(k, self.controller.formation.spacing_m) if k is not None else None
         out = self.controller.step(
             t_s=t_s, own=own, peers=peers, leader_id=self.leader_id, command=cmd,
             obstacles=self.sensed_obstacles(t_s), live_followers=live_followers,
             airspeed_mps=self.estimator.airspeed_mps, leader_turn_rate_dps=self._leader_turn_rate_dps,
+            hazards=hazards, slot=slot,
         )
         nbrs = self.graph.neighbours(self.uav_id)
         self.counters["ticks"] += 1

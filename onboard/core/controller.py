@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from onboard.core import horizontal as hz
 from onboard.core.consensus import consensus_accel
 from onboard.core.graph import FormationGraph
+from onboard.core.hazards import Hazard
 from onboard.core.types import AccelSetpoint, KinematicState, LeaderCommand, Obstacle
 from onboard.core.vertical_apf import apf_force_on
 from zenflock.params import FormationParams, GuidanceParams, SafetyParams, VerticalParams
@@ -46,6 +47,7 @@ class ControlDiagnostics:
     apf_neighbours: int
     slot_error_m: float | None
     holding_last_command: bool
+    hazards: int = 0  # silent peers' predicted airframes avoided this decision
 
 
 @dataclass(frozen=True, slots=True)
@@ -111,6 +113,8 @@ class FlightController:
         live_followers: Sequence[int] | None = None,
         airspeed_mps: float | None = None,
         leader_turn_rate_dps: float = 0.0,
+        hazards: Sequence[Hazard] = (),
+        slot: tuple[float, float] | None = None,
     ) -> ControlOutput:
         """One control decision at time t_s.
 
@@ -119,7 +123,12 @@ class FlightController:
         command in force (for a follower without a leader state, the last one it knows:
         the "no path to the leader" degraded mode flies it itself); live_followers: ids
         slotted in the formation (default: the graph's followers that are in peers or
-        self); airspeed_mps: own airspeed estimate if known.
+        self); airspeed_mps: own airspeed estimate if known; hazards: the predicted
+        airframes of silent peers (`onboard.core.hazards`), avoided by every UAV, leader
+        included, through the vertical APF (Eq. 13, zenflock's extension for the leader)
+        and the horizontal repulsion, never part of the consensus law; slot: this
+        follower's slot (along_m, right_m) by the agent's slot plan (default: by sorted
+        live follower ids, `hz.slot_offsets`).
         """
         g, sp = self.guidance, self.safety
         is_leader = own.uav_id == leader_id
@@ -157,11 +166,14 @@ class FlightController:
             )
             ah = f_form
         n_apf = 0
-        if self.avoidance == "composite" and not is_leader:
-            others = [(uid, s.h_m, (s.x_m, s.y_m)) for uid, s in peers.items() if uid != own.uav_id]
+        if self.avoidance == "composite":
+            others = [] if is_leader else [(uid, s.h_m, (s.x_m, s.y_m)) for uid, s in peers.items()
+                                           if uid != own.uav_id]
+            others += [(h.state.uav_id, h.state.h_m, (h.state.x_m, h.state.y_m)) for h in hazards]
             n_apf = len(others)
             if others:
-                f_ca = apf_force_on(own.uav_id, own.h_m, (own.x_m, own.y_m), others, len(others) + 1, self.vertical)
+                n_all = len(others) + 1 if not is_leader else len(peers) + len(hazards) + 1
+                f_ca = apf_force_on(own.uav_id, own.h_m, (own.x_m, own.y_m), others, max(n_all, 2), self.vertical)
                 ah += f_ca
         ah = max(-self.vertical.max_accel_mps2, min(self.vertical.max_accel_mps2, ah))
 
@@ -174,8 +186,7 @@ class FlightController:
             if self._slot_key != key:  # slots change only with the live set or the formation
                 self._slot_key = key
                 self._slots = hz.slot_offsets(followers, shape=self.formation.shape, spacing_m=self.formation.spacing_m)
-            offsets = self._slots
-            off = offsets.get(own.uav_id, (0.0, 0.0))
+            off = slot if slot is not None else self._slots.get(own.uav_id, (0.0, 0.0))
             track = hz.slot_accel(own, leader_state, off, params=g, leader_turn_rate_dps=leader_turn_rate_dps)
             sx, sy = hz.slot_position(leader_state, off)
             slot_err = math.hypot(sx - own.x_m, sy - own.y_m)
@@ -195,6 +206,9 @@ class FlightController:
         nbr = (0.0, 0.0)
         if self.avoidance != "off" and not is_leader:
             nbr = hz.neighbour_accel(own, peers, params=g, safe_height_m=self.vertical.safe_height_m)
+        if self.avoidance != "off" and hazards:
+            ha = hz.hazard_accel(own, hazards, params=g, safe_height_m=self.vertical.safe_height_m)
+            nbr = (nbr[0] + ha[0], nbr[1] + ha[1])
         ax = track[0] + obs[0] + nbr[0]
         ay = track[1] + obs[1] + nbr[1]
         ax, ay = hz.saturate(ax, ay, g.max_lateral_accel_mps2)
@@ -209,6 +223,7 @@ class FlightController:
             apf_neighbours=n_apf,
             slot_error_m=slot_err,
             holding_last_command=holding,
+            hazards=len(hazards),
         )
         return ControlOutput(AccelSetpoint(stamp_s=t_s, ax_mps2=ax, ay_mps2=ay, ah_mps2=ah), diag)
 

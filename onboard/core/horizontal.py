@@ -34,6 +34,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Literal
 
+from onboard.core.hazards import Hazard
 from onboard.core.types import KinematicState, LeaderCommand, Obstacle
 from zenflock.params import GuidanceParams
 
@@ -264,6 +265,47 @@ def neighbour_accel(
         ax += mag * dx / d
         ay += mag * dy / d
     return ax, ay
+
+
+def hazard_accel(
+    own: KinematicState,
+    hazards: Iterable[Hazard],
+    *,
+    params: GuidanceParams,
+    safe_height_m: float,
+) -> tuple[float, float]:
+    """Horizontal repulsion from the predicted airframes of silent peers (m/s^2, ENU).
+
+    The neighbour field of `neighbour_accel` (Khatib form inside neighbour_margin_m),
+    evaluated on the distance to the edge of the hazard's uncertainty disc, d - u, so the
+    field reaches further the older the prediction; it acts while the two safe-region
+    cylinders may overlap vertically (|dh| <= safe height + 2 m of altitude uncertainty).
+    It applies to the leader too: a lost airframe is not a formation member but an
+    airborne hazard (Assumption 2 keeps the leader free of its followers, not of hazards;
+    zenflock's extension). Coincident positions push east for the larger id."""
+    ax = ay = 0.0
+    for hzd in hazards:
+        o = hzd.state
+        if abs(own.h_m - o.h_m) > safe_height_m + 2.0:
+            continue
+        dx, dy = own.x_m - o.x_m, own.y_m - o.y_m
+        d = math.hypot(dx, dy)
+        mag = _khatib_magnitude(d - hzd.uncertainty_m, params.neighbour_margin_m, params.neighbour_gain,
+                                rho_min_m=0.5)
+        if mag == 0.0:
+            continue
+        if d < _EPS:
+            dx, dy, d = (1.0, 0.0, 1.0) if own.uav_id > o.uav_id else (-1.0, 0.0, 1.0)
+        ax += mag * dx / d
+        ay += mag * dy / d
+    return ax, ay
+
+
+def to_leader_frame(leader: KinematicState, x_m: float, y_m: float) -> tuple[float, float]:
+    """(along_m, right_m) of an ENU point in the leader's frame (the inverse of `slot_position`)."""
+    f, r = forward_right(leader.heading_deg)
+    dx, dy = x_m - leader.x_m, y_m - leader.y_m
+    return dx * f[0] + dy * f[1], dx * r[0] + dy * r[1]
 
 
 def saturate(ax: float, ay: float, limit: float) -> tuple[float, float]:

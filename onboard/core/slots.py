@@ -1,0 +1,148 @@
+"""Who flies which formation slot: the assignment after a loss, a succession or a join.
+
+Frame: the leader's frame, (along_m, right_m), along < 0 = behind the leader; metres.
+
+Slots come in one canonical order (`slot_offset(k)`): rank by rank down the two arms of a
+60-degree V, right then left (index 0 = rank 1 right, 1 = rank 1 left, 2 = rank 2 right,
+...). With two followers this is the paper's regular triangle with the leader in front.
+At the start, followers take the slots in ascending id order (`hz.slot_offsets`).
+
+After a change of the live follower set, of the leader or of the blocked slots, the m
+live followers are assigned to slots rank by rank from the front, blocked slots skipped
+(`candidate_slots`: full ranks are filled, a last half-filled rank's follower takes the
+side that costs least), by the assignment that minimises the sum of the straight-line
+distances each follower travels from where it is in the formation to its new slot
+(`scipy.optimize.linear_sum_assignment`). A minimum-sum Euclidean assignment has no two
+crossing paths: if the straight paths a->s and b->t crossed at a point X, then by the
+triangle inequality |a-t| + |b-s| < |a-X| + |X-t| + |b-X| + |X-s| = |a-s| + |b-t|, so
+swapping the two targets would be shorter, contradicting optimality. Followers already
+in a slot that stays free keep it (zero travel is optimal), so a loss moves no one who
+need not move.
+
+"Where it is in the formation" is computed from what every agent knows alike (the
+previous assignment's slot offsets, expressed relative to the new leader's previous
+slot after a succession), not from anyone's estimate, so every agent that saw the same
+events computes the same assignment. Blocked slots (a lost airframe predicted in or near
+them, `onboard.core.hazards`) are left out, so the formation opens away from a lost
+airframe instead of closing into it; the slot the lost follower flew in is blocked from
+the moment of the loss, while its airframe is predicted in it.
+
+`policy = "sorted"` is the behaviour before zenflock tracked lost airframes (slots by
+sorted live ids, blocking ignored): kept, not default, to show why it is not.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+Offset = tuple[float, float]
+
+
+def slot_offset(index: int, spacing_m: float) -> Offset:
+    """(along_m, right_m) of canonical slot `index` (0-based) for arm spacing spacing_m."""
+    rank = index // 2 + 1
+    side = 1.0 if index % 2 == 0 else -1.0
+    return (-rank * spacing_m * math.cos(math.radians(30.0)), side * rank * spacing_m * 0.5)
+
+
+def candidate_slots(m: int, blocked: Iterable[int] = ()) -> tuple[list[int], list[int]]:
+    """The slots m followers may take: (mandatory, optional) slot indices.
+
+    Ranks are filled front to back, skipping blocked slots: every free slot of a rank that
+    the m followers fill completely is mandatory; the last, partly filled rank's free
+    slots are optional (its followers take the side that costs least travel)."""
+    blk = set(blocked)
+    mandatory: list[int] = []
+    optional: list[int] = []
+    need = m
+    rank = 0
+    while need > 0:
+        free = [k for k in (2 * rank, 2 * rank + 1) if k not in blk]
+        if len(free) <= need:
+            mandatory += free
+            need -= len(free)
+        else:
+            optional = free
+            need = 0
+        rank += 1
+        if rank > m + len(blk) + 1:  # cannot happen with finitely many blocked slots
+            raise ValueError("slots: no free slots")
+    return mandatory, optional
+
+
+def assign_min_travel(starts: Mapping[int, Offset], mandatory: Sequence[int], optional: Sequence[int] = (),
+                      *, spacing_m: float) -> dict[int, int]:
+    """Followers (id -> start offset in the leader's frame, m) to slot indices: every
+    mandatory slot is taken, the rest of the followers take optional ones, and the sum of
+    Euclidean travel is the least among such assignments (mandatory columns carry a bonus
+    larger than any travel, so filling them always wins). Deterministic for the same
+    input (followers sorted by id, slots in the given order)."""
+    ids = sorted(starts)
+    slots = list(mandatory) + list(optional)
+    if len(ids) < len(mandatory) or len(ids) > len(slots):
+        raise ValueError(f"slots: {len(ids)} followers for {len(mandatory)} mandatory / {len(slots)} slots")
+    if not ids:
+        return {}
+    cost = np.empty((len(ids), len(slots)))
+    for r, uid in enumerate(ids):
+        ax, ay = starts[uid]
+        for c, s in enumerate(slots):
+            bx, by = slot_offset(s, spacing_m)
+            cost[r, c] = math.hypot(ax - bx, ay - by)
+    bonus = 10.0 * (float(cost.max()) + 1.0) * len(ids)
+    cost[:, : len(mandatory)] -= bonus
+    rows, cols = linear_sum_assignment(cost)
+    return {ids[r]: int(slots[c]) for r, c in zip(rows, cols, strict=True)}
+
+
+@dataclass(slots=True)
+class SlotPlan:
+    """The formation's slot assignment as one agent keeps it (see the module docstring).
+
+    `update()` is called every decision with the live followers, the leader and the
+    blocked slot indices; it reassigns only when one of them changed and returns
+    follower id -> slot index. `reassignments` counts the changes."""
+
+    policy: str = "min_travel"  # "min_travel" | "sorted"
+    leader_id: int | None = None
+    followers: tuple[int, ...] = ()
+    blocked: frozenset[int] = frozenset()
+    assignment: dict[int, int] = field(default_factory=dict)
+    reassignments: int = 0
+
+    def update(self, *, leader_id: int, followers: Iterable[int], blocked: Iterable[int] = (),
+               spacing_m: float) -> dict[int, int]:
+        fol = tuple(sorted(followers))
+        blk = frozenset(blocked) if self.policy == "min_travel" else frozenset()
+        if self.leader_id is None or self.policy == "sorted":
+            if (self.leader_id, self.followers, self.blocked) != (leader_id, fol, blk):
+                if self.leader_id is not None:
+                    self.reassignments += 1
+                self.leader_id, self.followers, self.blocked = leader_id, fol, blk
+                self.assignment = {u: k for k, u in enumerate(fol)}
+            return self.assignment
+        if (leader_id, fol, blk) == (self.leader_id, self.followers, self.blocked):
+            return self.assignment
+        prev = self.assignment
+        # where each follower is, relative to the new leader, by the previous assignment
+        ref = slot_offset(prev[leader_id], spacing_m) if leader_id in prev else (0.0, 0.0)
+        canonical = {u: k for k, u in enumerate(fol)}
+        starts: dict[int, Offset] = {}
+        for u in fol:
+            if u in prev:
+                ox, oy = slot_offset(prev[u], spacing_m)
+            elif u == self.leader_id:  # the former leader is back as a follower: it was at the apex
+                ox, oy = 0.0, 0.0
+            else:  # a joiner: its canonical slot
+                ox, oy = slot_offset(canonical[u], spacing_m)
+            starts[u] = (ox - ref[0], oy - ref[1])
+        mandatory, optional = candidate_slots(len(fol), blk)
+        self.assignment = assign_min_travel(starts, mandatory, optional, spacing_m=spacing_m)
+        self.leader_id, self.followers, self.blocked = leader_id, fol, blk
+        self.reassignments += 1
+        return self.assignment
