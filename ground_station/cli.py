@@ -10,14 +10,17 @@
       obstacle remove --id OID | obstacle list
       record --out FILE.mcap [--duration S]
       plot FILE.mcap|truth.csv --out DIR
-      replay FILE.mcap [--speed X]        into --swarm (default '<orig>-replay')
+      replay FILE.mcap [--speed X] [--swarm ID]   into ID (default '<orig>-replay')
 
 Security: ``--keys DIR`` (default ``$ZENFLOCK_KEYS``; a run of ``zenflock up`` keeps its
 folder in ``OUT/keys``) opens the session over mutual TLS as the ``gcs`` identity, the only
 one the swarm takes commands from; ``record`` runs as ``observer`` (read only) and
 ``replay`` as ``replay`` (writes only into ``<swarm>-replay``); ``--identity`` overrides.
-``--config`` takes a complete Zenoh config (``OUT/zenoh-gcs.json5``); ``--insecure``
-talks plain tcp/ and says so.
+``--config`` takes a complete Zenoh config (``OUT/zenoh-gcs.json5``); its certificate
+decides the identity. ``--insecure`` talks plain tcp/ and says so. A command the identity
+may not give (the swarm's access control would drop it without an answer: a command
+would time out, a replay would publish into nothing) is refused before anything is
+sent, naming the identity and the one to use (exit 2).
 
 Frame: local ENU (x east, y north, h up) in metres, headings degrees clockwise from north.
 `--scenario` (a shipped name or a TOML file) gives the limits commands are checked
@@ -39,10 +42,12 @@ from typing import Any
 
 from ground_station.client import GroundStation, NoReplyError, fmt_opt
 from ground_station.validate import Limits
+from zenflock import keys
 from zenflock.errors import CommandRejectedError, ConfigError, SchemaError, ZenflockError
 from zenflock.messages import CommandReply, ObstacleSpec, SimReply
 from zenflock.net import NetError
 from zenflock.security import pki
+from zenflock.security import zenoh_secure as zs
 from zenflock.security.runtime import NetSecurity, add_security_args
 
 log = logging.getLogger("zenflock-gcs")
@@ -149,6 +154,9 @@ def build_parser() -> argparse.ArgumentParser:
     rp = sub.add_parser("replay", help="republish a recording into another swarm id")
     rp.add_argument("file", metavar="FILE.mcap")
     rp.add_argument("--speed", type=_positive, default=1.0, metavar="X", help="time factor (default 1)")
+    rp.add_argument("--swarm", default=argparse.SUPPRESS,
+                    help="target swarm id (default '<recorded swarm>-replay', the only one a secure replay may "
+                         "write)")
     return p
 
 
@@ -179,9 +187,79 @@ def _security(ns: argparse.Namespace, swarm: str) -> NetSecurity | None:
     return NetSecurity.from_args(ns, swarm=swarm, who="zenflock-gcs")
 
 
+#: the key each commanding subcommand queries (only identities allowed to query it may run it)
+_COMMAND_KEYS = {"leader": keys.cmd_leader, "formation": keys.cmd_formation, "hold": keys.cmd_swarm,
+                 "rtl": keys.cmd_swarm, "resume": keys.cmd_swarm, "obstacle": keys.sim_cmd}
+
+
+def config_identity(path: str) -> str | None:
+    """The identity a Zenoh config file opens its session as: the common name of its TLS
+    certificate (None: no certificate, e.g. an insecure config, or one zenoh will refuse
+    anyway with its own message)."""
+    from pathlib import Path
+
+    import zenoh
+    from cryptography import x509
+    from cryptography.x509.oid import NameOID
+
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+        cert_path = json.loads(zenoh.Config.from_json5(text).get_json("transport/link/tls/connect_certificate"))
+        if not isinstance(cert_path, str):
+            return None
+        cert = x509.load_pem_x509_certificate(Path(cert_path).read_bytes())
+    except (OSError, ValueError, zenoh.ZError):
+        return None
+    names = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)
+    return str(names[0].value) if names else None
+
+
+def _session_identity(ns: argparse.Namespace) -> tuple[str | None, str]:
+    """The identity the session opens as (None: insecure or unknown) and where it comes
+    from, for messages."""
+    if ns.config is not None:
+        return config_identity(ns.config), f"the certificate of --config {ns.config}"
+    if ns.insecure:
+        return None, ""
+    ident = _identity(ns)
+    return ident, (f"--identity {ident}" if ns.identity else f"{ns.command}'s default identity")
+
+
+def check_rights(ns: argparse.Namespace, swarm: str, *, replay_target: str | None = None) -> None:
+    """UsageError unless the session's identity may do `ns.command` in `swarm` (from the
+    swarm's access control, `zenoh_secure.grants`); nothing to check when insecure.
+    `replay_target`: the swarm a replay writes into."""
+    identity, source = _session_identity(ns)
+    if identity is None:
+        return
+    try:
+        g = zs.grants(identity, swarm)
+    except pki.PkiError:
+        return  # not one of the swarm's identities: its access control refuses everything
+    cmd, who = ns.command, f"identity {identity!r} ({source})"
+    if cmd in _COMMAND_KEYS:
+        key = _COMMAND_KEYS[cmd](swarm)
+        if key not in g.query:
+            raise UsageError(f"{cmd}: {who} may not command the swarm: its access control takes commands "
+                             f"({key}) from '{pki.GCS}' only; drop --identity or use --identity {pki.GCS} "
+                             "(with --config: OUT/zenoh-gcs.json5)")
+    elif cmd in ("status", "watch", "record"):
+        if f"{keys.ROOT}/{swarm}/**" not in g.subscribe:
+            raise UsageError(f"{cmd}: {who} may not read swarm {swarm!r}: use --identity {pki.GCS} or "
+                             f"{pki.OBSERVER}")
+    elif cmd == "replay" and replay_target is not None:
+        if f"{keys.ROOT}/{replay_target}/**" not in g.put:
+            raise UsageError(f"replay: {who} may not publish into {replay_target!r}: only '{pki.REPLAY}' writes "
+                             f"there (the swarm's access control); use --keys DIR (replay runs as "
+                             f"'{pki.REPLAY}') and no --identity")
+
+
 def _station(ns: argparse.Namespace, limits: Limits, swarm: str, *, watch: bool = True) -> GroundStation:
+    identity, _ = _session_identity(ns)
+    # only the gcs identity holds the ground link (an observer's watch would be refused it)
     return GroundStation(swarm=swarm, security=_security(ns, swarm), connect=ns.connect, config_file=ns.config,
-                         identity=_identity(ns), limits=limits, reply_timeout_s=ns.timeout, watch=watch)
+                         identity=_identity(ns), limits=limits, reply_timeout_s=ns.timeout, watch=watch,
+                         ground_link=identity in (None, pki.GCS))
 
 
 def _print_replies(replies: Sequence[CommandReply]) -> None:
@@ -228,6 +306,7 @@ async def _run_network(ns: argparse.Namespace, limits: Limits, swarm: str) -> in
         return await _record(ns, swarm)
     if cmd == "replay":
         return await _replay(ns)
+    check_rights(ns, swarm)
     watch_view = cmd in ("status", "watch", "formation", "hold", "rtl", "resume")
     async with _station(ns, limits, swarm, watch=watch_view) as gs:
         if cmd == "status":
@@ -297,6 +376,7 @@ async def _record(ns: argparse.Namespace, swarm: str) -> int:
         print(f"record: {st.messages} messages, {st.channels} channels, {st.undecodable} undecodable, "
               f"{st.dropped} dropped", file=sys.stderr, flush=True)
 
+    check_rights(ns, swarm)
     stop = _stop_event()
     async with _open_node(ns, swarm) as node:
         rec = Recorder(ns.out, swarm=swarm, status_period_s=ns.status_period or None)
@@ -329,6 +409,7 @@ async def _replay(ns: argparse.Namespace) -> int:
         if ns.swarm is not None and ns.swarm != allowed:
             raise UsageError(f"--swarm {ns.swarm!r}: a secure replay of {src!r} goes into {allowed!r} only "
                              "(the replay identity's access control); --insecure for another target")
+    check_rights(ns, src, replay_target=ns.swarm or replay_swarm(src))
     stop = _stop_event()
     async with _open_node(ns, src) as node:
         def ready(st: Any) -> None:
@@ -374,8 +455,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         if ns.command == "plot":
             return _plot(ns)
         limits, swarm = _limits(ns)
-        from zenflock import keys
-
         keys.validate_swarm(swarm)
         return asyncio.run(_run_network(ns, limits, swarm))
     except (ConfigError, UsageError) as e:

@@ -222,7 +222,9 @@ class GroundStation:
     ready settings dict / JSON5 text / zenoh.Config (overrides both). `limits`: envelope
     and geofence for the checks before sending (defaults: the parameter defaults).
     `reply_timeout_s`: how long a command waits for replies. `watch`: keep subscriptions
-    on states, truth, obstacles, liveliness and leader announcements in `view`.
+    on states, truth, obstacles, liveliness and leader announcements in `view`, and (when
+    `ground_link`) hold the swarm's ground-link liveliness token, which only the ``gcs``
+    identity may hold (default: unless `security` is secure and `identity` another one).
     """
 
     def __init__(
@@ -239,6 +241,7 @@ class GroundStation:
         reply_timeout_s: float = 2.0,
         open_timeout_s: float = 10.0,
         watch: bool = True,
+        ground_link: bool | None = None,
     ) -> None:
         """Zenoh settings, first given wins: `settings` (a dict or JSON5 text),
         `config_file` (e.g. a run's ``zenoh-gcs.json5``), or `security` (a client as
@@ -263,6 +266,9 @@ class GroundStation:
         self.view = SwarmView()
         self.sent: list[Message] = []  # every command that went out (for tests and logs)
         self._watch = watch
+        if ground_link is None:
+            ground_link = not (security is not None and security.is_secure and identity != GCS)
+        self._ground_link = ground_link
         self._seq = SeqSource()
         self._node = ZenohNode(settings, name="gcs", open_timeout_s=open_timeout_s)
         self._tasks: list[asyncio.Task[None]] = []
@@ -275,10 +281,11 @@ class GroundStation:
     async def __aenter__(self) -> GroundStation:
         await self._node.open()
         try:
-            if self._watch:
+            if self._watch and self._ground_link:
                 # a ground station that watches holds the swarm's ground link open
                 self._token = self._node.liveliness_token(
                     keys.gcs_alive(self.swarm_id, f"{self.sender}-{os.getpid()}"))
+            if self._watch:
                 self._start_watching()
         except BaseException:
             await self._node.aclose()
