@@ -35,6 +35,7 @@ import argparse
 import asyncio
 import json
 import logging
+import re
 import signal
 import sys
 from collections.abc import Sequence
@@ -470,7 +471,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"NO REPLY: {e}")
         return 1
     except NetError as e:
-        print(f"zenflock-gcs: cannot reach the swarm: {e}", file=sys.stderr)
+        text = re.sub(r"\s+at /\S+\.rs:\d+\.?", "", str(e))  # zenoh's Rust source location
+        hint = "" if ns.insecure else (" (is the router up there, and are the keys this swarm's? a certificate of "
+                                       "another swarm's CA cannot connect)")
+        print(f"zenflock-gcs: cannot reach the swarm: {text}{hint}", file=sys.stderr)
         return 1
     except ZenflockError as e:
         print(f"zenflock-gcs: error: {e}", file=sys.stderr)

@@ -64,8 +64,9 @@ def test_observer_is_refused_commanding_before_anything_is_sent(tmp_path: Path) 
     observer``, or the observer's config file)
     WHEN it gives a leader, swarm, formation or obstacle command
     THEN each exits 2 at once with one line naming 'observer' and 'gcs' (no traceback, no
-    'NO REPLY' after a timeout) and the router saw nothing to refuse; the ground station
-    identity still reads (status as observer exits 1 only because no UAV flies)."""
+    'NO REPLY' after a timeout) and the router saw nothing to refuse; the observer still
+    reads (status exits 1 only because no UAV flies); keys of another CA are told to be
+    checked, without zenoh's Rust source location."""
     ep = secure_endpoint()
     report = tmp_path / "router.json"
     observer_cfg = client_config(tmp_path / "zenoh-client.json5", pki.OBSERVER, ep)
@@ -87,6 +88,12 @@ def test_observer_is_refused_commanding_before_anything_is_sent(tmp_path: Path) 
         assert p.returncode == 1 and "no UAV seen in swarm 'demo'" in p.stdout, (p.stdout, p.stderr)
         p = gcs("--connect", ep, "--identity", "replay", "status")
         assert p.returncode == 2 and "'replay'" in p.stderr and "may not read" in p.stderr, p.stderr
+        # keys of another swarm's CA: the TLS handshake fails; the message says what to check
+        other = tmp_path / "other-keys"
+        pki.init_keys(other, uav_ids=(1, 2, 3))
+        p = gcs("--keys", str(other), "--connect", ep, "status")
+        assert p.returncode == 1 and "cannot reach the swarm" in p.stderr, (p.stdout, p.stderr)
+        assert "another swarm's CA" in p.stderr and ".rs:" not in p.stderr, p.stderr
     rep = json.loads(report.read_text())
     assert rep["secure"] is True and rep["acl_refused"] == 0, rep  # nothing of it was sent
 
