@@ -47,6 +47,7 @@ from zenflock import keys
 from zenflock.errors import CommandRejectedError, ConfigError, SchemaError, ZenflockError
 from zenflock.messages import CommandReply, ObstacleSpec, SimReply
 from zenflock.net import NetError
+from zenflock.pipes import stdout_closed
 from zenflock.security import pki
 from zenflock.security import zenoh_secure as zs
 from zenflock.security.runtime import NetSecurity, add_security_args
@@ -481,3 +482,5 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:  # `zenflock-gcs status | head`
+        return stdout_closed()

@@ -22,6 +22,7 @@ import pytest
 
 from ground_station.recorder import McapSink
 from tests.helpers_procs import REPO_ROOT, router, secure_endpoint, security, swarm_keys
+from tests.test_cli_pipes import run_into_closed_pipe
 from zenflock import keys
 from zenflock import messages as m
 from zenflock.net import ZenohNode
@@ -86,6 +87,8 @@ def test_observer_is_refused_commanding_before_anything_is_sent(tmp_path: Path) 
         # reading is what the observer is for: it gets through (no UAV here: exit 1, said so)
         p = gcs("--config", str(observer_cfg), "status")
         assert p.returncode == 1 and "no UAV seen in swarm 'demo'" in p.stdout, (p.stdout, p.stderr)
+        p = run_into_closed_pipe("-m", "ground_station", "--config", str(observer_cfg), "status")  # `| head -0`
+        assert p.returncode == 1 and "Traceback" not in p.stderr, (p.returncode, p.stderr)
         p = gcs("--connect", ep, "--identity", "replay", "status")
         assert p.returncode == 2 and "'replay'" in p.stderr and "may not read" in p.stderr, p.stderr
         # keys of another swarm's CA: the TLS handshake fails; the message says what to check

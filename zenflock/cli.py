@@ -23,6 +23,7 @@ from zenflock.bench.runner import add_parser as add_bench
 from zenflock.errors import ZenflockError
 from zenflock.launch import add_parser as add_up
 from zenflock.margin import add_parser as add_margin
+from zenflock.pipes import stdout_closed
 from zenflock.security.cli import add_parser as add_keys
 from zenflock.sweep import add_parser as add_sweep
 
@@ -91,6 +92,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"zenflock {ns.command}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `zenflock ... | head`
+        return stdout_closed()
 
 
 if __name__ == "__main__":

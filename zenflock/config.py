@@ -481,4 +481,9 @@ def check_scenario_main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(check_scenario_main())
+    try:
+        sys.exit(check_scenario_main())
+    except BrokenPipeError:  # `python -m zenflock.config --list | head`
+        from zenflock.pipes import stdout_closed
+
+        sys.exit(stdout_closed())
