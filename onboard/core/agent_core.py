@@ -15,6 +15,7 @@ neighbours' states stamped up to t.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from onboard.core import horizontal as hz
@@ -40,6 +41,16 @@ Measurement = GpsFix | BaroAltitude | HeadingMeas | AirspeedMeas
 
 #: Time constant (s) of the low-pass on the leader's turn rate, fed forward to the slots.
 LEADER_TURN_TAU_S = 0.2
+
+#: Horizontal distance (m) from the leader inside which a lost airframe makes the formation
+#: keep a vertical separation from it (`AgentCore.hazard_separation`): the formation's extent
+#: (a V of ten is ~45 m long) plus what a 56 m/s turn sweeps in a second.
+HAZARD_RANGE_M = 100.0
+#: Vertical margin (m) beyond the safe height dh that the formation aims for from a lost airframe,
+#: and the part of it (HAZARD_CLEAR_M) every member must have before the formation counts as
+#: vertically clear (turns go on, slots near the airframe are no longer blocked).
+HAZARD_VERTICAL_MARGIN_M = 2.0
+HAZARD_CLEAR_M = 1.0
 
 #: Loiter radius (m) of hold and rtl: 1.5 times the 267 m turn radius of a 56 m/s airframe
 #: at 12 deg/s, so the orbit is flown without saturating the turn rate.
@@ -188,8 +199,11 @@ class AgentCore:
         self.slot_plan = SlotPlan(policy="min_travel" if self.lost_policy == "avoid" else "sorted")
         self.blocks: dict[int, int] = {}  # slot index -> the lost UAV whose airframe blocks it
         self.hazards_now: list[Hazard] = []
+        self._separating: set[int] = set()
+        self._separation_course: float | None = None
         self.counters: dict[str, int] = {
-            "traffic_reports": 0, "rejected_traffic": 0, "lost_tracks": 0,
+            "traffic_reports": 0, "rejected_traffic": 0, "lost_tracks": 0, "hazard_separation_ticks": 0,
+            "hazard_turn_hold_ticks": 0,
             "geofence_breaches": 0,
             "measurements": 0, "rejected_measurements": 0, "states_used": 0,
             "ticks": 0, "ticks_with_all_neighbours": 0, "leader_changes": 0, "leader_adoptions": 0,
@@ -295,31 +309,98 @@ class AgentCore:
             out.append(tr.predict(t_s, self.lost_model))
         return sorted(out, key=lambda h: h.state.uav_id)
 
+    def hazard_separation(self, cmd: LeaderCommand, own: KinematicState, hazards: list[Hazard],
+                          members: Mapping[int, KinematicState]) -> LeaderCommand:
+        """The leader's altitude target kept clear of every lost airframe near the formation.
+
+        While a hazard is within HAZARD_RANGE_M (plus its uncertainty) of the leader
+        horizontally, the formation's altitude (the leader's; the followers follow it by
+        Eqs. 18-21) is kept at least dh + HAZARD_VERTICAL_MARGIN_M above it, or as far
+        below it when the commanded altitude is more than dh below the hazard's: a lost airframe holds
+        its altitude, so a formation that is not at that altitude cannot meet it, whatever
+        the turns (the safe regions overlap only while the vertical gap is below dh). Past
+        the range + 20 m (hysteresis) the command is flown as given. zenflock's extension:
+        the paper's vertical APF (Eq. 9) acts only while the safe regions already overlap.
+
+        Until every live member (`members`: the peers' usable states, and the leader) is
+        at least dh + HAZARD_CLEAR_M from every such hazard's altitude, the leader also keeps the
+        course it had when the separation began: a turn could sweep the formation across
+        the lost airframe's path before the climb is done, so the turn waits for it."""
+        safe_h = self.controller.vertical.safe_height_m
+        dh = safe_h + HAZARD_VERTICAL_MARGIN_M
+        target = cmd.altitude_m
+        active: list[Hazard] = []
+        for h in hazards:
+            d = math.hypot(h.state.x_m - own.x_m, h.state.y_m - own.y_m) - h.uncertainty_m
+            reach = HAZARD_RANGE_M + (20.0 if h.state.uav_id in self._separating else 0.0)
+            if d > reach:
+                continue
+            active.append(h)
+            if cmd.altitude_m > h.state.h_m - safe_h:  # over it unless commanded well below it
+                target = max(target, h.state.h_m + dh)
+            else:
+                target = min(target, h.state.h_m - dh)
+        if not active:
+            self._separating = set()
+            self._separation_course = None
+            return cmd
+        if not self._separating:
+            self._separation_course = own.heading_deg
+        self._separating = {h.state.uav_id for h in active}
+        self.counters["hazard_separation_ticks"] += 1
+        alts = [own.h_m, *(m.h_m for m in members.values())]
+        clear = all(abs(a - h.state.h_m) >= safe_h + HAZARD_CLEAR_M for h in active for a in alts)
+        if clear or self._separation_course is None:
+            self._separation_course = None  # once clear, the command's course is flown
+            return LeaderCommand(altitude_m=target, heading_deg=cmd.heading_deg, airspeed_mps=cmd.airspeed_mps,
+                                 waypoint=cmd.waypoint)
+        self.counters["hazard_turn_hold_ticks"] += 1
+        return LeaderCommand(altitude_m=target, heading_deg=self._separation_course, airspeed_mps=cmd.airspeed_mps,
+                             waypoint=None)
+
     def _update_blocks(self, leader: KinematicState | None, hazards: list[Hazard], n_followers: int) -> None:
-        """Slots a lost airframe is predicted in: blocked while within 2r + u + margin of the
-        slot, released 3 m beyond (hysteresis); the lost follower's own slot is blocked from
-        the loss until its airframe has left it."""
+        """Slots a lost airframe is predicted in, at the formation's altitude.
+
+        The lost follower's own slot is blocked from the loss on. Another slot becomes
+        blocked while a lost airframe is predicted within 2r + u + slot_block_margin_m of
+        it horizontally AND within dh + HAZARD_CLEAR_M of the slot's altitude
+        (the leader's plus the slot holder's offset): a lost airframe sweeping through the
+        leader's frame below a formation that already keeps its vertical separation
+        (`hazard_separation`) blocks nothing, so a turn does not reshuffle the formation.
+        A slot a live follower holds is blocked only by a real conflict (the airframe within
+        2r + margin of it: the uncertainty must not push a follower out of a slot that is
+        safe, reshuffling the formation is the greater risk); a free slot with the
+        uncertainty (nobody is sent into it). A block is released once the airframe is 3 m
+        beyond that radius (hysteresis) or vertically clear; a release moves no one
+        (`SlotPlan.update`)."""
         if leader is None:
             return
         spacing = self.controller.formation.spacing_m
         two_r = 2.0 * self.controller.vertical.safe_radius_m
+        v_reach = self.controller.vertical.safe_height_m + HAZARD_CLEAR_M
         margin = self.safety.slot_block_margin_m
         n_slots = n_followers + len(hazards) + 2
-        rel = {h.state.uav_id: (hz.to_leader_frame(leader, h.state.x_m, h.state.y_m), h.uncertainty_m)
+        rel = {h.state.uav_id: (hz.to_leader_frame(leader, h.state.x_m, h.state.y_m), h.uncertainty_m, h.state.h_m)
                for h in hazards if h.state.uav_id != self.leader_id}
+        holders = {k: u for u, k in self.slot_plan.assignment.items()}
         blocks: dict[int, int] = {}
         for k in range(n_slots):
             sx, sy = slot_offset(k, spacing)
-            holder = self.blocks.get(k)
-            for uid, ((a, r), u) in rel.items():
+            slot_h = leader.h_m + (self.controller.offset_of(holders[k], self.leader_id) if k in holders else 0.0)
+            held_by = self.blocks.get(k)
+            for uid, ((a, r), u, h_haz) in rel.items():
                 d = math.hypot(a - sx, r - sy)
-                on = two_r + u + margin
-                if d < on or (holder == uid and d < on + 3.0):
+                on = two_r + margin + (0.0 if k in holders else u)
+                near_v = abs(h_haz - slot_h) < v_reach
+                if held_by == uid and d < on + 3.0 and near_v:
                     blocks[k] = uid
                     break
-        # a blocked slot whose lost UAV has no prediction (no state ever) stays blocked
+                if d < on and near_v:
+                    blocks[k] = uid
+                    break
+        # the lost follower's own slot, blocked at the loss, whatever its prediction says yet
         for k, uid in self.blocks.items():
-            if uid not in rel and uid not in self.alive and k not in blocks:
+            if k not in blocks and uid not in rel and uid not in self.alive:
                 blocks[k] = uid
         self.blocks = blocks
 
@@ -457,10 +538,13 @@ class AgentCore:
         live_followers = [u for u in self.live_ids() if u != self.leader_id and u not in self.neighbours.lost]
         hazards = self.hazards(t_s)
         self.hazards_now = hazards
+        if self.is_leader and hazards:
+            cmd = self.hazard_separation(cmd, own, hazards, peers)
         if self.lost_policy == "avoid":
             self._update_blocks(leader_state, hazards, len(live_followers))
         plan = self.slot_plan.update(leader_id=self.leader_id, followers=live_followers, blocked=self.blocks,
-                                     spacing_m=self.controller.formation.spacing_m)
+                                     spacing_m=self.controller.formation.spacing_m,
+                                     clearance_m=2.0 * self.controller.vertical.safe_radius_m + 1.0)
         k = plan.get(self.uav_id)
         slot = slot_offset(k, self.controller.formation.spacing_m) if k is not None else None
         out = self.controller.step(

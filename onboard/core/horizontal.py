@@ -279,14 +279,16 @@ def hazard_accel(
     The neighbour field of `neighbour_accel` (Khatib form inside neighbour_margin_m),
     evaluated on the distance to the edge of the hazard's uncertainty disc, d - u, so the
     field reaches further the older the prediction; it acts while the two safe-region
-    cylinders may overlap vertically (|dh| <= safe height + 2 m of altitude uncertainty).
+    cylinders may overlap vertically (|dh| <= safe height + 0.5 m: a lost airframe holds
+    its altitude, known from its agent's last state; a formation already passing over it
+    must not be pushed sideways into its own members).
     It applies to the leader too: a lost airframe is not a formation member but an
     airborne hazard (Assumption 2 keeps the leader free of its followers, not of hazards;
     zenflock's extension). Coincident positions push east for the larger id."""
     ax = ay = 0.0
     for hzd in hazards:
         o = hzd.state
-        if abs(own.h_m - o.h_m) > safe_height_m + 2.0:
+        if abs(own.h_m - o.h_m) > safe_height_m + 0.5:
             continue
         dx, dy = own.x_m - o.x_m, own.y_m - o.y_m
         d = math.hypot(dx, dy)

@@ -75,13 +75,27 @@ def candidate_slots(m: int, blocked: Iterable[int] = ()) -> tuple[list[int], lis
     return mandatory, optional
 
 
+def _segment_distance(a: Offset, b: Offset, p: Offset) -> float:
+    """Distance (m) from point p to the segment a-b."""
+    ax, ay = a
+    dx, dy = b[0] - ax, b[1] - ay
+    n2 = dx * dx + dy * dy
+    t = 0.0 if n2 < 1e-12 else max(0.0, min(1.0, ((p[0] - ax) * dx + (p[1] - ay) * dy) / n2))
+    return math.hypot(ax + t * dx - p[0], ay + t * dy - p[1])
+
+
 def assign_min_travel(starts: Mapping[int, Offset], mandatory: Sequence[int], optional: Sequence[int] = (),
-                      *, spacing_m: float) -> dict[int, int]:
+                      *, spacing_m: float, clearance_m: float = 0.0) -> dict[int, int]:
     """Followers (id -> start offset in the leader's frame, m) to slot indices: every
     mandatory slot is taken, the rest of the followers take optional ones, and the sum of
     Euclidean travel is the least among such assignments (mandatory columns carry a bonus
-    larger than any travel, so filling them always wins). Deterministic for the same
-    input (followers sorted by id, slots in the given order)."""
+    larger than any travel, so filling them always wins). A path that passes within
+    clearance_m of another follower's start or of another candidate slot costs a penalty
+    larger than any travel per such point, so a follower is not sent past another UAV's
+    position when an assignment without that exists (the cost stays linear, so the
+    no-crossing property of the Euclidean sum still holds among the assignments of least
+    penalty). Deterministic for the same input (followers sorted by id, slots in the
+    given order)."""
     ids = sorted(starts)
     slots = list(mandatory) + list(optional)
     if len(ids) < len(mandatory) or len(ids) > len(slots):
@@ -89,11 +103,21 @@ def assign_min_travel(starts: Mapping[int, Offset], mandatory: Sequence[int], op
     if not ids:
         return {}
     cost = np.empty((len(ids), len(slots)))
+    ends = {s: slot_offset(s, spacing_m) for s in slots}
     for r, uid in enumerate(ids):
         ax, ay = starts[uid]
         for c, s in enumerate(slots):
-            bx, by = slot_offset(s, spacing_m)
+            bx, by = ends[s]
             cost[r, c] = math.hypot(ax - bx, ay - by)
+    penalty = 10.0 * (float(cost.max()) + 1.0) * len(ids)
+    if clearance_m > 0.0:
+        for r, uid in enumerate(ids):
+            for c, s in enumerate(slots):
+                points = [starts[v] for v in ids if v != uid] + [ends[x] for x in slots if x != s]
+                near = sum(1 for pt in points if _segment_distance(starts[uid], ends[s], pt) < clearance_m
+                           and math.hypot(pt[0] - ends[s][0], pt[1] - ends[s][1]) > 1e-6
+                           and math.hypot(pt[0] - starts[uid][0], pt[1] - starts[uid][1]) > 1e-6)
+                cost[r, c] += penalty * near
     bonus = 10.0 * (float(cost.max()) + 1.0) * len(ids)
     cost[:, : len(mandatory)] -= bonus
     rows, cols = linear_sum_assignment(cost)
@@ -116,9 +140,17 @@ class SlotPlan:
     reassignments: int = 0
 
     def update(self, *, leader_id: int, followers: Iterable[int], blocked: Iterable[int] = (),
-               spacing_m: float) -> dict[int, int]:
+               spacing_m: float, clearance_m: float = 0.0) -> dict[int, int]:
+        """clearance_m: see `assign_min_travel` (the agent passes 2r + 1 m). A slot that is
+        released (its lost airframe has left it) does not by itself move anyone: the
+        formation stays as it is, with the hole, until the next loss, join, succession or
+        new block (moving followers back into it would cross the formation for nothing)."""
         fol = tuple(sorted(followers))
         blk = frozenset(blocked) if self.policy == "min_travel" else frozenset()
+        if (self.policy == "min_travel" and self.leader_id is not None and (leader_id, fol) == (self.leader_id, self.followers)
+                and blk < self.blocked):
+            self.blocked = blk  # released only: nobody moves
+            return self.assignment
         if self.leader_id is None or self.policy == "sorted":
             if (self.leader_id, self.followers, self.blocked) != (leader_id, fol, blk):
                 if self.leader_id is not None:
@@ -142,7 +174,7 @@ class SlotPlan:
                 ox, oy = slot_offset(canonical[u], spacing_m)
             starts[u] = (ox - ref[0], oy - ref[1])
         mandatory, optional = candidate_slots(len(fol), blk)
-        self.assignment = assign_min_travel(starts, mandatory, optional, spacing_m=spacing_m)
+        self.assignment = assign_min_travel(starts, mandatory, optional, spacing_m=spacing_m, clearance_m=clearance_m)
         self.leader_id, self.followers, self.blocked = leader_id, fol, blk
         self.reassignments += 1
         return self.assignment
