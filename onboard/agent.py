@@ -199,6 +199,8 @@ class OnboardAgent:
         self.mav: MavlinkEndpoint | None = None
         self._pub: Any = None
         self._pending_stamp: float | None = None
+        self._pending_traffic: list[Any] = []  # lockstep: ADSB_VEHICLE reports of the open batch
+        self.traffic_received: dict[int, int] = defaultdict(int)
         self._pending_cmds: list[tuple[float, int, Any]] = []
         self.late_commands = 0
         self._cmd_order = itertools.count()
@@ -224,9 +226,14 @@ class OnboardAgent:
             elif t == "VFR_HUD":
                 stamp = self._pending_stamp if self.lockstep and self._pending_stamp is not None else self.now_s()
                 m = codec.parse_vfr_hud(msg, stamp_s=stamp, sigma_mps=sens.airspeed_sigma_mps)
+            elif t == "ADSB_VEHICLE":
+                self._on_adsb_vehicle(msg)
+                return
             elif t == "SYSTEM_TIME":
                 if self.lockstep:
-                    self._tick_queue.put_nowait(msg.time_boot_ms / 1000.0)
+                    tick_s = msg.time_boot_ms / 1000.0
+                    self._flush_traffic(tick_s)
+                    self._tick_queue.put_nowait(tick_s)
                 return
             else:
                 return
@@ -241,6 +248,32 @@ class OnboardAgent:
             # bridge's clock); lockstep keeps the sim time the bridge stamped
             m = dataclasses.replace(m, stamp_s=self.now_s())
         self.core.on_measurement(m)
+
+    def _on_adsb_vehicle(self, msg: Any) -> None:
+        """Another airframe's own broadcast, forwarded by our autopilot (ADSB_VEHICLE). It
+        has no timestamp: lockstep keeps it for the tick its batch closes with (SYSTEM_TIME,
+        the harness's order: after the batch's sensor data); realtime stamps it on receipt.
+        Malformed ones (codec.parse_adsb_vehicle raises) are rejected in on_mavlink."""
+        sens = self.opts.scenario.sensors
+        # lockstep: parsed with stamp 0 (stamp_s = -tslc) until the tick is known
+        rep = codec.parse_adsb_vehicle(msg, self.origin, stamp_s=0.0 if self.lockstep else self.now_s(),
+                                       pos_sigma_m=sens.transponder_pos_sigma_m,
+                                       alt_sigma_m=sens.transponder_alt_sigma_m)
+        if rep.uav_id not in self.opts.scenario.uav_ids:
+            self.rejected["traffic_unknown_uav"] += 1
+            self._ratelog.warning("adsb-unknown", f"ADSB_VEHICLE of UAV {rep.uav_id}, not in the scenario")
+            return
+        self.traffic_received[rep.uav_id] += 1
+        if self.lockstep:
+            self._pending_traffic.append(rep)
+            return
+        self.core.on_traffic(rep)
+
+    def _flush_traffic(self, tick_s: float) -> None:
+        """Lockstep: the batch's traffic reports, stamped with its tick (less their tslc)."""
+        pending, self._pending_traffic = self._pending_traffic, []
+        for rep in pending:
+            self.core.on_traffic(dataclasses.replace(rep, stamp_s=tick_s + rep.stamp_s))
 
     # ------------------------------------------------------------------ Zenoh input
     async def _states_task(self, sub: Any) -> None:
@@ -551,6 +584,8 @@ class OnboardAgent:
         counters = {**{f"core_{k}": v for k, v in core.counters.items()},
                     **{f"neighbours_{k}": v for k, v in core.neighbours.counters.items()}}
         rejected = {**dict(self.rejected), **{f"estimator_{k}": v for k, v in core.estimator.rejected.items() if v}}
+        if core.counters.get("rejected_traffic"):  # traffic reports the core refused (own id, out of order, NaN)
+            rejected["traffic_rejected"] = core.counters["rejected_traffic"]
         dropped = {**dict(self.dropped), "lockstep_timeouts": self.lockstep_timeouts}
         if self.acl is not None:  # refused by this node's Zenoh access control (never decoded)
             rejected["acl"] = self.acl.total()
@@ -802,6 +837,12 @@ class OnboardAgent:
             "rejected": dict(self.rejected),
             "zenoh_security": security_report(self.opts.security, self.acl),
             "estimator_rejected": dict(self.core.estimator.rejected),
+            # the other airframes' own broadcasts (ADSB_VEHICLE from our autopilot)
+            "traffic": {"received": {str(k): v for k, v in sorted(self.traffic_received.items())},
+                        "used": self.core.counters.get("traffic_reports", 0),
+                        "rejected_by_core": self.core.counters.get("rejected_traffic", 0),
+                        "malformed": self.rejected.get("mavlink_adsb_vehicle", 0),
+                        "lost_tracks": self.core.counters.get("lost_tracks", 0)},
             "mavlink": dict(self.mav.counters) if self.mav is not None else {},
             "loop": dataclasses.asdict(self.timer.stats()),
             "neighbour_age_used_s": {"p50": pct(0.5), "p95": pct(0.95), "max": ages[-1] if ages else None},

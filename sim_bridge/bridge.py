@@ -4,12 +4,14 @@ Frame: local ENU metres (x east, y north, h up), headings degrees clockwise from
 converted to NED / WGS-84 only inside the MAVLink builders (`zenflock.mav.codec`).
 
 Two parts, kept apart in the PX4 manner:
-- `World` is the pure simulation (no asyncio, Zenoh or MAVLink): one `Airframe` and one
-  `SensorSuite` per scenario UAV, one `WindModel`, the obstacles. It is seeded as
-  `sim_bridge.harness.Harness` is (one `SeedSequence(seed)` spawned into wind + one child
-  per UAV in sorted id order) and steps in the harness's order (truth at t_k with the
-  current wind, sensors sampled at t_k, then wind.step(dt), then every airframe steps),
-  so a lockstep bridge run draws the same noise as the in-process harness.
+- `World` is the pure simulation (no asyncio, Zenoh or MAVLink): one `Airframe`, one
+  `SensorSuite` and one `Transponder` per scenario UAV, one `WindModel`, the obstacles.
+  It is seeded as `sim_bridge.harness.Harness` is (one `SeedSequence(seed)` spawned into
+  wind + one child per UAV in sorted id order; each transponder its own
+  `transponder_rng(seed, id)`) and steps in the harness's order (truth at t_k with the
+  current wind, sensors sampled at t_k, then the transponders in ascending id, then
+  wind.step(dt), then every airframe steps), so a lockstep bridge run draws the same
+  noise as the in-process harness.
 - `Bridge` is the asyncio shell of docs/runtime.md: per UAV k a `MavlinkEndpoint` on
   127.0.0.1:vehicle_port(k) -> agent_port(k) (system k, component 1), the combined GCS
   stream, and a Zenoh peer publishing `sim/truth/<id>`, `sim/obstacle/<oid>`,
@@ -35,7 +37,9 @@ the GCS stream's `time_boot_ms` is the run time since the start (ms), as a GCS e
 
 Lockstep tick k (t_k = k dt, dt = 1 / control_rate_hz): expire faults; publish every
 live obstacle at t_k and `ClockTick(k, t_k, dt)`; truth (csv every tick, Zenoh at 20 Hz
-of sim time); per UAV its sensor messages due at t_k then `SYSTEM_TIME`; wait (no sleep:
+of sim time); per UAV its sensor messages due at t_k; every airframe's own broadcast due at
+t_k (transponder, ascending id, dead agents' airframes too) as ADSB_VEHICLE to every other
+UAV's agent; per UAV `SYSTEM_TIME`, which closes the tick's batch; wait (no sleep:
 one future, resolved when the last setpoint stamped round(t_k * 1000) is in) for every
 agent whose liveliness token is present, bounded by --lockstep-timeout wall seconds; a
 token that disappears ends its wait at once. Setpoints stamped otherwise are stale and
@@ -45,9 +49,10 @@ then the world integrates dt. After duration_s: a final tick (obstacles, ClockTi
 truth) without a sensor batch. A run with a timeout, a liveliness change after the start
 or an incomplete start is reported `deterministic: false` in bridge.json.
 
-Realtime: the same tick body on a wall-clock timer at the control rate (the plant catches
-up with one longer step when the loop is late), setpoints latched on arrival, hold when
-an agent's setpoints stop for more than 1 wall second, resume on the next one.
+Realtime: the same tick body (sensors, then the broadcasts) on a wall-clock timer at the
+control rate (the plant catches up with one longer step when the loop is late), setpoints
+latched on arrival, hold when an agent's setpoints stop for more than 1 wall second,
+resume on the next one.
 """
 
 from __future__ import annotations
@@ -72,10 +77,10 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from onboard.core.delay import DelayLine, split_loop_ticks
-from onboard.core.measurements import AirspeedMeas, BaroAltitude, GpsFix, HeadingMeas
+from onboard.core.measurements import AirspeedMeas, BaroAltitude, GpsFix, HeadingMeas, TrafficReport
 from onboard.core.types import AccelSetpoint, KinematicState, Obstacle
 from sim_bridge.plant import Airframe, AirframeState
-from sim_bridge.sensors import SensorSuite
+from sim_bridge.sensors import SensorSuite, Transponder, transponder_rng
 from sim_bridge.wind import WindModel
 from zenflock import keys
 from zenflock import messages as msgs
@@ -180,6 +185,9 @@ class World:
                 x_m=u.x_m, y_m=u.y_m, h_m=u.h_m, airspeed_mps=u.airspeed_mps,
                 heading_deg=u.heading_deg))
             self.sensors[u.id] = SensorSuite(scenario.sensors, np.random.default_rng(children[n + 1]))
+        # every autopilot's own broadcast (its own noise stream, as the harness's)
+        self.transponders: dict[int, Transponder] = {
+            uid: Transponder(uid, scenario.sensors, transponder_rng(seed, uid)) for uid in sorted(self.ids)}
         self.heading_rate_dps: dict[int, float] = dict.fromkeys(self.ids, 0.0)
         # oid -> (appear_s, obstacle as of its stamp_s)
         self.obstacles: dict[str, tuple[float, Obstacle]] = {
@@ -193,6 +201,16 @@ class World:
     def sample(self, uid: int, t_s: float, truth: KinematicState) -> list:
         """The measurements of uid due at t_s (noisy, never truth)."""
         return self.sensors[uid].sample(t_s, truth, self.airframes[uid].state)
+
+    def traffic(self, t_s: float) -> list[TrafficReport]:
+        """The autopilots' broadcasts due at t_s, in ascending UAV id: every airframe's,
+        whether its agent lives or not (the harness's order: after the sensors of t_s)."""
+        out = []
+        for uid in sorted(self.transponders):
+            rep = self.transponders[uid].sample(t_s, self.truth(uid, t_s))
+            if rep is not None:
+                out.append(rep)
+        return out
 
     def step(self, dt_s: float) -> None:
         """wind.step(dt), then every airframe steps with that wind (the harness's order)."""
@@ -306,6 +324,7 @@ class UavLink:
     addr_known: bool = True  # False until agent_host first resolves (nothing is sent before)
     unresolved_sends: int = 0
     addr_changes: int = 0
+    traffic_sent: int = 0  # ADSB_VEHICLE reports of the other vehicles sent to this agent
 
 
 @dataclass
@@ -394,6 +413,8 @@ class Bridge:
         self._tasks: list[asyncio.Task[Any]] = []
         self._congestion: Literal["drop", "block"] = "block" if self.lockstep else "drop"
         n_s, n_a = split_loop_ticks(opts.loop_delay_ticks if self.lockstep else 0)
+        self.traffic_broadcasts: collections.Counter[int] = collections.Counter()
+        self.traffic_unencodable = 0
         self._sensor_lines: dict[int, DelayLine[list[Any]]] = {u: DelayLine(n_s) for u in self.world.ids}
         self._setpoint_lines: dict[int, DelayLine[AccelSetpoint]] = {u: DelayLine(n_a) for u in self.world.ids}
 
@@ -634,6 +655,8 @@ class Bridge:
                 self._wait = _TickWait(ms, set(wait_ids), fut)
             for uid in self.world.ids:
                 self._send_sensors(self.links[uid], t)
+            self._send_traffic(t)  # in the batch of tick k: before its SYSTEM_TIME
+            for uid in self.world.ids:
                 self._send_system_time(self.links[uid], t)
             timed_out: set[int] = set()
             lost: set[int] = set()
@@ -703,6 +726,7 @@ class Bridge:
                 break
             for uid in self.world.ids:
                 self._send_sensors(self.links[uid], t)
+            self._send_traffic(t)
             # next deadline; when late by more than 2 periods, catch up in one longer step
             k_next = k + 1
             delay = t0 + k_next * dt - loop.time()
@@ -765,14 +789,17 @@ class Bridge:
         except (NetError, SchemaError) as exc:
             self._rl.warning(f"put:{pub.key}", "cannot publish on %s: %s", pub.key, exc)
 
-    def _send(self, link: UavLink, msg: Any) -> None:
+    def _send(self, link: UavLink, msg: Any) -> bool:
+        """Send msg to link's agent; False if it could not go out."""
         if not link.addr_known:
             link.unresolved_sends += 1
-            return
+            return False
         try:
             link.endpoint.send(msg)
         except ZenflockError as exc:
             self._rl.warning(f"send:{link.uid}", "uav %d: cannot send %s: %s", link.uid, msg.get_type(), exc)
+            return False
+        return True
 
     def _send_sensors(self, link: UavLink, t: float) -> None:
         """The sensor messages of link.uid due at t (HIL_GPS, ALTITUDE, ATTITUDE, VFR_HUD)."""
@@ -804,6 +831,23 @@ class Bridge:
             self._rl.warning(f"sensor:{uid}", "uav %d: cannot encode a sensor message: %s", uid, exc)
         for msg in self._sensor_lines[uid].step(batch) or ():  # the delay model (0 ticks: as is)
             self._send(link, msg)
+
+    def _send_traffic(self, t: float) -> None:
+        """Every airframe's broadcast due at t (ascending id, dead agents' airframes too)
+        as ADSB_VEHICLE to every other vehicle's agent, as its autopilot forwards what its
+        ADS-B receiver hears. Not delayed by the delay model (as in the harness)."""
+        for rep in self.world.traffic(t):
+            self.traffic_broadcasts[rep.uav_id] += 1
+            try:
+                msg = codec.build_adsb_vehicle(rep, self.origin)
+            except SchemaError as exc:  # a value out of a MAVLink field's range
+                self.traffic_unencodable += 1
+                self._rl.warning(f"traffic:{rep.uav_id}", "uav %d: cannot encode its broadcast: %s", rep.uav_id, exc)
+                continue
+            for uid in self.world.ids:
+                if uid != rep.uav_id:
+                    link = self.links[uid]
+                    link.traffic_sent += self._send(link, msg)
 
     # ---------------------------------------------------------------- MAVLink input
 
@@ -1158,6 +1202,10 @@ class Bridge:
             "setpoints_stale": {str(u): li.setpoints_stale for u, li in self.links.items()},
             "setpoints_ignored": {str(u): li.setpoints_ignored for u, li in self.links.items()},
             "rejected": {str(u): dict(li.rejected) for u, li in self.links.items()},
+            # ADSB_VEHICLE: reports sent to each agent (the others' broadcasts), broadcasts per airframe
+            "traffic_reports_sent": {str(u): li.traffic_sent for u, li in self.links.items()},
+            "traffic_broadcasts": {str(u): self.traffic_broadcasts[u] for u in self.world.ids},
+            "traffic_unencodable": self.traffic_unencodable,
             "heartbeat": {str(u): {"peer_alive": li.endpoint.peer_alive(), "losses": li.hb_losses,
                                    "age_s": li.endpoint.heartbeat_age_s()} for u, li in self.links.items()},
             "mavlink": {str(u): dict(li.endpoint.counters) for u, li in self.links.items()},

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from onboard.core.measurements import AirspeedMeas, BaroAltitude, GpsFix, HeadingMeas
+from onboard.core.measurements import AirspeedMeas, BaroAltitude, GpsFix, HeadingMeas, TrafficReport
 from onboard.core.types import AccelSetpoint, KinematicState
 from zenflock.errors import ConfigError, SchemaError
 from zenflock.frames import GeodeticOrigin
@@ -265,6 +265,122 @@ def test_vfr_hud_round_trip() -> None:
     m.airspeed = -1.0
     with pytest.raises(MavlinkError, match="airspeed"):
         codec.parse_vfr_hud(m, stamp_s=4.0, sigma_mps=0.3)
+
+
+# ------------------------------------------------------------------ traffic (ADSB_VEHICLE)
+
+ADSB = codec.mavlink2
+TRAFFIC_SIGMAS = {"pos_sigma_m": 1.5, "alt_sigma_m": 3.0}
+
+
+def _report(uav_id: int = 3, **kw: float) -> TrafficReport:
+    base = {"stamp_s": 12.0, "x_m": 150.25, "y_m": -3200.5, "h_m": 601.75, "vx_mps": 3.0, "vy_mps": 55.9,
+            "vh_mps": -0.45, **TRAFFIC_SIGMAS}
+    return TrafficReport(uav_id=uav_id, **{**base, **kw})
+
+
+def test_adsb_vehicle_fields_as_common_xml_defines_them() -> None:
+    """GIVEN UAV 3's broadcast at 601.75 m over an origin at 488 m MSL, flying 3 m/s east,
+    55.9 m/s north and sinking 0.45 m/s
+    WHEN built as ADSB_VEHICLE and sent through real bytes
+    THEN ICAO_address 3, callsign "UAV3", altitude (ASL, mm) 1089750 geometric, heading the
+    course over ground in cdeg, hor_velocity cm/s, ver_velocity cm/s up positive, emitter
+    UAV, tslc 0, flags coords|altitude|heading|velocity|callsign."""
+    m = wire(codec.build_adsb_vehicle(_report(), ORIGIN), sysid=2)
+    assert m.ICAO_address == 3 and m.callsign == "UAV3"
+    assert m.altitude_type == ADSB.ADSB_ALTITUDE_TYPE_GEOMETRIC and m.altitude == 1_089_750
+    assert m.heading == round(math.degrees(math.atan2(3.0, 55.9)) * 100.0)
+    assert m.hor_velocity == round(math.hypot(3.0, 55.9) * 100.0) and m.ver_velocity == -45
+    assert m.emitter_type == ADSB.ADSB_EMITTER_TYPE_UAV and m.tslc == 0 and m.squawk == 0
+    assert m.flags == (ADSB.ADSB_FLAGS_VALID_COORDS | ADSB.ADSB_FLAGS_VALID_ALTITUDE | ADSB.ADSB_FLAGS_VALID_HEADING
+                       | ADSB.ADSB_FLAGS_VALID_VELOCITY | ADSB.ADSB_FLAGS_VALID_CALLSIGN)
+    lat, lon, _ = ORIGIN.local_to_geodetic(150.25, -3200.5, 601.75)
+    assert (m.lat, m.lon) == (round(lat * 1e7), round(lon * 1e7))
+
+
+def test_adsb_vehicle_round_trip_within_quantisation() -> None:
+    """GIVEN broadcasts up to 10 km from the origin, any course, speeds up to ~60 m/s
+    WHEN TrafficReport -> ADSB_VEHICLE (bytes) -> TrafficReport
+    THEN the id comes back, position within the 1e-7 deg / mm quantisation, horizontal
+    velocity within the cm/s speed and cdeg course quantisation, vertical within 0.5 cm/s,
+    the stamp is the receiver's and the accuracies its configuration."""
+    rng = np.random.default_rng(11)
+    half_lsb_m = 0.5e-7 * math.radians(1.0) * ORIGIN.meridian_radius_m * (1 + 1e-6)
+    for i in range(200):
+        x, y = (float(v) for v in rng.uniform(-10_000, 10_000, 2))
+        course = float(rng.uniform(0.0, 2.0 * math.pi))
+        speed = float(rng.uniform(0.0, 60.0)) if i else 0.0
+        rep = _report(uav_id=int(rng.integers(1, 255)), x_m=x, y_m=y, h_m=float(rng.uniform(0, 1500)),
+                      vx_mps=speed * math.sin(course), vy_mps=speed * math.cos(course),
+                      vh_mps=float(rng.normal(0.0, 5.0)))
+        m = wire(codec.build_adsb_vehicle(rep, ORIGIN))
+        back = codec.parse_adsb_vehicle(m, ORIGIN, stamp_s=7.5, **TRAFFIC_SIGMAS)
+        assert back.is_finite() and back.uav_id == rep.uav_id
+        assert back.stamp_s == 7.5 and (back.pos_sigma_m, back.alt_sigma_m) == (1.5, 3.0)
+        assert abs(back.y_m - rep.y_m) <= half_lsb_m
+        assert abs(back.x_m - rep.x_m) <= half_lsb_m  # lon LSB is shorter (cos lat)
+        assert abs(back.h_m - rep.h_m) <= 0.0005 + 1e-9
+        # speed to 0.5 cm/s, course to 0.005 deg (cross-track speed * 0.005 deg in rad)
+        tol = 0.005 + speed * math.radians(0.005) + 1e-9
+        assert math.hypot(back.vx_mps - rep.vx_mps, back.vy_mps - rep.vy_mps) <= tol
+        assert abs(back.vh_mps - rep.vh_mps) <= 0.005 + 1e-9
+
+
+def test_adsb_vehicle_tslc_ages_the_stamp() -> None:
+    """GIVEN an ADSB_VEHICLE that its autopilot says is 2 s old (tslc 2)
+    WHEN parsed on arrival at 20 s
+    THEN the report is stamped 18 s."""
+    m = wire(codec.build_adsb_vehicle(_report(), ORIGIN))
+    m.tslc = 2
+    assert codec.parse_adsb_vehicle(m, ORIGIN, stamp_s=20.0, **TRAFFIC_SIGMAS).stamp_s == 18.0
+
+
+@pytest.mark.parametrize(("field", "value"), [
+    ("lat", math.nan), ("lon", math.inf), ("altitude", math.nan), ("heading", math.nan),
+    ("hor_velocity", math.inf), ("ver_velocity", math.nan), ("tslc", math.nan),
+    ("lat", 900_000_001), ("lon", -1_800_000_001), ("heading", 36000), ("hor_velocity", 65535),
+    ("ICAO_address", 0), ("ICAO_address", 255), ("ICAO_address", 0xABCDEF),
+    ("altitude_type", ADSB.ADSB_ALTITUDE_TYPE_PRESSURE_QNH), ("callsign", "UAV7"),
+    ("flags", ADSB.ADSB_FLAGS_VALID_ALTITUDE | ADSB.ADSB_FLAGS_VALID_HEADING | ADSB.ADSB_FLAGS_VALID_VELOCITY),
+    ("flags", ADSB.ADSB_FLAGS_VALID_COORDS | ADSB.ADSB_FLAGS_VALID_HEADING | ADSB.ADSB_FLAGS_VALID_VELOCITY),
+    ("flags", ADSB.ADSB_FLAGS_VALID_COORDS | ADSB.ADSB_FLAGS_VALID_ALTITUDE | ADSB.ADSB_FLAGS_VALID_VELOCITY),
+    ("flags", ADSB.ADSB_FLAGS_VALID_COORDS | ADSB.ADSB_FLAGS_VALID_ALTITUDE | ADSB.ADSB_FLAGS_VALID_HEADING),
+    ("flags", 0),
+])
+def test_adsb_vehicle_malformed_is_refused_naming_the_field(field: str, value: object) -> None:
+    """GIVEN a received ADSB_VEHICLE with one bad field: non-finite or out of range, an id
+    that is not a UAV's (0, 255, a manned aircraft's 24-bit address), a barometric (QNH)
+    altitude, a callsign that is not its id's, or flags without valid coordinates,
+    altitude, heading or velocity
+    WHEN parsed
+    THEN MavlinkError (a SchemaError) names that field."""
+    m = wire(codec.build_adsb_vehicle(_report(), ORIGIN))
+    setattr(m, field, value)
+    with pytest.raises(MavlinkError, match=field) as ei:
+        codec.parse_adsb_vehicle(m, ORIGIN, stamp_s=1.0, **TRAFFIC_SIGMAS)
+    assert isinstance(ei.value, SchemaError)
+    assert ei.value.schema == "ADSB_VEHICLE" and field in ei.value.field
+
+
+def test_adsb_vehicle_callsign_may_be_absent_and_wrong_types_are_refused() -> None:
+    """GIVEN an ADSB_VEHICLE without the callsign flag (any callsign), a HIL_GPS, and a
+    report that does not fit the message
+    WHEN parsed / built
+    THEN the first is accepted, the others refused naming the field."""
+    m = wire(codec.build_adsb_vehicle(_report(), ORIGIN))
+    m.flags &= ~ADSB.ADSB_FLAGS_VALID_CALLSIGN
+    m.callsign = ""
+    assert codec.parse_adsb_vehicle(m, ORIGIN, stamp_s=1.0, **TRAFFIC_SIGMAS).uav_id == 3
+    gps = wire(codec.build_hil_gps(GpsFix(1.0, 0, 0, 600, 0, 56, 0, 1, 2, 0.1), ORIGIN))
+    with pytest.raises(MavlinkError, match="mavpackettype"):
+        codec.parse_adsb_vehicle(gps, ORIGIN, stamp_s=1.0, **TRAFFIC_SIGMAS)
+    with pytest.raises(MavlinkError, match="stamp_s"):
+        codec.parse_adsb_vehicle(m, ORIGIN, stamp_s=math.nan, **TRAFFIC_SIGMAS)
+    for bad, fld in ((_report(x_m=math.nan), "x_m"), (_report(vh_mps=math.inf), "vh_mps"),
+                     (_report(uav_id=0), "ICAO_address"), (_report(uav_id=300), "ICAO_address"),
+                     (_report(vh_mps=400.0), "ver_velocity"), (_report(vx_mps=700.0), "hor_velocity")):
+        with pytest.raises(MavlinkError, match=fld):
+            codec.build_adsb_vehicle(bad, ORIGIN)
 
 
 # ------------------------------------------------------------------ GCS stream

@@ -8,8 +8,9 @@ so a receiver gets back the stamp the sender meant. No I/O here: builders return
 objects, `pack()` turns one into bytes, `decode()` turns a datagram back into messages.
 
 Noise figures that MAVLink has no field for (baro, heading and airspeed sigma, GPS speed
-accuracy) are the receiver's configuration (`zenflock.params.SensorParams`) and are
-passed to the parse functions, as an estimator takes its R from parameters.
+accuracy, the traffic broadcast's accuracies) are the receiver's configuration
+(`zenflock.params.SensorParams`) and are passed to the parse functions, as an estimator
+takes its R from parameters.
 """
 
 from __future__ import annotations
@@ -22,7 +23,13 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from onboard.core.measurements import AirspeedMeas, BaroAltitude, GpsFix, HeadingMeas
+from onboard.core.measurements import (
+    AirspeedMeas,
+    BaroAltitude,
+    GpsFix,
+    HeadingMeas,
+    TrafficReport,
+)
 from onboard.core.types import AccelSetpoint, KinematicState
 from zenflock.errors import SchemaError
 from zenflock.frames import (
@@ -552,6 +559,130 @@ def parse_vfr_hud(msg: Any, *, stamp_s: float, sigma_mps: float) -> AirspeedMeas
     if msg.airspeed < 0.0:
         raise _fail(t, "airspeed", f"{msg.airspeed} < 0")
     return AirspeedMeas(stamp_s=stamp_s, airspeed_mps=msg.airspeed, sigma_mps=sigma_mps)
+
+
+# ---------------------------------------------------------------- traffic (ADS-B style)
+
+#: ADSB_VEHICLE flags the bridge sets; a parsed report must carry the ADSB_REQUIRED ones.
+ADSB_FLAGS_SENT = (
+    mavlink2.ADSB_FLAGS_VALID_COORDS
+    | mavlink2.ADSB_FLAGS_VALID_ALTITUDE
+    | mavlink2.ADSB_FLAGS_VALID_HEADING
+    | mavlink2.ADSB_FLAGS_VALID_VELOCITY
+    | mavlink2.ADSB_FLAGS_VALID_CALLSIGN
+)
+ADSB_FLAGS_REQUIRED = (
+    mavlink2.ADSB_FLAGS_VALID_COORDS
+    | mavlink2.ADSB_FLAGS_VALID_ALTITUDE
+    | mavlink2.ADSB_FLAGS_VALID_HEADING
+    | mavlink2.ADSB_FLAGS_VALID_VELOCITY
+)
+#: zenflock UAV ids are MAVLink system ids (1..254); ICAO_address carries one.
+_UAV_ID_MIN, _UAV_ID_MAX = 1, 254
+
+
+def adsb_callsign(uav_id: int) -> str:
+    """The callsign of UAV uav_id's broadcast: "UAV<k>" (at most 8 characters)."""
+    return f"UAV{uav_id}"
+
+
+def build_adsb_vehicle(report: TrafficReport, origin: GeodeticOrigin) -> MAVLinkMessage:
+    """TrafficReport (ENU) -> ADSB_VEHICLE, what an autopilot forwards from its ADS-B
+    receiver: ICAO_address = the broadcaster's UAV id, callsign "UAV<k>", lat/lon
+    (1e-7 deg), altitude (mm MSL, ADSB_ALTITUDE_TYPE_GEOMETRIC: from GNSS), heading =
+    course over ground (cdeg), hor_velocity (cm/s), ver_velocity (cm/s, up +), emitter
+    ADSB_EMITTER_TYPE_UAV, tslc 0, flags ADSB_FLAGS_SENT. ADSB_VEHICLE has no
+    timestamp and no accuracy fields: the receiver stamps it on arrival and takes the
+    accuracies from its configuration (see parse_adsb_vehicle)."""
+    t = "ADSB_VEHICLE"
+    icao = _int_in(t, "ICAO_address", report.uav_id, _UAV_ID_MIN, _UAV_ID_MAX)
+    _finite(t, x_m=report.x_m, y_m=report.y_m, h_m=report.h_m, vx_mps=report.vx_mps,
+            vy_mps=report.vy_mps, vh_mps=report.vh_mps)  # fmt: skip
+    lat, lon, alt = origin.local_to_geodetic(report.x_m, report.y_m, report.h_m)
+    speed_cms = math.hypot(report.vx_mps, report.vy_mps) * 100.0
+    course_cdeg = course_deg_from_enu_velocity(report.vx_mps, report.vy_mps) * 100.0
+    return mavlink2.MAVLink_adsb_vehicle_message(
+        icao,
+        _int_in(t, "lat", lat * 1e7, -900_000_000, 900_000_000),
+        _int_in(t, "lon", lon * 1e7, -1_800_000_000, 1_800_000_000),
+        mavlink2.ADSB_ALTITUDE_TYPE_GEOMETRIC,
+        _int_in(t, "altitude", alt * 1000.0, -(2**31), 2**31 - 1),
+        _int_in(t, "heading", course_cdeg, 0, 36000) % 36000,
+        _int_in(t, "hor_velocity", speed_cms, 0, _UINT16_MAX - 1),
+        _int_in(t, "ver_velocity", report.vh_mps * 100.0, -32768, 32767),
+        adsb_callsign(icao).encode("ascii"),
+        mavlink2.ADSB_EMITTER_TYPE_UAV,
+        0,
+        ADSB_FLAGS_SENT,
+        0,
+    )
+
+
+def parse_adsb_vehicle(
+    msg: Any,
+    origin: GeodeticOrigin,
+    *,
+    stamp_s: float,
+    pos_sigma_m: float,
+    alt_sigma_m: float,
+) -> TrafficReport:
+    """ADSB_VEHICLE -> TrafficReport (ENU) of UAV ICAO_address (1..254), stamped
+    stamp_s - tslc (stamp_s: when the receiver got it, e.g. its sensor tick; tslc: how
+    old the autopilot says it is). pos_sigma_m / alt_sigma_m: the broadcast's accuracies,
+    which ADSB_VEHICLE has no field for (the scenario's sensors.transponder_pos_sigma_m /
+    transponder_alt_sigma_m). Refused (MavlinkError naming the field): an id that is not
+    a UAV's, flags without valid coordinates, altitude, heading and velocity, an altitude
+    that is not geometric (GNSS), a callsign (when flagged valid) that is not "UAV<k>",
+    non-finite or out-of-range values."""
+    t = "ADSB_VEHICLE"
+    _expect_type(msg, t)
+    _finite(t, stamp_s=stamp_s, tslc=msg.tslc, ICAO_address=msg.ICAO_address, lat=msg.lat,
+            lon=msg.lon, altitude=msg.altitude, heading=msg.heading,
+            hor_velocity=msg.hor_velocity, ver_velocity=msg.ver_velocity)  # fmt: skip
+    flags = int(msg.flags)
+    missing = ADSB_FLAGS_REQUIRED & ~flags
+    if missing:
+        raise _fail(
+            t,
+            "flags",
+            f"{flags:#x} lacks {missing:#x} (coords, altitude, heading and velocity valid)",
+        )
+    if not _UAV_ID_MIN <= msg.ICAO_address <= _UAV_ID_MAX:
+        raise _fail(
+            t, "ICAO_address", f"{msg.ICAO_address} is not a UAV id ({_UAV_ID_MIN}..{_UAV_ID_MAX})"
+        )
+    uav_id = int(msg.ICAO_address)
+    if msg.altitude_type != mavlink2.ADSB_ALTITUDE_TYPE_GEOMETRIC:
+        raise _fail(
+            t, "altitude_type", f"{msg.altitude_type} is not ADSB_ALTITUDE_TYPE_GEOMETRIC (1)"
+        )
+    if flags & mavlink2.ADSB_FLAGS_VALID_CALLSIGN and msg.callsign != adsb_callsign(uav_id):
+        raise _fail(
+            t,
+            "callsign",
+            f"{msg.callsign!r} is not {adsb_callsign(uav_id)!r} (ICAO_address {uav_id})",
+        )
+    if not (-900_000_000 <= msg.lat <= 900_000_000 and -1_800_000_000 <= msg.lon <= 1_800_000_000):
+        raise _fail(t, "lat/lon", f"({msg.lat}, {msg.lon}) out of range")
+    if not 0 <= msg.heading < 36000:
+        raise _fail(t, "heading", f"{msg.heading} outside 0..35999 cdeg")
+    if not 0 <= msg.hor_velocity < _UINT16_MAX:
+        raise _fail(t, "hor_velocity", f"{msg.hor_velocity} outside 0..{_UINT16_MAX - 1} cm/s")
+    x, y, h = origin.geodetic_to_local(msg.lat * 1e-7, msg.lon * 1e-7, msg.altitude / 1000.0)
+    course = math.radians(msg.heading / 100.0)
+    speed = msg.hor_velocity / 100.0
+    return TrafficReport(
+        uav_id=uav_id,
+        stamp_s=stamp_s - msg.tslc,
+        x_m=x,
+        y_m=y,
+        h_m=h,
+        vx_mps=speed * math.sin(course),
+        vy_mps=speed * math.cos(course),
+        vh_mps=msg.ver_velocity / 100.0,
+        pos_sigma_m=pos_sigma_m,
+        alt_sigma_m=alt_sigma_m,
+    )
 
 
 # ---------------------------------------------------------------- bridge -> GCS
