@@ -58,15 +58,31 @@ class HarnessResult:
     lost_at_s: dict[int, float] = field(default_factory=dict)  # uav -> when its agent was lost
 
     def summary(self) -> dict:
-        """The brief's run measures as plain JSON-able numbers."""
+        """The brief's run measures as plain JSON-able numbers.
+
+        With lost agents (`lost_at_s`) and successions (`truth.leader_id` is the leader of
+        the moment), the formation error is that of the live followers around the leader of
+        the moment (`formation_errors`), judged `safety.settle_time_s` after the start and
+        after every loss or succession (`judged_samples`); `lost_airframes` measures each
+        lost airframe against the live UAVs; `safety_failures` is the scenario's verdict
+        (any safe-region overlap with a lost airframe fails it)."""
+        from zenflock.evaluation import (
+            formation_events,
+            judged_samples,
+            leader_segments,
+            lost_airframe_separations,
+            safety_failures,
+        )
+
         sc = self.scenario
         v, s = sc.vertical, sc.safety
         pairs = pair_separations(self.truth, safe_radius_m=v.safe_radius_m, safe_height_m=v.safe_height_m,
                                  contact_radius_m=s.contact_radius_m)
         clear = obstacle_clearances(self.truth)
         fe = formation_errors(self.truth, shape=sc.formation.shape, spacing_m=sc.formation.spacing_m,
-                              altitude_offsets_m=sc.formation.altitude_offsets_m)
-        settled = self.truth.t_s >= s.settle_time_s
+                              altitude_offsets_m=sc.formation.altitude_offsets_m, lost_at_s=self.lost_at_s)
+        events = formation_events(self.truth, self.lost_at_s)
+        settled = judged_samples(self.truth.t_s, settle_time_s=s.settle_time_s, events_s=events)
         slot = fe["slot_error_m"][settled]
         alt = fe["altitude_error_m"][settled]
         est = estimation_errors(self.truth, self.est_pos_m, self.est_vel_mps, self.est_cov)
@@ -89,7 +105,15 @@ class HarnessResult:
             "theorem1_min_margin_m": {oid: _nanmin(m) for oid, m in self.theorem1.items()},
             "theorem2_min_margin_m": {oid: _nanmin(m[:, :1]) for oid, m in self.theorem2.items()},
             "counters": {str(k): v for k, v in self.counters.items()},
+            "lost_at_s": {str(u): t for u, t in sorted(self.lost_at_s.items())},
+            "leaders": leader_segments(self.truth.t_s, self.truth.leader_id),
+            "formation_events_s": events,
+            "lost_airframes": lost_airframe_separations(
+                self.truth, self.lost_at_s, safe_radius_m=v.safe_radius_m, safe_height_m=v.safe_height_m,
+                contact_radius_m=s.contact_radius_m),
         }
+        out["safety_failures"] = safety_failures(out, expect=sc.expect, max_formation_error_m=s.max_formation_error_m)
+        out["passed"] = not out["safety_failures"]
         return out
 
 

@@ -4,17 +4,33 @@ altitude-consensus errors, estimation error and consistency.
 
 Frame: local ENU, metres, seconds. Pure numpy; no I/O. Inputs are arrays sampled on a
 common time base: t (T,), ids (N,), pos (T, N, 3) as x, y, h, vel (T, N, 3).
+
+Lost agents (scenario ``[[fault]] kind = "agent_lost"``): `lost_at_s` {uav: t} says from
+which sample on a UAV is an airframe without its onboard computer (flying its autopilot's
+failsafe hold). Such a UAV leaves the formation measures from the sample its agent was lost
+on (`formation_errors`), and is measured as a hazard against every live UAV
+(`lost_airframe_separations`). `Trajectories.leader_id` is the leader of the moment, so the
+formation is judged around whoever leads at each sample (`leader_segments`), and
+`judged_samples` leaves out the settling transient after the start and after every loss
+or succession.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 
 from onboard.core import horizontal as hz
+from onboard.core.slots import slot_offset
 from onboard.core.types import KinematicState, Obstacle
+
+#: Two sample times closer than this are the same instant (stamps are rounded to 1 us).
+_T_EPS = 1e-6
 
 
 @dataclass
@@ -36,30 +52,103 @@ class Trajectories:
         return KinematicState(self.ids[n], float(self.t_s[k]), *map(float, p), *map(float, v))
 
 
+def _sample_dt(t_s: np.ndarray) -> np.ndarray:
+    """Seconds each sample stands for (the last one as long as the one before it)."""
+    return np.diff(t_s, append=t_s[-1] if len(t_s) < 2 else 2 * t_s[-1] - t_s[-2])
+
+
+def _pair_measures(d: np.ndarray, dt: np.ndarray, mask: np.ndarray, *, safe_radius_m: float,
+                   safe_height_m: float, contact_radius_m: float) -> tuple[float, float, float, int]:
+    """Of the relative positions d (T, 3) over the samples in mask: min 3D distance, min
+    vertical gap while within 2r horizontally, seconds with both cylinders overlapping,
+    contact episodes (inf, inf, 0, 0 over no samples)."""
+    d3 = np.linalg.norm(d, axis=1)
+    dh = np.abs(d[:, 2])
+    dl = np.linalg.norm(d[:, :2], axis=1)
+    horiz = (dl < 2 * safe_radius_m) & mask
+    both = horiz & (dh <= safe_height_m)
+    contact = (d3 < contact_radius_m) & mask
+    episodes = int(np.count_nonzero(contact[1:] & ~contact[:-1]) + (1 if contact[0] else 0)) if len(contact) else 0
+    return (float(d3[mask].min()) if mask.any() else math.inf,
+            float(dh[horiz].min()) if horiz.any() else math.inf,
+            float(dt[both].sum()),
+            episodes)
+
+
 def pair_separations(tr: Trajectories, *, safe_radius_m: float, safe_height_m: float,
                      contact_radius_m: float) -> dict[str, dict[str, float]]:
     """Per pair "i-j": min 3D distance, min vertical gap while the cylinders overlap
     horizontally (< 2r), time (s) with both cylinders overlapping, and contact episodes
     (3D distance below the contact radius)."""
     out: dict[str, dict[str, float]] = {}
-    dt = np.diff(tr.t_s, append=tr.t_s[-1] if len(tr.t_s) < 2 else 2 * tr.t_s[-1] - tr.t_s[-2])
+    dt = _sample_dt(tr.t_s)
+    every = np.ones(len(tr.t_s), dtype=bool)
     n = len(tr.ids)
     for a in range(n):
         for b in range(a + 1, n):
-            d = tr.pos_m[:, a] - tr.pos_m[:, b]
-            d3 = np.linalg.norm(d, axis=1)
-            dh = np.abs(d[:, 2])
-            dl = np.linalg.norm(d[:, :2], axis=1)
-            horiz = dl < 2 * safe_radius_m
-            both = horiz & (dh <= safe_height_m)
-            contact = d3 < contact_radius_m
-            episodes = int(np.count_nonzero(contact[1:] & ~contact[:-1]) + (1 if contact[0] else 0)) if len(contact) else 0
+            dmin, gap, overlap, episodes = _pair_measures(
+                tr.pos_m[:, a] - tr.pos_m[:, b], dt, every, safe_radius_m=safe_radius_m,
+                safe_height_m=safe_height_m, contact_radius_m=contact_radius_m)
             out[f"{tr.ids[a]}-{tr.ids[b]}"] = {
-                "min_distance_m": float(d3.min()),
-                "min_vertical_gap_overlapping_m": float(dh[horiz].min()) if horiz.any() else math.inf,
-                "overlap_time_s": float(dt[both].sum()),
+                "min_distance_m": dmin,
+                "min_vertical_gap_overlapping_m": gap,
+                "overlap_time_s": overlap,
                 "contacts": episodes,
             }
+    return out
+
+
+def lost_airframe_separations(tr: Trajectories, lost_at_s: Mapping[int, float] | None, *, safe_radius_m: float,
+                              safe_height_m: float, contact_radius_m: float) -> dict[str, dict[str, Any]]:
+    """The hazard a lost airframe was to the live UAVs: for every lost UAV L (str key),
+    against every UAV j while j's agent is live, over the samples from L's loss on (the
+    sample of the loss included, j's own loss sample and after excluded):
+
+    ``lost_at_s``; ``min_distance_m`` (3D); ``min_vertical_gap_overlapping_m`` (vertical
+    gap while within 2r horizontally); ``overlap_s`` (seconds with both safe-region
+    cylinders overlapping); ``contacts`` (episodes of 3D distance below the contact
+    radius); and ``per_pair`` {str(j): the same four measures} (a UAV never live while L
+    was lost has no row). A loss after the last sample gives inf/0 (no samples)."""
+    lost = {int(u): float(t) for u, t in (lost_at_s or {}).items() if int(u) in tr.ids}
+    dt = _sample_dt(tr.t_s)
+    out: dict[str, dict[str, Any]] = {}
+    for uid, t_lost in sorted(lost.items()):
+        a = tr.index(uid)
+        since = tr.t_s >= t_lost - _T_EPS
+        per_pair: dict[str, dict[str, float]] = {}
+        for b, other in enumerate(tr.ids):
+            if other == uid:
+                continue
+            mask = since & (tr.t_s < lost.get(other, math.inf) - _T_EPS)
+            if not mask.any():  # never live while this one was lost
+                continue
+            dmin, gap, overlap, episodes = _pair_measures(
+                tr.pos_m[:, b] - tr.pos_m[:, a], dt, mask, safe_radius_m=safe_radius_m,
+                safe_height_m=safe_height_m, contact_radius_m=contact_radius_m)
+            per_pair[str(other)] = {"min_distance_m": dmin, "min_vertical_gap_overlapping_m": gap,
+                                    "overlap_s": overlap, "contacts": episodes}
+        rows = per_pair.values()
+        out[str(uid)] = {
+            "lost_at_s": t_lost,
+            "min_distance_m": min((p["min_distance_m"] for p in rows), default=math.inf),
+            "min_vertical_gap_overlapping_m": min((p["min_vertical_gap_overlapping_m"] for p in rows),
+                                                  default=math.inf),
+            "overlap_s": float(sum(p["overlap_s"] for p in rows)),
+            "contacts": int(sum(p["contacts"] for p in rows)),
+            "per_pair": per_pair,
+        }
+    return out
+
+
+def lost_airframe_failures(lost_airframes: Mapping[str, Mapping[str, Any]]) -> list[str]:
+    """Safety failures of `lost_airframe_separations`' result: every live UAV whose safe
+    region overlapped a lost airframe's ("safe regions of UAV 3 and lost airframe 2
+    overlapped 0.40 s"). Contacts are counted by `pair_separations` as for any pair."""
+    out = []
+    for lost_id, rec in lost_airframes.items():
+        for other, p in rec["per_pair"].items():
+            if p["overlap_s"] > 0.0:
+                out.append(f"safe regions of UAV {other} and lost airframe {lost_id} overlapped {p['overlap_s']:.2f} s")
     return out
 
 
@@ -83,15 +172,43 @@ def obstacle_clearances(tr: Trajectories) -> dict[str, dict[str, float]]:
 
 
 def formation_errors(tr: Trajectories, *, shape: str, spacing_m: float,
-                     altitude_offsets_m: dict | None = None) -> dict[str, np.ndarray]:
+                     altitude_offsets_m: dict | None = None,
+                     lost_at_s: Mapping[int, float] | None = None,
+                     spare_slots_per_loss: int = 1) -> dict[str, np.ndarray]:
     """Slot error (m, horizontal) and altitude consensus error (m) of every follower over
-    time, in the leader's frame of each sample (NaN while the UAV leads)."""
+    time, in the frame of the leader of each sample (`tr.leader_id`; NaN while the UAV
+    leads).
+
+    Until the first loss or succession (`formation_events`), followers are slotted by
+    sorted ids (`hz.slot_offsets`), as the agents start. From that sample on, the followers
+    are the live UAVs other than the leader of the moment (a UAV in `lost_at_s` is left out
+    from the sample its agent was lost on: NaN), and the slot error is that of the best
+    matching of the m live followers onto m of the first m + n_lost canonical slots
+    (`onboard.core.slots.slot_offset`; n_lost = UAVs lost at the sample), the matching of
+    least summed distance (`scipy.optimize.linear_sum_assignment`): after a loss the
+    agents re-slot by least travel and may leave a slot that a lost airframe blocks open
+    (`onboard.core.slots`), so no fixed slot of theirs can be assumed. While the leader of
+    the moment is itself lost (the succession not yet announced), no slot is defined:
+    NaN. The altitude error is against the leader of the moment plus the desired offset.
+
+    spare_slots_per_loss: canonical slots offered per lost UAV beyond the m (1: the lost
+    follower's own slot may stay empty). Agents that also block a neighbouring slot a lost
+    airframe is predicted near, and keep the hole after the block is released, fly further
+    back than that; 2 offers one more slot per loss."""
     offsets = altitude_offsets_m or {}
     slot_err = np.full((len(tr.t_s), len(tr.ids)), np.nan)
     alt_err = np.full((len(tr.t_s), len(tr.ids)), np.nan)
+    lost = {int(u): float(t) for u, t in (lost_at_s or {}).items() if int(u) in tr.ids}
+    events = formation_events(tr, lost)
+    first_event = events[0] if events else math.inf
     for k in range(len(tr.t_s)):
         lid = int(tr.leader_id[k])
         if lid not in tr.ids:
+            continue
+        t = float(tr.t_s[k])
+        if t >= first_event - _T_EPS:
+            _matched_errors(tr, k, lid, lost, shape=shape, spacing_m=spacing_m, offsets=offsets,
+                            spare=spare_slots_per_loss, slot_err=slot_err, alt_err=alt_err)
             continue
         li = tr.index(lid)
         leader = tr.state(k, li)
@@ -104,6 +221,82 @@ def formation_errors(tr: Trajectories, *, shape: str, spacing_m: float,
             d = float(offsets.get(u, offsets.get(str(u), 0.0)))
             alt_err[k, n] = tr.pos_m[k, n, 2] - (leader.h_m + d)
     return {"slot_error_m": slot_err, "altitude_error_m": alt_err}
+
+
+def _matched_errors(tr: Trajectories, k: int, lid: int, lost: Mapping[int, float], *, shape: str,
+                    spacing_m: float, offsets: Mapping, spare: int, slot_err: np.ndarray,
+                    alt_err: np.ndarray) -> None:
+    """Sample k of `formation_errors` after a loss or succession (see there)."""
+    if shape not in ("triangle", "v"):
+        raise ValueError(f"unknown formation shape {shape!r}")
+    t = float(tr.t_s[k])
+    gone = {u for u, tl in lost.items() if t >= tl - _T_EPS}
+    if lid in gone:
+        return
+    leader = tr.state(k, tr.index(lid))
+    followers = [u for u in tr.ids if u != lid and u not in gone]
+    if not followers:
+        return
+    n_slots = len(followers) + max(0, spare) * len(gone)
+    slots = [hz.slot_position(leader, slot_offset(j, spacing_m)) for j in range(n_slots)]
+    rows = [tr.index(u) for u in followers]
+    cost = np.array([[math.hypot(tr.pos_m[k, n, 0] - sx, tr.pos_m[k, n, 1] - sy) for sx, sy in slots]
+                     for n in rows])
+    r_idx, c_idx = linear_sum_assignment(cost)
+    for r, c in zip(r_idx, c_idx, strict=True):
+        slot_err[k, rows[r]] = cost[r, c]
+    for u, n in zip(followers, rows, strict=True):
+        d = float(offsets.get(u, offsets.get(str(u), 0.0)))
+        alt_err[k, n] = tr.pos_m[k, n, 2] - (leader.h_m + d)
+
+
+def leader_segments(t_s: np.ndarray, leader_id: np.ndarray) -> list[dict[str, Any]]:
+    """Who led when: [{"from_s": t, "uav": id}, ...], one entry per change of `leader_id`
+    over the samples (the first from the first sample)."""
+    out: list[dict[str, Any]] = []
+    for t, lid in zip(t_s, leader_id, strict=True):
+        if not out or out[-1]["uav"] != int(lid):
+            out.append({"from_s": float(t), "uav": int(lid)})
+    return out
+
+
+def formation_events(tr: Trajectories, lost_at_s: Mapping[int, float] | None = None) -> list[float]:
+    """Sorted times (s) at which the formation has to re-form: every loss in lost_at_s
+    (within the samples) and every change of the leader of the moment."""
+    t_end = float(tr.t_s[-1]) if len(tr.t_s) else -math.inf
+    ev = {float(t) for u, t in (lost_at_s or {}).items() if int(u) in tr.ids and float(t) <= t_end + _T_EPS}
+    ev |= {s["from_s"] for s in leader_segments(tr.t_s, tr.leader_id)[1:]}
+    return sorted(ev)
+
+
+def judged_samples(t_s: np.ndarray, *, settle_time_s: float, events_s: Sequence[float] = ()) -> np.ndarray:
+    """Samples on which the formation error is judged: settle_time_s after the start, and
+    settle_time_s after the last loss or succession event before the sample (each event
+    opens a new settling window [e, e + settle_time_s) that is not judged)."""
+    ok = t_s >= settle_time_s
+    for e in events_s:
+        ok &= ~((t_s >= e - _T_EPS) & (t_s < e + settle_time_s))
+    return ok
+
+
+def safety_failures(summary: Mapping[str, Any], *, expect: Any, max_formation_error_m: float) -> list[str]:
+    """The safety verdict of a run's summary (empty = passed): contacts (when the scenario
+    expects none), minimum separation and obstacle clearance against `expect`, the formation
+    error after settling against expect's or the safety limit, and every safe-region
+    overlap with a lost airframe (`lost_airframe_failures`)."""
+    failures = []
+    if summary["contacts"] > 0 and expect.no_contact:
+        failures.append(f"{summary['contacts']} contact(s) between UAVs")
+    e = expect
+    if e.min_separation_m is not None and summary["min_distance_m"] < e.min_separation_m:
+        failures.append(f"min distance {summary['min_distance_m']:.2f} m < {e.min_separation_m} m")
+    if e.min_obstacle_clearance_m is not None and summary["min_obstacle_clearance_m"] < e.min_obstacle_clearance_m:
+        failures.append(f"obstacle clearance {summary['min_obstacle_clearance_m']:.2f} m < {e.min_obstacle_clearance_m} m")
+    limit = e.max_formation_error_m if e.max_formation_error_m is not None else max_formation_error_m
+    if summary["max_formation_error_m"] is not None and summary["max_formation_error_m"] > limit:
+        failures.append(f"formation error {summary['max_formation_error_m']:.2f} m > {limit} m")
+    failures += lost_airframe_failures(summary.get("lost_airframes") or {})
+    return failures
 
 
 def estimation_errors(truth: Trajectories, est_pos: np.ndarray, est_vel: np.ndarray,

@@ -18,6 +18,14 @@ access control at every node, every MAVLink link signed with DIR/keys/mavlink.ke
 Scripted commands are real ground-station commands (Zenoh queries to the agents). So that a
 lockstep run stays deterministic, each is sent ahead of its time with `effective_s` = its
 `at_s`, and the agents execute it on the first tick at or after that time.
+
+Faults: the scenario's ``[[fault]] kind = "agent_lost"`` and every ``--kill-agent K@T``
+kill agent K's process with SIGKILL (its process group) once the run's clock, as the
+launcher's ground-station node sees it in the bridge's truth, reaches T; it is never
+restarted (a crashed companion computer), its airframe flies on under the bridge's
+failsafe hold. `summary.json` lists each fault (`faults`), judges the formation around the
+leader of the moment (`leaders`) and measures every lost airframe against the live UAVs
+(`lost_airframes`); a planned kill's exit code (-9) is no failure of the run.
 """
 
 from __future__ import annotations
@@ -41,7 +49,7 @@ from typing import Any
 import numpy as np
 
 from zenflock import keys
-from zenflock.config import Scenario, load_scenario
+from zenflock.config import FaultSpec, Scenario, load_scenario
 from zenflock.errors import ConfigError, ZenflockError
 from zenflock.jsonio import write_json
 from zenflock.net.zconfig import to_json5
@@ -189,6 +197,8 @@ class UpOptions:
     #: secure (the default): Zenoh mutual TLS + access control and signed MAVLink, with the
     #: swarm's keys in out/keys; False = --insecure
     secure: bool = True
+    #: the faults of scenario.faults that came from --kill-agent (the rest are the file's)
+    cli_faults: tuple[FaultSpec, ...] = ()
 
 
 class Run:
@@ -202,6 +212,13 @@ class Run:
         self._last_plain = -math.inf
         self.net: Any = None  # zenflock.netem.runplan.RunNetPlan of a --net run
         self.security = NetSecurity.insecure(opts.scenario.swarm)  # set in start()
+        #: summary.json `faults`: one entry per scenario/--kill-agent fault, applied or not
+        self.faults_applied: list[dict[str, Any]] = []
+        #: names of the children killed on purpose (their exit code is no failure)
+        self.planned_kills: set[str] = set()
+        #: (run time, leader) whenever the ground-station view's leader changed (fallback
+        #: of `leader_timeline` when run.mcap has no agent states)
+        self.leader_seen: list[tuple[float, int]] = []
 
     def _py(self, module: str, *args: str) -> list[str]:
         return [sys.executable, "-m", module, *args]
@@ -291,15 +308,20 @@ class Run:
 
         sc = self.o.scenario
         pending = sorted(sc.commands, key=lambda c: c.at_s)
+        faults = sorted(sc.faults, key=lambda f: (f.at_s, f.uav))
         bridge = self.children["bridge"]
         t_wall0 = time.monotonic()
         t0_stamp: float | None = None
+        t_run = -math.inf
         last_print = 0.0
         async with GroundStation(swarm=sc.swarm, config_file=self.gcs_json, watch=True,
                                  reply_timeout_s=3.0) as gs:
             while bridge.running:
+                # poll faster in the last second of run time before a fault (the kill is
+                # late by at most the truth period, 50 ms, plus one poll)
+                poll_s = 0.002 if faults and t_run >= faults[0].at_s - 1.0 else 0.05
                 try:
-                    await asyncio.wait_for(bridge.proc.wait(), timeout=0.05)
+                    await asyncio.wait_for(bridge.proc.wait(), timeout=poll_s)
                 except TimeoutError:
                     pass
                 truths = [u.truth for u in gs.view.uavs.values() if getattr(u, "truth", None) is not None]
@@ -309,6 +331,11 @@ class Run:
                 if t0_stamp is None:
                     t0_stamp = 0.0 if self.o.clock == "lockstep" else min(stamps)
                 t_run = max(stamps) - t0_stamp
+                while faults and t_run >= faults[0].at_s:
+                    await self._apply_fault(faults.pop(0), t_run)
+                lead = gs.view.leader_id()
+                if lead is not None and (not self.leader_seen or self.leader_seen[-1][1] != lead):
+                    self.leader_seen.append((t_run, int(lead)))
                 while pending and t_run >= pending[0].at_s - COMMAND_LEAD_S:
                     c = pending.pop(0)
                     await self._send(gs, c, t0_stamp)
@@ -319,8 +346,44 @@ class Run:
             for c in pending:
                 self.commands_sent.append({"at_s": c.at_s, "kind": c.kind, "sent": False,
                                            "reason": "run ended before it was due"})
+            for f in faults:
+                self.faults_applied.append({**self._fault_entry(f), "reason": "run ended before it was due"})
         if not self.o.quiet and sys.stderr.isatty():
             print(file=sys.stderr)
+
+    def _fault_entry(self, f: FaultSpec) -> dict[str, Any]:
+        return {"kind": f.kind, "uav": f.uav, "at_s": f.at_s,
+                "source": "--kill-agent" if f in self.o.cli_faults else "scenario",
+                "killed_at_s": None, "pid": None, "exit_code": None}
+
+    async def _apply_fault(self, f: FaultSpec, t_run: float) -> None:
+        """Fault "agent_lost": SIGKILL to agent f.uav's process group at run time t_run
+        (>= f.at_s), never restarted; recorded in `faults_applied`."""
+        entry = self._fault_entry(f)
+        name = f"agent{f.uav}"
+        child = self.children.get(name)
+        if child is None or not child.running:
+            code = None if child is None else child.proc.returncode
+            entry["reason"] = f"agent {f.uav} was not running (exit code {code})"
+            self.faults_applied.append(entry)
+            log.warning("fault agent_lost at %.1f s: %s", f.at_s, entry["reason"])
+            return
+        pid = child.proc.pid
+        self.planned_kills.add(name)
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(pid, signal.SIGKILL)  # its own session (spawn): pgid = pid
+        entry.update(killed_at_s=t_run, pid=pid, killed_wall_s=time.time())
+        try:
+            await asyncio.wait_for(child.proc.wait(), timeout=5.0)
+        except TimeoutError:
+            log.warning("agent %d (pid %d) still there 5 s after SIGKILL", f.uav, pid)
+        entry["exit_code"] = child.proc.returncode
+        self.faults_applied.append(entry)
+        text = f"t={t_run:.1f} s: fault agent_lost: killed agent {f.uav} (SIGKILL)"
+        if self.o.quiet:
+            log.warning(text)
+        else:
+            self._say(text)
 
     async def _send(self, gs: Any, c: Any, t0_stamp: float) -> None:
         msg = dataclasses.replace(c.message, effective_s=t0_stamp + c.at_s) if hasattr(c.message, "effective_s") else c.message
@@ -421,6 +484,88 @@ def read_obstacles_csv(path: Path, ts: np.ndarray, *, t0: float = 0.0) -> dict[s
     return out
 
 
+def leader_claims_from_recording(path: Path, *, t0: float = 0.0) -> dict[int, list[tuple[float, int]]]:
+    """Every agent's (run time, leader it follows) from the states recorded in run.mcap
+    (`State.leader_id`; its own id when `role` is "leader"), sorted by stamp; run time =
+    stamp_s - t0 (t0 = the first truth stamp of a realtime run, 0 in lockstep). {} when
+    there is no recording or it holds no states."""
+    from ground_station.recorder import RecordingError, iter_mcap
+    from zenflock.messages import State
+
+    out: dict[int, list[tuple[float, int]]] = {}
+    if not path.exists():
+        return out
+    try:
+        for rec in iter_mcap(path):
+            if rec.schema != State.SCHEMA:
+                continue
+            try:
+                obj = json.loads(rec.data)
+                uid, stamp = int(obj["uav_id"]), float(obj["stamp_s"])
+                lead = obj.get("leader_id")
+                lead = uid if obj.get("role") == "leader" else (None if lead is None else int(lead))
+            except (ValueError, TypeError, KeyError):
+                continue
+            if lead is not None and math.isfinite(stamp):
+                out.setdefault(uid, []).append((stamp - t0, lead))
+    except RecordingError as e:
+        log.warning("leaders: %s", e)
+    for per in out.values():
+        per.sort()
+    return out
+
+
+def leader_timeline(claims: dict[int, list[tuple[float, int]]], *, lost_at_s: dict[int, float],
+                    initial: int) -> list[tuple[float, int]]:
+    """Who led when, [(from_s, leader)], from the agents' own claims (see
+    `leader_claims_from_recording`): at any time, the leader most of the live agents name
+    in their latest state (a tie: the one the lowest such agent names), an agent lost from
+    its loss on; `initial` (the scenario's leader) from 0 until a claim says otherwise.
+
+    Why the states and not the other sources: every agent publishes one at every tick (or
+    state period), stamped on the run's clock and naming the leader it follows, so a
+    recorder that misses a few samples moves a change by a tick at most, and a change
+    counts once the live agents agree (the harness's leader of the moment). A leader
+    announcement (uav/<id>/leader) is one message per change, lost with its sample; the
+    launcher's own ground-station view is polled (50 ms) and stamped with the truth it has
+    seen, late by up to one truth period plus a poll."""
+    changes: dict[int, list[tuple[float, int]]] = {}
+    for uid, per in claims.items():
+        ch: list[tuple[float, int]] = []
+        for t, lead in per:
+            if not ch or ch[-1][1] != lead:
+                ch.append((t, lead))
+        changes[uid] = ch
+    times = sorted({t for ch in changes.values() for t, _ in ch} | set(lost_at_s.values()))
+    out: list[tuple[float, int]] = [(0.0, initial)]
+    for t in times:
+        current: dict[int, int] = {}
+        for uid, ch in changes.items():
+            if t >= lost_at_s.get(uid, math.inf) - 1e-9:
+                continue
+            k = int(np.searchsorted([c[0] for c in ch], t + 1e-9, side="right")) - 1
+            if k >= 0:
+                current[uid] = ch[k][1]
+        if not current:
+            continue
+        votes: dict[int, int] = {}
+        for lead in current.values():
+            votes[lead] = votes.get(lead, 0) + 1
+        best = max(votes.values())
+        lead = next(current[u] for u in sorted(current) if votes[current[u]] == best)
+        if lead != out[-1][1]:
+            out.append((max(t, 0.0), lead))
+    return out
+
+
+def leader_at(timeline: list[tuple[float, int]], ts: np.ndarray) -> np.ndarray:
+    """The leader of `timeline` at every sample time in ts."""
+    starts = np.array([t for t, _ in timeline])
+    ids = np.array([u for _, u in timeline], dtype=int)
+    k = np.searchsorted(starts, ts + 1e-6, side="right") - 1
+    return ids[np.clip(k, 0, len(ids) - 1)]
+
+
 def _security_summary(opts: UpOptions, agents: dict[str, Any], bridge: dict[str, Any]) -> dict[str, Any]:
     """Mode and what each node's access control refused (normally 0 everywhere; README, Security)."""
     router_path = opts.out / "router.json"
@@ -433,12 +578,22 @@ def _security_summary(opts: UpOptions, agents: dict[str, Any], bridge: dict[str,
 
 
 def summarise(opts: UpOptions, run: Run, codes: dict[str, int | None]) -> dict[str, Any]:
-    """summary.json from the bridge's truth, the agents' reports and the run's checks."""
+    """summary.json from the bridge's truth, the agents' reports and the run's checks.
+
+    The formation is judged against the leader of the moment (`leaders`, from the agents'
+    states in run.mcap: `leader_timeline` says why), with the live followers only after a
+    loss (`evaluation.formation_errors`), and only `safety.settle_time_s` after the start
+    and after every loss or succession (`formation_events_s`; `evaluation.judged_samples`).
+    `lost_airframes` measures each lost airframe against the live UAVs from its loss on;
+    any safe-region overlap with one fails the verdict, as contacts do."""
     from zenflock.evaluation import (
         Trajectories,
         formation_errors,
+        judged_samples,
+        lost_airframe_separations,
         obstacle_clearances,
         pair_separations,
+        safety_failures,
     )
 
     sc, out = opts.scenario, opts.out
@@ -449,15 +604,38 @@ def summarise(opts: UpOptions, run: Run, codes: dict[str, int | None]) -> dict[s
         p = out / f"agent{u}.json"
         agents[str(u)] = json.loads(p.read_text()) if p.exists() else None
     bridge = json.loads((out / "bridge.json").read_text()) if (out / "bridge.json").exists() else {}
-    leader = np.full(len(ts), sc.leader_id)
+    # lost agents: from the launcher's kill, or the agent's last recorded state if later
+    # (the launcher's clock is the truth it has seen, up to a truth period late)
+    # claims after the last truth sample (agents outliving the bridge at the end, their
+    # goodbye states) say nothing about the run
+    t_end = float(ts[-1]) if len(ts) else 0.0
+    claims = {u: kept for u, per in leader_claims_from_recording(out / "run.mcap", t0=t0).items()
+              if (kept := [c for c in per if c[0] <= t_end + 1e-6])}
+    lost: dict[int, float] = {}
+    for f in run.faults_applied:
+        if f.get("killed_at_s") is not None:
+            last = max((t for t, _ in claims.get(f["uav"], ())), default=-math.inf)
+            lost[int(f["uav"])] = max(float(f["killed_at_s"]), last)
+    if claims:
+        timeline, leader_source = leader_timeline(claims, lost_at_s=lost, initial=sc.leader_id), "agent states (run.mcap)"
+    elif run.leader_seen:
+        timeline, leader_source = [(0.0, run.leader_seen[0][1]), *run.leader_seen[1:]], "ground-station view"
+    else:
+        timeline, leader_source = [(0.0, sc.leader_id)], "scenario"
+    leader = leader_at(timeline, ts)
     tr = Trajectories(t_s=ts, ids=ids, pos_m=pos, vel_mps=vel, leader_id=leader,
                       obstacles=read_obstacles_csv(out / "obstacles.csv", ts, t0=t0))
-    pairs = pair_separations(tr, safe_radius_m=sc.vertical.safe_radius_m, safe_height_m=sc.vertical.safe_height_m,
+    v = sc.vertical
+    pairs = pair_separations(tr, safe_radius_m=v.safe_radius_m, safe_height_m=v.safe_height_m,
                              contact_radius_m=sc.safety.contact_radius_m)
+    lost_airframes = lost_airframe_separations(tr, lost, safe_radius_m=v.safe_radius_m, safe_height_m=v.safe_height_m,
+                                               contact_radius_m=sc.safety.contact_radius_m)
     clear = obstacle_clearances(tr)
     fe = formation_errors(tr, shape=sc.formation.shape, spacing_m=sc.formation.spacing_m,
-                          altitude_offsets_m=sc.formation.altitude_offsets_m)
-    settled = ts >= sc.safety.settle_time_s
+                          altitude_offsets_m=sc.formation.altitude_offsets_m, lost_at_s=lost)
+    # judged settle_time_s after the start and after every loss or succession
+    events = sorted({t for u, t in lost.items() if u in ids} | {t for t, _ in timeline[1:]})
+    settled = judged_samples(ts, settle_time_s=sc.safety.settle_time_s, events_s=events)
     slot = fe["slot_error_m"][settled]
     alt = fe["altitude_error_m"][settled]
     all_clear = [c for per in clear.values() for c in per.values()]
@@ -480,25 +658,24 @@ def summarise(opts: UpOptions, run: Run, codes: dict[str, int | None]) -> dict[s
         "neighbour_age_used_s": {u: (a or {}).get("neighbour_age_used_s") for u, a in agents.items()},
         "late_commands": {u: (a or {}).get("late_commands") for u, a in agents.items()},
         "commands": run.commands_sent,
+        "faults": run.faults_applied,
+        "lost_at_s": {str(u): t for u, t in sorted(lost.items())},
+        "leaders": [{"from_s": t, "uav": u} for t, u in timeline],
+        "leader_source": leader_source,
+        "formation_events_s": events,
+        "lost_airframes": lost_airframes,
         "zenoh_security": _security_summary(opts, agents, bridge),
         "exit_codes": codes,
+        # non-zero exit codes other than the planned kills (informational: the verdict is
+        # the safety criteria's)
+        "unplanned_exits": {n: c for n, c in codes.items() if c not in (0, None) and n not in run.planned_kills},
         "bridge": bridge,
     }
     if run.net is not None:
         summary["net"] = run.net.summary(run.logs)
-    failures = []
-    if summary["contacts"] > 0 and sc.expect.no_contact:
-        failures.append(f"{summary['contacts']} contact(s) between UAVs")
-    e = sc.expect
-    if e.min_separation_m is not None and summary["min_distance_m"] < e.min_separation_m:
-        failures.append(f"min distance {summary['min_distance_m']:.2f} m < {e.min_separation_m} m")
-    if e.min_obstacle_clearance_m is not None and summary["min_obstacle_clearance_m"] < e.min_obstacle_clearance_m:
-        failures.append(f"obstacle clearance {summary['min_obstacle_clearance_m']:.2f} m < {e.min_obstacle_clearance_m} m")
-    limit = e.max_formation_error_m if e.max_formation_error_m is not None else sc.safety.max_formation_error_m
-    if summary["max_formation_error_m"] is not None and summary["max_formation_error_m"] > limit:
-        failures.append(f"formation error {summary['max_formation_error_m']:.2f} m > {limit} m")
-    summary["safety_failures"] = failures
-    summary["passed"] = not failures
+    summary["safety_failures"] = safety_failures(summary, expect=sc.expect,
+                                                 max_formation_error_m=sc.safety.max_formation_error_m)
+    summary["passed"] = not summary["safety_failures"]
     return summary
 
 
@@ -566,10 +743,52 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--net", default=None, metavar="SPEC",
                    help="impair the links through a link shaper, e.g. 'mesh:delay=150ms,jitter=20ms,loss=5%%;"
                         "mavlink:delay=20ms' (docs/netem.md)")
+    p.add_argument("--kill-agent", action="append", default=[], metavar="K@T",
+                   help="fault agent_lost: SIGKILL UAV K's agent at run time T s, never restarted (its airframe "
+                        "holds); repeatable, added to the scenario's [[fault]]s")
     p.add_argument("--insecure", action="store_true",
                    help="INSECURE, for debugging: plain tcp/ Zenoh without TLS or access control, unsigned "
                         "MAVLink (secure is the default, keys in OUT/keys)")
     p.set_defaults(func=up_main)
+
+
+def parse_kill_agent(value: str) -> tuple[int, float]:
+    """``K@T`` of --kill-agent -> (uav id, run time s); ConfigError naming --kill-agent."""
+    uav_s, sep, at_s = value.partition("@")
+    try:
+        if not sep:
+            raise ValueError
+        uav, t = int(uav_s.strip()), float(at_s.strip())
+    except ValueError:
+        raise ConfigError("--kill-agent", f"{value!r}: expected K@T (UAV id @ run time in s), e.g. 3@20") from None
+    if not 1 <= uav <= 254:
+        raise ConfigError("--kill-agent", f"{value!r}: UAV id {uav} is not in 1..254")
+    if not (math.isfinite(t) and 0.0 <= t <= 1e6):
+        raise ConfigError("--kill-agent", f"{value!r}: time {at_s.strip()} is not in 0..1e6 s")
+    return uav, t
+
+
+def add_kill_faults(sc: Scenario, values: list[str], *, duration_s: float) -> tuple[Scenario, tuple[FaultSpec, ...]]:
+    """The scenario with an agent_lost fault per --kill-agent value, checked by the rules of
+    a scenario's [[fault]] (a known UAV, lost once, within the run, not every agent), each
+    failure a ConfigError naming --kill-agent; also the added faults."""
+    ids = set(sc.uav_ids)
+    lost = {f.uav for f in sc.faults}
+    added: list[FaultSpec] = []
+    for value in values:
+        uav, t = parse_kill_agent(value)
+        if uav not in ids:
+            raise ConfigError("--kill-agent", f"{value!r}: unknown UAV id {uav} (ids: {sorted(ids)})")
+        if uav in lost:
+            raise ConfigError("--kill-agent", f"{value!r}: the agent of UAV {uav} is already lost by an earlier fault")
+        if t > duration_s:
+            raise ConfigError("--kill-agent", f"{value!r}: {t:g} s is after the end of the run ({duration_s:g} s)")
+        lost.add(uav)
+        added.append(FaultSpec(kind="agent_lost", uav=uav, at_s=t))
+    if added and lost >= ids:
+        raise ConfigError("--kill-agent", "every agent is lost: nothing would fly the formation")
+    faults = tuple(sorted((*sc.faults, *added), key=lambda f: (f.at_s, f.uav)))
+    return dataclasses.replace(sc, faults=faults), tuple(added)
 
 
 def up_main(ns: argparse.Namespace) -> int:
@@ -583,11 +802,13 @@ def up_main(ns: argparse.Namespace) -> int:
         from zenflock.netem.spec import parse_spec
 
         parse_spec(ns.net)  # errors name the part, before anything starts
+    duration_s = ns.duration or sc.duration_s
+    sc, cli_faults = add_kill_faults(sc, list(getattr(ns, "kill_agent", None) or ()), duration_s=duration_s)
     arg = str(Path(name).resolve()) if Path(name).suffix == ".toml" else name
     secure = not ns.insecure
     router = check_endpoints("--router", [ns.router or default_router(secure=secure)], secure=secure)[0]
-    opts = UpOptions(scenario=sc, scenario_arg=arg, clock=ns.clock or sc.clock, duration_s=ns.duration or sc.duration_s,
+    opts = UpOptions(scenario=sc, scenario_arg=arg, clock=ns.clock or sc.clock, duration_s=duration_s,
                      out=Path(ns.out).resolve(), router=router, port_offset=ns.port_offset, seed=ns.seed,
                      lockstep_timeout_s=ns.lockstep_timeout, quiet=ns.quiet, net=ns.net,
-                     secure=secure)
+                     secure=secure, cli_faults=cli_faults)
     return asyncio.run(up(opts))
