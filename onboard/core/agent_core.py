@@ -389,6 +389,8 @@ class AgentCore:
             slot_h = leader.h_m + (self.controller.offset_of(holders[k], self.leader_id) if k in holders else 0.0)
             held_by = self.blocks.get(k)
             for uid, ((a, r), u, h_haz) in rel.items():
+                if holders.get(k) == uid:  # a silent follower's own slot: it is where it belongs
+                    continue
                 d = math.hypot(a - sx, r - sy)
                 on = two_r + margin + (0.0 if k in holders else u)
                 near_v = abs(h_haz - slot_h) < v_reach
