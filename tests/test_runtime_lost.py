@@ -110,21 +110,23 @@ def test_leader_timeline_follows_what_the_live_agents_name() -> None:
 
 
 @contextlib.asynccontextmanager
-async def zenflock_up_killing(out: Path, *, kill: str, duration_s: float) -> AsyncIterator[tuple[UpRun, dict[int, str]]]:
-    """`python -m zenflock.cli up --clock lockstep --kill-agent KILL --insecure --quiet` on a
-    free router port and PORT_OFFSET; yields the run and {pid: command line} of every child
-    seen while it ran; stops everything of the run in `finally`."""
-    router = f"tcp/127.0.0.1:{free_port()}"
-    argv = [sys.executable, "-m", "zenflock.cli", "up", "--scenario", "default", "--clock", "lockstep",
-            "--duration", f"{duration_s:g}", "--kill-agent", kill, "--insecure", "--out", str(out),
-            "--router", router, "--port-offset", str(PORT_OFFSET), "--quiet"]
+async def zenflock_up_killing(out: Path, *, kill: str, duration_s: float, scenario: str = "default",
+                              clock: str = "lockstep", secure: bool = False,
+                              port_offset: int = PORT_OFFSET) -> AsyncIterator[tuple[UpRun, dict[int, str]]]:
+    """`python -m zenflock.cli up --scenario S --clock C --kill-agent KILL [--insecure] --quiet`
+    on a free router port and `port_offset`; yields the run and {pid: command line} of every
+    child seen while it ran; stops everything of the run in `finally`."""
+    router = f"{'tls' if secure else 'tcp'}/127.0.0.1:{free_port()}"
+    argv = [sys.executable, "-m", "zenflock.cli", "up", "--scenario", scenario, "--clock", clock,
+            "--duration", f"{duration_s:g}", "--kill-agent", kill, *([] if secure else ["--insecure"]),
+            "--out", str(out), "--router", router, "--port-offset", str(port_offset), "--quiet"]
     log_path = out.parent / f"{out.name}-up.log"
     env = {**os.environ, "PYTHONUNBUFFERED": "1",
            "PYTHONPATH": os.pathsep.join([str(REPO_ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}
     with log_path.open("wb") as fh:
         proc = await asyncio.create_subprocess_exec(*argv, stdin=asyncio.subprocess.DEVNULL, stdout=fh, stderr=fh,
                                                     cwd=str(REPO_ROOT), env=env, start_new_session=True)
-    run = UpRun(proc=proc, out=out, router=router, port_offset=PORT_OFFSET, log_path=log_path)
+    run = UpRun(proc=proc, out=out, router=router, port_offset=port_offset, log_path=log_path)
     cmdlines: dict[int, str] = {}
 
     async def watch_children() -> None:

@@ -1,0 +1,86 @@
+"""A dead onboard computer must not cause a collision: real processes (`zenflock up`).
+
+GIVEN `zenflock up` (router, bridge, one agent process per UAV, recorder; Zenoh, MAVLink)
+WHEN an agent is SIGKILLed for good (`--kill-agent K@T`; its airframe flies on under the
+autopilot's failsafe hold) in steady flight, during the climb or just before the leader's
+turn, in the triangle and in v5, lockstep and realtime
+THEN no contact, no safe-region overlap involving the lost airframe or between live UAVs,
+the live formation re-formed around the leader of the moment, and exit code 0.
+AND the same kill of follower 2 in the triangle with the old policy (lost peers dropped from
+avoidance, re-slot by sorted ids: `safety.lost_peer_policy = "drop"`) makes contact, so the
+case is real.
+
+The rest of the matrix (every UAV, every timing) is flown in the harness
+(tests/test_lost_agents.py), which runs the same AgentCore.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+
+from tests.test_runtime_lost import zenflock_up_killing
+from zenflock.bench.scenarios import to_toml
+from zenflock.config import load_scenario, scenario_to_dict
+
+PORT_OFFSET = 1960
+
+
+def _drop_policy_scenario(tmp_path: Path) -> str:
+    sc = load_scenario("default")
+    sc = dataclasses.replace(sc, safety=dataclasses.replace(sc.safety, lost_peer_policy="drop"))
+    p = tmp_path / "default_drop.toml"
+    p.write_text(to_toml(scenario_to_dict(sc)))
+    return str(p)
+
+
+CASES = [
+    # (scenario, clock, kill, secure)
+    ("default", "lockstep", "2@39", True),   # follower 2 just before the turn (the reported collision)
+    ("default", "lockstep", "1@39", False),  # the leader just before the turn: 2 leads, 3 re-slots
+    ("default", "realtime", "3@22", False),  # follower 3 during the climb, wall clock
+    ("v5", "lockstep", "2@15", False),       # a middle UAV of the V in steady flight
+]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("scenario,clock,kill,secure", CASES)
+async def test_kill_an_agent_no_overlap_formation_reformed(tmp_path: Path, scenario: str, clock: str,
+                                                           kill: str, secure: bool) -> None:
+    out = tmp_path / "run"
+    async with zenflock_up_killing(out, kill=kill, duration_s=70.0, scenario=scenario, clock=clock,
+                                   secure=secure, port_offset=PORT_OFFSET) as (run, _):
+        rc = await run.wait_exit(260)
+    s = run.summary()
+    uav = int(kill.split("@")[0])
+    print(f"{scenario} {clock} kill {kill}: rc {rc}, min distance {s['min_distance_m']:.2f} m, "
+          f"lost {s['lost_airframes']}, leaders {s['leaders']}, formation {s['max_formation_error_m']}, "
+          f"failures {s['safety_failures']}")
+    assert s["faults"][0]["exit_code"] == -9
+    assert s["contacts"] == 0
+    overlaps = {k: p["overlap_time_s"] for k, p in s["pairs"].items() if p["overlap_time_s"] > 0.0}
+    assert not overlaps, overlaps
+    lost = s["lost_airframes"][str(uav)]
+    assert lost["overlap_s"] == 0.0 and lost["contacts"] == 0, lost
+    assert s["leaders"][-1]["uav"] == (2 if uav == 1 else 1), s["leaders"]
+    assert s["max_formation_error_m"] is not None and s["max_formation_error_m"] < 5.0
+    assert s["safety_failures"] == [] and rc == 0, run.log_tail()
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+async def test_the_old_policy_collides_with_the_lost_airframe(tmp_path: Path) -> None:
+    """GIVEN the old policy WHEN follower 2's agent dies just before the turn THEN UAV 3 makes
+    contact with 2's airframe, the run fails its safety verdict and exits non-zero."""
+    out = tmp_path / "run"
+    async with zenflock_up_killing(out, kill="2@39", duration_s=50.0, scenario=_drop_policy_scenario(tmp_path),
+                                   port_offset=PORT_OFFSET) as (run, _):
+        rc = await run.wait_exit(260)
+    s = run.summary()
+    print(f"drop policy: rc {rc}, pair 2-3 {s['pairs']['2-3']}, failures {s['safety_failures']}")
+    assert s["pairs"]["2-3"]["contacts"] >= 1, s["pairs"]["2-3"]
+    assert s["lost_airframes"]["2"]["overlap_s"] > 0.5
+    assert rc != 0 and s["safety_failures"]
