@@ -20,12 +20,13 @@ import os
 import re
 import signal
 import time
-from collections.abc import AsyncIterator, Callable, Iterable
+from collections.abc import AsyncIterator, Callable, Iterable, Mapping
 from datetime import datetime
 from pathlib import Path
 
 from ground_station.client import GroundStation, SwarmView
 from onboard.core.horizontal import slot_offsets, slot_position
+from onboard.core.slots import SlotPlan, slot_offset
 from onboard.core.types import KinematicState
 from tests.helpers_procs import secure_endpoint
 from zenflock.config import load_scenario
@@ -182,15 +183,30 @@ def min_distance_m(states: dict[int, KinematicState]) -> float:
 
 
 def slot_errors_m(states: dict[int, KinematicState], *, leader_id: int, followers: Iterable[int],
-                  shape: str, spacing_m: float) -> dict[int, float]:
+                  shape: str, spacing_m: float, slots: Mapping[int, int] | None = None) -> dict[int, float]:
     """Horizontal distance (m) of each follower from its slot around the leader's truth;
-    slots by sorted follower ids (onboard.core.horizontal.slot_offsets)."""
-    offs = slot_offsets(sorted(followers), shape=shape, spacing_m=spacing_m)
+    slots by sorted follower ids (onboard.core.horizontal.slot_offsets), or `slots`
+    (follower -> canonical slot index, onboard.core.slots) after a loss or a succession,
+    where the agents' slot plan assigns them by least travel."""
+    if slots is not None:
+        offs = {u: slot_offset(k, spacing_m) for u, k in slots.items()}
+    else:
+        offs = slot_offsets(sorted(followers), shape=shape, spacing_m=spacing_m)
     lead = states[leader_id]
     out = {}
     for u, off in offs.items():
         sx, sy = slot_position(lead, off)
         out[u] = math.hypot(states[u].x_m - sx, states[u].y_m - sy)
+    return out
+
+
+def slots_after(events: Iterable[tuple[int, Iterable[int]]], *, spacing_m: float) -> dict[int, int]:
+    """The slot plan the agents compute after a sequence of (leader, live followers) events
+    (onboard.core.slots.SlotPlan, least travel; the first event is the start)."""
+    plan = SlotPlan()
+    out: dict[int, int] = {}
+    for leader_id, followers in events:
+        out = dict(plan.update(leader_id=leader_id, followers=followers, spacing_m=spacing_m))
     return out
 
 
@@ -205,6 +221,7 @@ class TruthMonitor:
         self.spacing_m = spacing_m
         self.leader_id = 1
         self.followers: tuple[int, ...] = ()
+        self.slots: dict[int, int] | None = None
         self.min_dist_m = math.inf
         self.max_slot_err_m: dict[int, float] = {}
         self.last_slot_err_m: dict[int, float] = {}
@@ -212,12 +229,15 @@ class TruthMonitor:
         self.samples = 0
         self._task: asyncio.Task[None] | None = None
 
-    def mark(self, *, leader_id: int | None = None, followers: Iterable[int] | None = None) -> None:
-        """Start a new window (and set who leads and which followers are slotted)."""
+    def mark(self, *, leader_id: int | None = None, followers: Iterable[int] | None = None,
+             slots: Mapping[int, int] | None = None) -> None:
+        """Start a new window (and set who leads, which followers are slotted and, after a
+        loss or succession, which slot each holds: `slot_errors_m`)."""
         if leader_id is not None:
             self.leader_id = leader_id
         if followers is not None:
             self.followers = tuple(followers)
+            self.slots = dict(slots) if slots is not None else None
         self.min_dist_m = math.inf
         self.max_slot_err_m = {}
         self.samples = 0
@@ -234,7 +254,7 @@ class TruthMonitor:
         self.min_dist_m = min(self.min_dist_m, min_distance_m(snap))
         if self.followers:
             errs = slot_errors_m(snap, leader_id=self.leader_id, followers=self.followers,
-                                 shape=self.shape, spacing_m=self.spacing_m)
+                                 shape=self.shape, spacing_m=self.spacing_m, slots=self.slots)
             self.last_slot_err_m = errs
             for u, e in errs.items():
                 self.max_slot_err_m[u] = max(self.max_slot_err_m.get(u, 0.0), e)

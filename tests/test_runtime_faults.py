@@ -8,7 +8,8 @@ of a follower with a 1 s lease, SIGKILL of the router and a new router on its en
 Figures are printed (`pytest -s`). Every process is stopped at the end, also on failure;
 each test has its own router endpoint and MAVLink port offset.
 
-Frame: local ENU metres; slots are those of `onboard.core.horizontal.slot_offsets` around
+Frame: local ENU metres; slots are those of `onboard.core.horizontal.slot_offsets` (after a
+succession: the agents' least-travel plan, `onboard.core.slots`) around
 the leader's true position and course; times are wall-clock / monotonic seconds.
 """
 
@@ -37,6 +38,7 @@ from tests.runtime_fixtures import (
     respawn_agent,
     restart_router,
     slot_errors_m,
+    slots_after,
     stop_clean,
     up_options,
     wait_log,
@@ -238,7 +240,9 @@ async def test_leader_sigkill_lowest_live_follower_leads_within_2s_and_formation
 
                 wall_kill, t_kill = time.time(), time.monotonic()
                 kill_group(run.children["agent1"].proc.pid)
-                mon.mark(leader_id=2, followers=(3,))
+                # 3 (10 m left of 2) takes 2's left slot: least travel (onboard.core.slots)
+                mon.mark(leader_id=2, followers=(3,),
+                         slots=slots_after([(1, (2, 3)), (2, (3,))], spacing_m=SC.formation.spacing_m))
                 v = gs.view
                 seen = await first_times({
                     "gcs_liveliness": lambda: v.uavs[1].alive is False,
@@ -263,7 +267,7 @@ async def test_leader_sigkill_lowest_live_follower_leads_within_2s_and_formation
 
                 in_slot = await mon.wait_slots(SLOT_OK_M, hold_s=1.0, timeout_s=15.0,
                                                what="3 in its new slot around leader 2")
-                print(f"[faults] re-formed: 3 within {SLOT_OK_M} m of its new slot (right of 2) for 1 s "
+                print(f"[faults] re-formed: 3 within {SLOT_OK_M} m of its new slot (left of 2) for 1 s "
                       f"{in_slot - t_kill:.2f} s after the kill (slot errors before the kill {fmt(before)} m, "
                       f"max while re-forming {fmt(mon.max_slot_err_m)} m); min 3D distance (1 included) "
                       f"{mon.min_dist_m:.2f} m over {mon.samples} truth samples")

@@ -367,7 +367,8 @@ class AgentCore:
         (the leader's plus the slot holder's offset): a lost airframe sweeping through the
         leader's frame below a formation that already keeps its vertical separation
         (`hazard_separation`) blocks nothing, so a turn does not reshuffle the formation.
-        A slot a live follower holds is blocked only by a real conflict (the airframe within
+        Only lost peers' airframes block (a live but silent peer keeps its membership and its
+        slot; it is still avoided). A slot a live follower holds is blocked only by a real conflict (the airframe within
         2r + margin of it: the uncertainty must not push a follower out of a slot that is
         safe, reshuffling the formation is the greater risk); a free slot with the
         uncertainty (nobody is sent into it). A block is released once the airframe is 3 m
@@ -380,8 +381,10 @@ class AgentCore:
         v_reach = self.controller.vertical.safe_height_m + HAZARD_CLEAR_M
         margin = self.safety.slot_block_margin_m
         n_slots = n_followers + len(hazards) + 2
+        # only airframes whose agent is lost block slots; a live but silent peer (a partition,
+        # a stall) is still a member flying its own fallback and gets its slot back
         rel = {h.state.uav_id: (hz.to_leader_frame(leader, h.state.x_m, h.state.y_m), h.uncertainty_m, h.state.h_m)
-               for h in hazards if h.state.uav_id != self.leader_id}
+               for h in hazards if h.state.uav_id != self.leader_id and h.state.uav_id in self.tracks}
         holders = {k: u for u, k in self.slot_plan.assignment.items()}
         blocks: dict[int, int] = {}
         for k in range(n_slots):

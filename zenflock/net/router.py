@@ -102,6 +102,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             pass
     finally:
         session.close()
+        if sec is not None:
+            sec.stop_counting()
         if args.report:
             write_json(args.report, security_report(sec, acl))
         if acl is not None and acl.total():

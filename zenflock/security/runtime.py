@@ -108,6 +108,10 @@ def swap_scheme(endpoint: str, proto: str) -> str:
     return f"{proto}/{rest}" if sep and scheme in ("tcp", "tls") else endpoint
 
 
+#: the fd-1 taps `NetSecurity.count_refusals` started in this process (fd 1 is per process)
+_LOG_TAPS: list[zs.ZenohLogTap] = []
+
+
 @dataclasses.dataclass(frozen=True)
 class NetSecurity:
     """A process's Zenoh security: `keys_dir` None = insecure (plain tcp/, no ACL).
@@ -213,7 +217,16 @@ class NetSecurity:
 
         tap = zs.ZenohLogTap().start()
         zenoh.init_log_from_env_or(zs.ACL_DROP_LOG_FILTER)
+        _LOG_TAPS.append(tap)
         return tap.counter
+
+    @staticmethod
+    def stop_counting() -> None:
+        """Stop this process's log taps of `count_refusals` after reading every line still
+        in their pipe (call after the session closed, before the final report: under load
+        a tap's reader can lag behind the refusals zenoh has already logged)."""
+        while _LOG_TAPS:
+            _LOG_TAPS.pop().close()
 
 
 def security_report(sec: NetSecurity | None, counter: zs.AclDenialCounter | None) -> dict[str, Any]:
