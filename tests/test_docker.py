@@ -14,7 +14,8 @@ truth from `sim/truth/*`):
   (zenflock-impair, NFQUEUE; the UDP MAVLink link to the bridge stands for the wire between
   companion computer and autopilot and is spared): its states reach the host >= 150 ms
   late, and the formation still converges after a turn;
-- `docker kill` of follower 3: the leader and follower 2 go on, in formation;
+- `docker kill` of follower 3: the leader and follower 2 go on, in formation (climbing dh + 2 m
+  over the lost airframe of 3, which flies on in its slot);
 - compose down leaves no container, network or volume of the project, even on failure.
 Timings (build, up, start-up, each phase, down) are printed.
 
@@ -53,6 +54,7 @@ LEADER = 1
 FOLLOWERS = (2, 3)
 SPACING_M = 10.0  # default scenario's triangle side
 SLOT_TOL_M = 3.0  # "in slot": horizontal distance to the slot
+KILL_SLOT_TOL_M = 6.0  # after a kill: the formation climbs over the lost airframe meanwhile
 ALT_TOL_M = 1.2  # the paper's bound on the altitude gap
 SAFE_RADIUS_M, SAFE_HEIGHT_M = 3.5, 3.0  # the paper's safe-region cylinder (r, dh)
 CONTACT_RADIUS_M = 1.0  # zenflock's default contact radius
@@ -451,7 +453,9 @@ async def test_compose_swarm_end_to_end(capsys: pytest.CaptureFixture[str], tmp_
                     s = mon.sample([LEADER, 2], [2])
                     if s is not None:
                         worst = max(worst, s.slot_err_m[2])
-                        assert s.slot_err_m[2] <= SLOT_TOL_M and abs(s.alt_err_m[2]) <= ALT_TOL_M, s
+                        # the formation climbs dh + 2 m over the lost airframe (README, degraded
+                        # modes): a slot transient of up to KILL_SLOT_TOL_M while it does
+                        assert s.slot_err_m[2] <= KILL_SLOT_TOL_M and abs(s.alt_err_m[2]) <= ALT_TOL_M, s
                         assert not s.overlap, s
                     await asyncio.sleep(0.1)
                 assert gs.view.leader_id() == LEADER

@@ -112,7 +112,8 @@ def test_min_travel_assignment_has_no_crossing_paths(seed: int) -> None:
 def test_lost_link_prediction_and_correction() -> None:
     """GIVEN a last state climbing at 2 m/s WHEN predicted 5 s on THEN straight at the last
     ground velocity, the altitude captured after the 1 s failsafe delay, uncertainty grown;
-    WHEN a broadcast arrives THEN the position resets to it and the uncertainty to 2 sigma."""
+    WHEN a broadcast arrives THEN the track moves 0.3 of the way to it (alpha filter) and the
+    uncertainty drops to 2 sigma of the filtered noise + 1 m."""
     m = LostLinkModel(drift_mps=1.0, max_accel_mps2=3.0, state_uncertainty_m=1.0)
     st = KinematicState(uav_id=2, stamp_s=10.0, x_m=0.0, y_m=0.0, h_m=600.0, vx_mps=0.0, vy_mps=56.0, vh_mps=2.0)
     tr = AirframeTrack.from_state(st, silent_since_s=10.0, model=m)
@@ -123,9 +124,10 @@ def test_lost_link_prediction_and_correction() -> None:
                         vh_mps=0.0, pos_sigma_m=1.5, alt_sigma_m=3.0)
     assert tr.correct(rep)
     h2 = tr.predict(16.0, m)
-    assert (h2.state.x_m, h2.state.y_m) == pytest.approx((1.0, 337.0))
+    # the alpha filter: 0.3 of the innovation (1, 1) m at 15 s, then straight on
+    assert (h2.state.x_m, h2.state.y_m) == pytest.approx((0.3, 336.3))
     assert h2.state.h_m == pytest.approx(602.0)  # the held altitude, not the noisy broadcast
-    assert h2.uncertainty_m == pytest.approx(3.0 + 1.0)
+    assert h2.uncertainty_m == pytest.approx(2.0 * 1.5 * math.sqrt(0.3 / 1.7) + 1.0 + 1.0)
     assert not tr.correct(dataclasses.replace(rep, stamp_s=14.0))
 
 
@@ -134,7 +136,7 @@ def test_lost_link_prediction_and_correction() -> None:
 # ---------------------------------------------------------------------------------------
 
 
-def _fly(name: str, uav: int, at_s: float, *, policy: str = "avoid", duration_s: float = 60.0) -> dict:
+def _fly(name: str, uav: int, at_s: float, *, policy: str = "avoid", duration_s: float = 70.0) -> dict:
     sc = load_scenario(name)
     sc = dataclasses.replace(sc, faults=(FaultSpec(kind="agent_lost", uav=uav, at_s=at_s),),
                              safety=dataclasses.replace(sc.safety, lost_peer_policy=policy))
@@ -145,7 +147,8 @@ def _fly(name: str, uav: int, at_s: float, *, policy: str = "avoid", duration_s:
 
 
 # steady flight (15 s), during the climb (22 s), just before the turn (39 s)
-CASES = [("default", u, t) for u in (1, 2, 3) for t in (15.0, 22.0, 39.0)] + [("v5", u, 39.0) for u in (1, 2, 3, 4, 5)]
+CASES = ([("default", u, t) for u in (1, 2, 3) for t in (15.0, 22.0, 39.0)]
+         + [("v5", u, t) for u in (1, 2, 3, 4, 5) for t in (15.0, 39.0)])
 
 
 @pytest.mark.parametrize("name,uav,at_s", CASES)
@@ -155,6 +158,8 @@ def test_no_safe_region_overlap_after_an_agent_is_lost(name: str, uav: int, at_s
     assert not overlaps, overlaps
     assert s["contacts"] == 0
     assert s["leader_end"] == (2 if uav == 1 else 1)
+    # re-formed: the live followers in slots of the leader of the moment (matched, README)
+    assert s["max_formation_error_m"] is not None and s["max_formation_error_m"] < 5.0, s["max_formation_error_m"]
 
 
 def test_old_behaviour_collides() -> None:

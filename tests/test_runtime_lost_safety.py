@@ -16,23 +16,24 @@ The rest of the matrix (every UAV, every timing) is flown in the harness
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import pytest
 
 from tests.test_runtime_lost import zenflock_up_killing
-from zenflock.bench.scenarios import to_toml
-from zenflock.config import load_scenario, scenario_to_dict
+from zenflock import config
 
 PORT_OFFSET = 1960
 
 
 def _drop_policy_scenario(tmp_path: Path) -> str:
-    sc = load_scenario("default")
-    sc = dataclasses.replace(sc, safety=dataclasses.replace(sc.safety, lost_peer_policy="drop"))
+    """The shipped default scenario with `[safety] lost_peer_policy = "drop"` (it has no
+    [safety] table of its own, so one is appended)."""
+    text = (Path(config.__file__).parent / "scenarios" / "default.toml").read_text()
+    assert "[safety]" not in text
     p = tmp_path / "default_drop.toml"
-    p.write_text(to_toml(scenario_to_dict(sc)))
+    p.write_text(text + '\n[safety]\nlost_peer_policy = "drop"\n')
+    assert config.load_scenario(str(p)).safety.lost_peer_policy == "drop"
     return str(p)
 
 

@@ -314,6 +314,7 @@ class Run:
         t0_stamp: float | None = None
         t_run = -math.inf
         last_print = 0.0
+        sending: list[asyncio.Task[None]] = []
         async with GroundStation(swarm=sc.swarm, config_file=self.gcs_json, watch=True,
                                  reply_timeout_s=3.0) as gs:
             while bridge.running:
@@ -338,11 +339,16 @@ class Run:
                     self.leader_seen.append((t_run, int(lead)))
                 while pending and t_run >= pending[0].at_s - COMMAND_LEAD_S:
                     c = pending.pop(0)
-                    await self._send(gs, c, t0_stamp)
+                    # in the background: a query waits for its replies (up to the reply
+                    # timeout), and the loop must keep the clock for the faults meanwhile
+                    sending.append(asyncio.create_task(self._send(gs, c, t0_stamp)))
                 now = time.monotonic()
                 if now - last_print >= 1.0:
                     last_print = now
                     self._progress(gs, t_run, now - t_wall0)
+            if sending:
+                await asyncio.gather(*sending, return_exceptions=True)
+                self.commands_sent.sort(key=lambda e: e["at_s"])
             for c in pending:
                 self.commands_sent.append({"at_s": c.at_s, "kind": c.kind, "sent": False,
                                            "reason": "run ended before it was due"})

@@ -385,17 +385,15 @@ class AgentCore:
         # a stall) is still a member flying its own fallback and gets its slot back
         rel = {h.state.uav_id: (hz.to_leader_frame(leader, h.state.x_m, h.state.y_m), h.uncertainty_m, h.state.h_m)
                for h in hazards if h.state.uav_id != self.leader_id and h.state.uav_id in self.tracks}
-        holders = {k: u for u, k in self.slot_plan.assignment.items()}
+        holders = {k: u for u, k in self.slot_plan.assignment.items() if u not in self.tracks and u != self.leader_id}
         blocks: dict[int, int] = {}
         for k in range(n_slots):
             sx, sy = slot_offset(k, spacing)
             slot_h = leader.h_m + (self.controller.offset_of(holders[k], self.leader_id) if k in holders else 0.0)
             held_by = self.blocks.get(k)
             for uid, ((a, r), u, h_haz) in rel.items():
-                if holders.get(k) == uid:  # a silent follower's own slot: it is where it belongs
-                    continue
                 d = math.hypot(a - sx, r - sy)
-                on = two_r + margin + (0.0 if k in holders else u)
+                on = two_r if k in holders else two_r + margin + u
                 near_v = abs(h_haz - slot_h) < v_reach
                 if held_by == uid and d < on + 3.0 and near_v:
                     blocks[k] = uid

@@ -23,7 +23,9 @@ gusts and autopilot error, per second; a_max: the last setpoint's worst case unt
 hold). A traffic report resets the base, so with the autopilot's broadcast at 1 Hz the
 radius stays within a few metres; without it, it grows without bound and the track's
 influence grows with it (capped at `max_uncertainty_m`, where it stops carrying
-information but is never dropped).
+information but is never dropped). A broadcast corrects the track by a fixed-gain filter
+(TRAFFIC_GAIN of the innovation), so its noise does not jitter the track; the base's
+uncertainty is then 2 sigma of the filtered noise plus 1 m.
 
 Assumptions, stated once: the wind is steady over the prediction (a held heading in a
 steady wind is a straight ground track at the last ground velocity); the lost airframe
@@ -35,10 +37,15 @@ the avoidance (Eqs. 9-14 and the horizontal repulsion take its predicted positio
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from onboard.core.measurements import TrafficReport
 from onboard.core.types import KinematicState
+
+
+#: Gain of the alpha filter that corrects a track with a broadcast (`AirframeTrack.correct`).
+TRAFFIC_GAIN = 0.3
 
 
 @dataclass(frozen=True, slots=True)
@@ -102,9 +109,16 @@ class AirframeTrack:
             h = self.held_h_m
         else:  # only broadcasts known: low-pass their noisy altitude
             h = self.base.h_m + 0.2 * (report.h_m - self.base.h_m)
-        self.base = KinematicState(uav_id=self.uav_id, stamp_s=report.stamp_s, x_m=report.x_m, y_m=report.y_m,
-                                   h_m=h, vx_mps=report.vx_mps, vy_mps=report.vy_mps, vh_mps=0.0)
-        self.base_uncertainty_m = 2.0 * report.pos_sigma_m
+        # a fixed-gain (alpha) filter: the prediction moved a fraction TRAFFIC_GAIN toward the
+        # broadcast, so its noise (1.5 m per axis) is cut to sqrt(g / (2 - g)) of it
+        g = TRAFFIC_GAIN
+        pred = self.predict(report.stamp_s, LostLinkModel(max_uncertainty_m=0.0)).state
+        self.base = KinematicState(
+            uav_id=self.uav_id, stamp_s=report.stamp_s,
+            x_m=pred.x_m + g * (report.x_m - pred.x_m), y_m=pred.y_m + g * (report.y_m - pred.y_m), h_m=h,
+            vx_mps=pred.vx_mps + g * (report.vx_mps - pred.vx_mps), vy_mps=pred.vy_mps + g * (report.vy_mps - pred.vy_mps),
+            vh_mps=0.0)
+        self.base_uncertainty_m = 2.0 * report.pos_sigma_m * math.sqrt(g / (2.0 - g)) + 1.0
         self.hold_from_s = min(self.hold_from_s, report.stamp_s)
         self.source = "traffic"
         return True
