@@ -43,7 +43,6 @@ from dataclasses import dataclass
 from onboard.core.measurements import TrafficReport
 from onboard.core.types import KinematicState
 
-
 #: Gain of the alpha filter that corrects a track with a broadcast (`AirframeTrack.correct`).
 TRAFFIC_GAIN = 0.3
 
