@@ -54,7 +54,6 @@ LEADER = 1
 FOLLOWERS = (2, 3)
 SPACING_M = 10.0  # default scenario's triangle side
 SLOT_TOL_M = 3.0  # "in slot": horizontal distance to the slot
-KILL_SLOT_TOL_M = 6.0  # after a kill: the formation climbs over the lost airframe meanwhile
 ALT_TOL_M = 1.2  # the paper's bound on the altitude gap
 SAFE_RADIUS_M, SAFE_HEIGHT_M = 3.5, 3.0  # the paper's safe-region cylinder (r, dh)
 CONTACT_RADIUS_M = 1.0  # zenflock's default contact radius
@@ -453,9 +452,8 @@ async def test_compose_swarm_end_to_end(capsys: pytest.CaptureFixture[str], tmp_
                     s = mon.sample([LEADER, 2], [2])
                     if s is not None:
                         worst = max(worst, s.slot_err_m[2])
-                        # the formation climbs dh + 2 m over the lost airframe (README, degraded
-                        # modes): a slot transient of up to KILL_SLOT_TOL_M while it does
-                        assert s.slot_err_m[2] <= KILL_SLOT_TOL_M and abs(s.alt_err_m[2]) <= ALT_TOL_M, s
+                        # in slot while the formation climbs dh + 2 m over the lost airframe
+                        assert s.slot_err_m[2] <= SLOT_TOL_M and abs(s.alt_err_m[2]) <= ALT_TOL_M, s
                         assert not s.overlap, s
                     await asyncio.sleep(0.1)
                 assert gs.view.leader_id() == LEADER
