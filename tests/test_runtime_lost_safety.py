@@ -52,7 +52,9 @@ CASES = [
 async def test_kill_an_agent_no_overlap_formation_reformed(tmp_path: Path, scenario: str, clock: str,
                                                            kill: str, secure: bool) -> None:
     out = tmp_path / "run"
-    async with zenflock_up_killing(out, kill=kill, duration_s=70.0, scenario=scenario, clock=clock,
+    # realtime costs its duration in wall time: 50 s still judges 8 s after the loss's settling
+    duration_s = 50.0 if clock == "realtime" else 70.0
+    async with zenflock_up_killing(out, kill=kill, duration_s=duration_s, scenario=scenario, clock=clock,
                                    secure=secure, port_offset=PORT_OFFSET) as (run, _):
         rc = await run.wait_exit(260)
     s = run.summary()
