@@ -197,6 +197,8 @@ class AgentCore:
         self.tracks: dict[int, AirframeTrack] = {}
         self.traffic: dict[int, TrafficReport] = {}
         self.slot_plan = SlotPlan(policy="min_travel" if self.lost_policy == "avoid" else "sorted")
+        self.slot_plan.update(leader_id=graph.leader_id, followers=[u for u in graph.uav_ids if u != graph.leader_id],
+                              spacing_m=formation.spacing_m)  # the scenario's formation: the common start
         self.blocks: dict[int, int] = {}  # slot index -> the lost UAV whose airframe blocks it
         self.hazards_now: list[Hazard] = []
         self._separating: set[int] = set()
@@ -538,7 +540,12 @@ class AgentCore:
             self.command = LeaderCommand(altitude_m=leader_state.h_m, heading_deg=leader_state.heading_deg,
                                          airspeed_mps=self.command.airspeed_mps, waypoint=None)
         cmd = self.effective_command(own) if (self.is_leader or leader_state is None) else self.command
-        live_followers = [u for u in self.live_ids() if u != self.leader_id and u not in self.neighbours.lost]
+        if self.lost_policy == "avoid":
+            # the scenario's followers less the lost ones: a peer not heard from yet (start-up,
+            # realtime) keeps its slot, so every agent starts from the same plan
+            live_followers = [u for u in self.graph.uav_ids if u != self.leader_id and u not in self.neighbours.lost]
+        else:
+            live_followers = [u for u in self.live_ids() if u != self.leader_id and u not in self.neighbours.lost]
         hazards = self.hazards(t_s)
         self.hazards_now = hazards
         if self.is_leader and hazards:
