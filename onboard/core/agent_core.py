@@ -550,7 +550,7 @@ class AgentCore:
         self.hazards_now = hazards
         if self.is_leader and hazards:
             cmd = self.hazard_separation(cmd, own, hazards, peers)
-        if self.lost_policy == "avoid":
+        if self.lost_policy == "avoid" and (self.tracks or self.blocks):
             self._update_blocks(leader_state, hazards, len(live_followers))
         plan = self.slot_plan.update(leader_id=self.leader_id, followers=live_followers, blocked=self.blocks,
                                      spacing_m=self.controller.formation.spacing_m,
