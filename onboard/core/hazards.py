@@ -102,7 +102,7 @@ class AirframeTrack:
         if self.source == "state":
             # the altitude the autopilot holds is known better from the agent's last state
             # (baro-aided; the hold captures it) than from a broadcast GPS altitude: keep it
-            h = self.predict(self.hold_from_s, LostLinkModel(max_uncertainty_m=0.0)).state.h_m
+            h = self.base.h_m + self.base.vh_mps * max(0.0, self.hold_from_s - self.base.stamp_s)
             self.held_h_m = h
         elif self.held_h_m is not None:
             h = self.held_h_m
@@ -111,7 +111,7 @@ class AirframeTrack:
         # a fixed-gain (alpha) filter: the prediction moved a fraction TRAFFIC_GAIN toward the
         # broadcast, so its noise (1.5 m per axis) is cut to sqrt(g / (2 - g)) of it
         g = TRAFFIC_GAIN
-        pred = self.predict(report.stamp_s, LostLinkModel(max_uncertainty_m=0.0)).state
+        pred = self.predict(report.stamp_s, LostLinkModel()).state  # the position; the model only sets u
         self.base = KinematicState(
             uav_id=self.uav_id, stamp_s=report.stamp_s,
             x_m=pred.x_m + g * (report.x_m - pred.x_m), y_m=pred.y_m + g * (report.y_m - pred.y_m), h_m=h,
