@@ -20,10 +20,10 @@ import math
 import numpy as np
 import pytest
 
-from onboard.core.hazards import AirframeTrack, LostLinkModel
+from onboard.core.hazards import AirframeTrack, Hazard, LostLinkModel
 from onboard.core.measurements import TrafficReport
 from onboard.core.slots import SlotPlan, assign_min_travel, candidate_slots, slot_offset
-from onboard.core.types import KinematicState
+from onboard.core.types import KinematicState, LeaderCommand
 from sim_bridge.harness import Harness
 from zenflock.config import FaultSpec, load_scenario
 
@@ -129,6 +129,76 @@ def test_lost_link_prediction_and_correction() -> None:
     assert h2.state.h_m == pytest.approx(602.0)  # the held altitude, not the noisy broadcast
     assert h2.uncertainty_m == pytest.approx(2.0 * 1.5 * math.sqrt(0.3 / 1.7) + 1.0 + 1.0)
     assert not tr.correct(dataclasses.replace(rep, stamp_s=14.0))
+
+
+# ---------------------------------------------------------------------------------------
+# The leader's separation from a lost airframe (AgentCore.hazard_separation, hazards)
+# ---------------------------------------------------------------------------------------
+
+
+def _leader_core():
+    return Harness(load_scenario("default")).agents[1]
+
+
+def _north(uav_id: int, t: float, x: float, y: float, h: float, *, valid: bool = True) -> KinematicState:
+    return KinematicState(uav_id=uav_id, stamp_s=t, x_m=x, y_m=y, h_m=h, vx_mps=0.0, vy_mps=56.0, vh_mps=0.0,
+                          valid=valid)
+
+
+def _hazard(uav_id: int, t: float, x: float, y: float, h: float) -> Hazard:
+    return Hazard(state=_north(uav_id, t, x, y, h), uncertainty_m=2.0, source="state", silent_since_s=t)
+
+
+def test_separation_holds_the_turn_until_clear_even_after_an_earlier_separation() -> None:
+    """GIVEN a leader that already separated once (a spurious start-up hazard, cleared, then
+    gone) WHEN a lost airframe 10 m away at the formation's altitude appears just before a
+    turn to 060 THEN the turn waits (course kept at 000) and the altitude target is over the
+    airframe by dh + 2 m; once every member is clear the commanded course is flown.
+    Realtime run of 2026-12-16 (kill 2 at 39 s): the old state machine remembered the first
+    separation and let the turn sweep UAV 3 across the lost airframe (overlap 1.6 s)."""
+    core = _leader_core()
+    dh = core.controller.vertical.safe_height_m
+    turn = LeaderCommand(altitude_m=630.0, heading_deg=60.0, airspeed_mps=56.0)
+    own0 = _north(1, 0.5, 0.0, 0.0, 598.0)
+    # start-up: a hazard far below (clear at once), then none
+    core.hazard_separation(turn, own0, [_hazard(2, 0.5, 5.0, -8.0, 0.0)], {})
+    assert core.hazard_separation(turn, own0, [], {}) == turn
+    own = _north(1, 40.0, 0.0, 2240.0, 630.0)
+    members = {3: _north(3, 40.0, -5.0, 2231.3, 630.0)}
+    out = core.hazard_separation(turn, own, [_hazard(2, 40.0, 5.0, 2231.3, 630.0)], members)
+    assert out.heading_deg == pytest.approx(0.0, abs=1e-9) and out.waypoint is None
+    assert out.altitude_m == pytest.approx(630.0 + dh + 2.0)
+    climbed = {3: dataclasses.replace(members[3], h_m=630.0 + dh + 1.5)}
+    own_up = dataclasses.replace(own, h_m=630.0 + dh + 1.5)
+    out = core.hazard_separation(turn, own_up, [_hazard(2, 40.5, 5.0, 2259.3, 630.0)], climbed)
+    assert out.heading_deg == 60.0
+
+
+def test_a_second_hazard_restarts_the_turn_hold() -> None:
+    """GIVEN a separation from lost airframe 2 that is already clear WHEN a second lost
+    airframe (3) appears at the formation's altitude THEN the course is held again."""
+    core = _leader_core()
+    dh = core.controller.vertical.safe_height_m
+    turn = LeaderCommand(altitude_m=630.0, heading_deg=60.0, airspeed_mps=56.0)
+    own = _north(1, 40.0, 0.0, 0.0, 640.0)
+    h2 = _hazard(2, 40.0, 5.0, -8.0, 630.0)
+    assert core.hazard_separation(turn, own, [h2], {}).heading_deg == 60.0  # 10 m over it: clear
+    out = core.hazard_separation(turn, own, [h2, _hazard(3, 40.0, -5.0, -8.0, 640.0 - dh)], {})
+    assert out.heading_deg == pytest.approx(0.0, abs=1e-9)
+
+
+def test_an_invalid_estimate_is_no_base_for_a_silent_peer() -> None:
+    """GIVEN a peer whose only state is invalid (its estimator still converging: position 0)
+    WHEN it is predicted as a hazard THEN without a broadcast there is none, and with one the
+    hazard is where the broadcast says, not at the invalid state's altitude 0."""
+    core = _leader_core()
+    core.neighbours.update(_north(2, 0.0, 0.0, 0.0, 0.0, valid=False), received_s=0.0)
+    assert [h.state.uav_id for h in core.hazards(0.5)] == []
+    core.on_traffic(TrafficReport(uav_id=2, stamp_s=0.4, x_m=5.0, y_m=-8.7, h_m=600.0, vx_mps=0.0, vy_mps=56.0,
+                                  vh_mps=0.0, pos_sigma_m=1.5, alt_sigma_m=3.0))
+    (h,) = core.hazards(0.5)
+    assert h.state.h_m == pytest.approx(600.0) and h.source == "traffic"
+    assert h.state.y_m == pytest.approx(-8.7 + 56.0 * 0.1)
 
 
 # ---------------------------------------------------------------------------------------

@@ -41,7 +41,9 @@ CASES = [
     # (scenario, clock, kill, secure)
     ("default", "lockstep", "2@39", True),   # follower 2 just before the turn (the reported collision)
     ("default", "lockstep", "1@39", False),  # the leader just before the turn: 2 leads, 3 re-slots
-    ("default", "realtime", "3@22", False),  # follower 3 during the climb, wall clock
+    # follower 2 just before the turn, wall clock: agents see peers (and a peer's invalid
+    # start-up estimate) at different times; this case once let the turn go unheld (1.6 s overlap)
+    ("default", "realtime", "2@39", False),
     ("v5", "lockstep", "2@15", False),       # a middle UAV of the V in steady flight
 ]
 

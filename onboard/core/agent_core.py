@@ -304,10 +304,17 @@ class AgentCore:
             st = self.neighbours.entries[uid].state
             if st.valid and t_s - st.stamp_s <= self.neighbours.max_age_s:
                 continue
-            tr = AirframeTrack.from_state(st, silent_since_s=st.stamp_s, model=self.lost_model)
             rep = self.traffic.get(uid)
-            if rep is not None:
-                tr.correct(rep)
+            if st.valid:
+                tr = AirframeTrack.from_state(st, silent_since_s=st.stamp_s, model=self.lost_model)
+                if rep is not None:
+                    tr.correct(rep)
+            elif rep is not None:
+                # an invalid estimate (a peer still converging at start-up) is no base: its
+                # position and altitude are not known; only its autopilot's broadcast is
+                tr = AirframeTrack.from_report(rep)
+            else:
+                continue
             out.append(tr.predict(t_s, self.lost_model))
         return sorted(out, key=lambda h: h.state.uav_id)
 
@@ -327,7 +334,10 @@ class AgentCore:
         Until every live member (`members`: the peers' usable states, and the leader) is
         at least dh + HAZARD_CLEAR_M from every such hazard's altitude, the leader also keeps the
         course it had when the separation began: a turn could sweep the formation across
-        the lost airframe's path before the climb is done, so the turn waits for it."""
+        the lost airframe's path before the climb is done, so the turn waits for it. The
+        hold starts from the course flown when a hazard enters the separation (the first
+        one, or one more); once clear, the command's course is flown. Called on every one
+        of the leader's ticks: a tick without a hazard in range ends the separation."""
         safe_h = self.controller.vertical.safe_height_m
         dh = safe_h + HAZARD_VERTICAL_MARGIN_M
         target = cmd.altitude_m
@@ -346,9 +356,10 @@ class AgentCore:
             self._separating = set()
             self._separation_course = None
             return cmd
-        if not self._separating:
+        ids = {h.state.uav_id for h in active}
+        if ids - self._separating:  # a hazard new to the separation: (re)start the turn hold
             self._separation_course = own.heading_deg
-        self._separating = {h.state.uav_id for h in active}
+        self._separating = ids
         self.counters["hazard_separation_ticks"] += 1
         alts = [own.h_m, *(m.h_m for m in members.values())]
         clear = all(abs(a - h.state.h_m) >= safe_h + HAZARD_CLEAR_M for h in active for a in alts)
@@ -548,7 +559,9 @@ class AgentCore:
             live_followers = [u for u in self.live_ids() if u != self.leader_id and u not in self.neighbours.lost]
         hazards = self.hazards(t_s)
         self.hazards_now = hazards
-        if self.is_leader and hazards:
+        if self.is_leader:
+            # called on every tick, hazards or not: a tick without one ends the separation,
+            # so the next hazard starts a new one (with its turn hold) from the course flown then
             cmd = self.hazard_separation(cmd, own, hazards, peers)
         if self.lost_policy == "avoid" and (self.tracks or self.blocks):
             self._update_blocks(leader_state, hazards, len(live_followers))
