@@ -42,7 +42,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from ground_station.client import GroundStation, NoReplyError, fmt_opt
-from ground_station.validate import Limits
+from zenflock.validate import Limits
 from zenflock import keys
 from zenflock.errors import CommandRejectedError, ConfigError, SchemaError, ZenflockError
 from zenflock.messages import CommandReply, ObstacleSpec, SimReply

@@ -12,7 +12,7 @@ north. Ages are seconds of the ground station's monotonic clock since a sample a
 
 Commands carry a fresh `seq` (microseconds of the wall clock at the first command, then
 +1, so a restarted ground station never reuses one) and sender "gcs"; they are checked by
-`ground_station.validate` BEFORE anything is sent. A rejection by an agent, an error
+`zenflock.validate` BEFORE anything is sent. A rejection by an agent, an error
 reply, or no reply at all raises (`AgentRejectedError`, `NoReplyError`), unless
 ``check=False`` asks for the replies as they are.
 
@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ground_station.validate import Limits
+from zenflock.validate import Limits
 from zenflock import keys
 from zenflock.errors import CommandRejectedError, ConfigError, SchemaError, ZenflockError
 from zenflock.messages import (

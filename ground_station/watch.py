@@ -21,7 +21,7 @@ import time
 from typing import TextIO
 
 from ground_station.client import GroundStation, SwarmView, fmt_opt, status_rows
-from ground_station.validate import Limits
+from zenflock.validate import Limits
 from onboard.core import horizontal as hz
 from onboard.core.types import KinematicState
 

@@ -14,8 +14,6 @@ import argparse
 import asyncio
 import contextlib
 import dataclasses
-import heapq
-import itertools
 import json
 import logging
 import math
@@ -26,18 +24,14 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
-from ground_station.validate import (
-    validate_formation_command,
-    validate_leader_command,
-    validate_swarm_command,
-)
 from onboard.core.agent_core import AgentCore
 from onboard.core.delay import ClockOffsetEstimator, TwoWayClockOffset
 from onboard.core.graph import FormationGraph
 from zenflock import keys
 from zenflock import messages as msgs
+from zenflock.command_path import AgentCommands
 from zenflock.config import Scenario, load_scenario
-from zenflock.errors import CommandRejectedError, ConfigError, SchemaError, ZenflockError
+from zenflock.errors import ConfigError, SchemaError, ZenflockError
 from zenflock.frames import GeodeticOrigin
 from zenflock.mav import codec
 from zenflock.mav.link import MavlinkEndpoint
@@ -53,10 +47,6 @@ from zenflock.security.runtime import (
 )
 
 log = logging.getLogger("zenflock.agent")
-
-
-class NotLeadingError(CommandRejectedError):
-    """A leader command reached an agent that no longer leads."""
 
 
 class RateLimitedLog:
@@ -165,7 +155,10 @@ class OnboardAgent:
         self.dropped: dict[str, int] = defaultdict(int)
         self.rejected: dict[str, int] = defaultdict(int)
         self.acl: Any = None  # AclDenialCounter of a secure run (set in run())
-        self.command_bucket = TokenBucket()
+        # the one command path (zenflock.command_path): the harness serves its scripted commands the same way
+        self.commands = AgentCommands(self.core, scenario=sc, now_s=self.now_s, last_t=self._last_t,
+                                      bucket=TokenBucket(), on_refused=self._command_refused,
+                                      on_heard=self._ground_heard, log=log)
         self.states_sent = 0
         self.states_received: dict[int, int] = defaultdict(int)
         self.live: set[int] = set()
@@ -176,7 +169,6 @@ class OnboardAgent:
         self.latest_stamp: dict[int, float] = {}
         self.timer = LoopTimer()
         self.lockstep_timeouts = 0
-        self.seq_seen: dict[tuple[str, str], dict[int, bytes]] = defaultdict(dict)
         self.ground_seen_s: float | None = None
         self.ground_stations: set[str] = set()
         self.used_ages: list[float] = []
@@ -201,9 +193,6 @@ class OnboardAgent:
         self._pending_stamp: float | None = None
         self._pending_traffic: list[Any] = []  # lockstep: ADSB_VEHICLE reports of the open batch
         self.traffic_received: dict[int, int] = defaultdict(int)
-        self._pending_cmds: list[tuple[float, int, Any]] = []
-        self.late_commands = 0
-        self._cmd_order = itertools.count()
 
     # ------------------------------------------------------------------ clock
     def now_s(self) -> float:
@@ -396,119 +385,20 @@ class OnboardAgent:
             self._declare_leader_queryable()
 
     # ------------------------------------------------------------------ commands
-    def _schedule(self, effective_s: float | None, apply: Any) -> str:
-        """Run `apply` now, or at the first tick at or after effective_s (run time), so a
-        scripted command lands on the same tick in every lockstep run. A command whose
-        time has passed on arrival runs at once and is counted late."""
-        if effective_s is None:
-            apply()
-            return "accepted"
-        if effective_s <= self._last_t() + 1e-9:
-            self.late_commands += 1
-            apply()
-            return "accepted (late: executed on receipt)"
-        heapq.heappush(self._pending_cmds, (effective_s, next(self._cmd_order), apply))
-        return f"accepted for t = {effective_s:.3f} s"
+    def _command_refused(self, reason: str) -> None:
+        self.rejected[reason] += 1
 
-    def _apply_due(self, t_s: float) -> None:
-        while self._pending_cmds and self._pending_cmds[0][0] <= t_s + 1e-9:
-            _, _, apply = heapq.heappop(self._pending_cmds)
-            apply()
-
-    def _remember(self, kind: str, sender: str, seq: int, reply: bytes) -> bytes:
-        seen = self.seq_seen[(kind, sender)]
-        seen[seq] = reply
-        if len(seen) > 256:
-            for k in sorted(seen)[:-256]:
-                del seen[k]
-        return reply
-
-    def _reply(self, seq: int, accepted: bool, reason: str, *, duplicate: bool = False) -> bytes:
-        return msgs.encode(msgs.CommandReply(seq=seq, stamp_s=self.now_s(), uav_id=self.uav_id,
-                                             accepted=accepted, reason=reason, duplicate=duplicate))
-
-    def _duplicate(self, original: bytes) -> bytes:
-        rep = msgs.decode(original, msgs.CommandReply)
-        assert isinstance(rep, msgs.CommandReply)
-        return msgs.encode(dataclasses.replace(rep, duplicate=True))
-
-    def _serve_command(self, kind: str, cls: type, payload: bytes, check: Any, apply: Any,
-                       describe: Any = None) -> bytes:
-        """Every command queryable: decode (malformed: refused and counted), answer a
-        repeated seq with its first reply without executing it, refuse what `check(cmd)`
-        raises CommandRejectedError for (counted as out of envelope), schedule
-        `apply(cmd)` (at once or at its effective_s) and remember the reply. Before all
-        that, a token bucket over every command queryable (`zenflock.ratelimit`) refuses a
-        flood unread (counted as command_rate_limited)."""
-        if not self.command_bucket.allow(time.monotonic()):
-            self.rejected["command_rate_limited"] += 1
-            b = self.command_bucket
-            return self._reply(0, False, f"rate limited: more than {b.burst} commands at once or "
-                                         f"{b.rate_per_s:g}/s on average")
-        try:
-            cmd = msgs.decode(payload, cls)
-        except SchemaError as e:
-            self.rejected["command_malformed"] += 1
-            return self._reply(0, False, f"malformed command: {e}")
-        old = self.seq_seen[(kind, cmd.sender)].get(cmd.seq)
-        if old is not None:
-            return self._duplicate(old)
+    def _ground_heard(self) -> None:
         self.ground_seen_s = time.monotonic()
-        try:
-            check(cmd)
-        except CommandRejectedError as e:
-            self.rejected["command_not_leader" if isinstance(e, NotLeadingError) else "command_out_of_envelope"] += 1
-            return self._remember(kind, cmd.sender, cmd.seq, self._reply(cmd.seq, False, e.reason))
-        verdict = self._schedule(cmd.effective_s, lambda: apply(cmd))
-        if describe is not None:
-            verdict = f"{verdict}: {describe(cmd)}"
-        return self._remember(kind, cmd.sender, cmd.seq, self._reply(cmd.seq, True, verdict))
 
     async def _on_leader_cmd(self, _key: str, payload: bytes) -> bytes:
-        sc = self.opts.scenario
-
-        def check(cmd: msgs.LeaderCommand) -> None:
-            if not self.core.is_leader:
-                raise NotLeadingError(f"UAV {self.uav_id} does not lead (leader is {self.core.leader_id})")
-            validate_leader_command(cmd, safety=sc.safety, airframe=sc.airframe)
-
-        def apply(cmd: msgs.LeaderCommand) -> None:
-            self.core.set_command(cmd.applied_to(self.core.command))
-            log.info("leader command %d from %s executed: %s", cmd.seq, cmd.sender, self.core.command)
-
-        return self._serve_command("leader", msgs.LeaderCommand, payload, check, apply)
+        return self.commands.leader(payload, monotonic_s=time.monotonic())
 
     async def _on_formation_cmd(self, _key: str, payload: bytes) -> bytes:
-        sc = self.opts.scenario
-
-        def check(cmd: msgs.FormationCommand) -> None:
-            validate_formation_command(cmd, uav_ids=sc.uav_ids, safety=sc.safety)
-
-        def apply(cmd: msgs.FormationCommand) -> None:
-            ctl = self.core.controller
-            f = dataclasses.replace(ctl.formation, shape=cmd.shape, spacing_m=cmd.spacing_m)
-            if cmd.altitude_offsets_m is not None:
-                f = dataclasses.replace(f, altitude_offsets_m=dict(cmd.altitude_offsets_m))
-            ctl.formation = f
-            if cmd.gains is not None:
-                g = cmd.gains
-                ctl.vertical = dataclasses.replace(
-                    ctl.vertical,
-                    gamma0=ctl.vertical.gamma0 if g.gamma0 is None else g.gamma0,
-                    gamma1=ctl.vertical.gamma1 if g.gamma1 is None else g.gamma1,
-                    k_h=ctl.vertical.k_h if g.k_h is None else g.k_h,
-                )
-            log.info("formation command %d executed: %s %.1f m", cmd.seq, cmd.shape, cmd.spacing_m)
-
-        return self._serve_command("formation", msgs.FormationCommand, payload, check, apply)
+        return self.commands.formation(payload, monotonic_s=time.monotonic())
 
     async def _on_swarm_cmd(self, _key: str, payload: bytes) -> bytes:
-        def apply(cmd: msgs.SwarmCommand) -> None:
-            self.core.set_mode(cmd.action)
-            log.info("swarm command %d executed: %s", cmd.seq, cmd.action)
-
-        return self._serve_command("swarm", msgs.SwarmCommand, payload, validate_swarm_command, apply,
-                                   describe=lambda cmd: cmd.action)
+        return self.commands.swarm(payload, monotonic_s=time.monotonic())
 
     async def _on_clock(self, _key: str, payload: bytes) -> bytes:
         """Two-way time probe: echo the asker's t1 with our clock now."""
@@ -667,7 +557,7 @@ class OnboardAgent:
         while not self._stop.is_set():
             started = self.timer.start()
             t = self.now_s()
-            self._apply_due(t)
+            self.commands.apply_due(t)
             self.core.estimate(t)
             if t >= next_state_t:  # state rate on a time schedule, whatever the control rate
                 self._publish_state(t)
@@ -689,7 +579,7 @@ class OnboardAgent:
         while not self._stop.is_set():
             t = await self._tick_queue.get()  # run() cancels this task on stop
             started = self.timer.start()
-            self._apply_due(t)
+            self.commands.apply_due(t)
             self.core.estimate(t)
             self._publish_state(t)
             await self._wait_for_neighbours(t)
@@ -828,7 +718,7 @@ class OnboardAgent:
             "states_sent": self.states_sent,
             "states_received": {str(k): v for k, v in self.states_received.items()},
             "lockstep_timeouts": self.lockstep_timeouts,
-            "late_commands": self.late_commands,
+            "late_commands": self.commands.server.late,
             "leader_id": self.core.leader_id,
             "mode": self.core.mode,
             "counters": dict(self.core.counters),

@@ -7,7 +7,7 @@ liveliness token `uav/<id>/alive`, a State at --rate Hz on `uav/<id>/state`, Tru
 queryable per UAV (each replies for itself), `cmd/leader` on the leader only, and (unless
 --no-bridge) `sim/cmd` keeping a list of obstacles, published on `sim/obstacle/<oid>`.
 
-Leader commands are checked with `ground_station.validate` (as the real agent does), or
+Leader commands are checked with `zenflock.validate` (as the real agent does), or
 refused with --reject-leader REASON. Repeated seqs get the first answer, duplicate=true.
 
 Stdout: ``FAKE SWARM READY`` once declared; ``QUERY <leaf> <seq>`` for every command
@@ -25,7 +25,7 @@ import sys
 import time
 from collections.abc import Iterator
 
-from ground_station.validate import Limits
+from zenflock.validate import Limits
 from onboard.core import horizontal as hz
 from onboard.core.types import KinematicState
 from tests.helpers_procs import Proc, running

@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from ground_station.validate import (
+from zenflock.validate import (
     Limits,
     field_of,
     validate_formation_command,

@@ -14,6 +14,7 @@ neighbours' states stamped up to t.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -461,6 +462,23 @@ class AgentCore:
 
     def set_command(self, cmd: LeaderCommand) -> None:
         self.command = cmd
+
+    def set_formation(self, *, shape: str, spacing_m: float, altitude_offsets_m: Mapping[int, float] | None = None,
+                      gamma0: float | None = None, gamma1: float | None = None, k_h: float | None = None) -> None:
+        """Formation command: the shape and spacing (m) of the horizontal slots, the
+        desired altitude offsets d_i (m, Eq. 19; None keeps them) and the gains of the
+        vertical law (gamma0 in 1/s^2 and gamma1 in 1/s of Eq. 18, k_h of Eq. 9; None
+        keeps each). The one way a formation command reaches the law."""
+        ctl = self.controller
+        f = dataclasses.replace(ctl.formation, shape=shape, spacing_m=spacing_m)
+        if altitude_offsets_m is not None:
+            f = dataclasses.replace(f, altitude_offsets_m=dict(altitude_offsets_m))
+        ctl.formation = f
+        if gamma0 is not None or gamma1 is not None or k_h is not None:
+            v = ctl.vertical
+            ctl.vertical = dataclasses.replace(
+                v, gamma0=v.gamma0 if gamma0 is None else gamma0, gamma1=v.gamma1 if gamma1 is None else gamma1,
+                k_h=v.k_h if k_h is None else k_h)
 
     def set_mode(self, action: str) -> None:
         """Swarm command: "hold" loiters where the UAV is, "rtl" flies to the launch point

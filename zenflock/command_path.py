@@ -1,0 +1,252 @@
+"""The one command path: how every command queryable serves a command.
+
+The agents' `cmd/leader`, `cmd/formation`, `cmd/swarm`, the bridge's `sim/cmd` and the
+in-process harness (which feeds a scenario's scripted commands through the very same
+objects) all serve a command in the same steps, in this order:
+
+1. rate limit: a token bucket over all of a node's command queryables refuses a flood
+   unread (`zenflock.ratelimit`, counted as `command_rate_limited`);
+2. decode: a malformed payload is refused with the field named (`command_malformed`);
+3. dedupe: a repeated (kind, sender, seq) is answered with its first reply, marked
+   duplicate, and not executed again (the last SEQ_MEMORY seqs per sender and kind);
+4. check: `check(cmd)` raising CommandRejectedError refuses it (`command_not_leader` for
+   NotLeadingError, `command_out_of_envelope` otherwise) and the refusal is remembered;
+5. schedule: with `effective_s` (run clock, s) the command is applied on the first tick
+   at or after it (`apply_due(t)` at the start of each tick, before the estimate); a
+   command whose time has passed, or without one, is applied at once (late ones counted).
+
+Pure of I/O: times come from the caller (the run clock for scheduling, a monotonic clock
+for the rate limit), replies are built by a callback. Frames: none; times in seconds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import heapq
+import itertools
+from collections import defaultdict
+from collections.abc import Callable
+from typing import Any
+
+from zenflock import messages as msgs
+from zenflock.errors import CommandRejectedError, SchemaError
+from zenflock.ratelimit import TokenBucket
+from zenflock.validate import (
+    validate_formation_command,
+    validate_leader_command,
+    validate_swarm_command,
+)
+
+__all__ = ["SEQ_MEMORY", "CommandServer", "NotLeadingError", "mark_duplicate"]
+
+#: Replies remembered per (kind, sender) for the dedupe of repeated seqs.
+SEQ_MEMORY = 256
+_EPS_S = 1e-9
+
+#: reply(seq, accepted, reason, duplicate, extra) -> the encoded reply
+ReplyFn = Callable[[int, bool, str, bool, Any], bytes]
+
+
+class NotLeadingError(CommandRejectedError):
+    """A leader command reached an agent that no longer leads."""
+
+
+class CommandServer:
+    """Serves commands by the module's steps; `rejected` counts every refusal by reason,
+    `late` the commands applied after their effective_s, `applied` every application."""
+
+    def __init__(self, *, bucket: TokenBucket | None = None, memory: int = SEQ_MEMORY,
+                 duplicate_of: Callable[[bytes], bytes] | None = None) -> None:
+        """duplicate_of(first_reply) -> the reply to a repeated seq (default: the first
+        reply as it was; the agents mark it `duplicate`, `mark_duplicate`)."""
+        self.bucket = bucket if bucket is not None else TokenBucket()
+        self.duplicate_of = duplicate_of if duplicate_of is not None else (lambda b: b)
+        self.memory = memory
+        self.rejected: dict[str, int] = defaultdict(int)
+        self.late = 0
+        self.applied = 0
+        self._seen: dict[tuple[str, str], dict[int, bytes]] = defaultdict(dict)
+        self._pending: list[tuple[float, int, Callable[[], Any]]] = []
+        self._order = itertools.count()
+
+    # ------------------------------------------------------------------ serving
+    def serve(self, kind: str, cls: type[msgs.Message], payload: bytes | bytearray | memoryview, *,
+              now_s: float, monotonic_s: float, check: Callable[[Any], None], apply: Callable[[Any], Any],
+              reply: ReplyFn, describe: Callable[[Any], str] | None = None,
+              on_refused: Callable[[str], None] | None = None) -> bytes:
+        """Serve one encoded command of type `cls` arriving at run time now_s (s) and
+        monotonic time monotonic_s (s, the rate limit's clock); returns the encoded reply.
+        `apply(cmd)` runs now or at the command's effective_s (`apply_due`); its return
+        value, if a (accepted, reason, extra) triple, shapes the reply of an immediate one."""
+        if not self.bucket.allow(monotonic_s):
+            self._refuse("command_rate_limited", on_refused)
+            b = self.bucket
+            return reply(0, False, f"rate limited: more than {b.burst} commands at once or "
+                                   f"{b.rate_per_s:g}/s on average", False, None)
+        try:
+            cmd = msgs.decode(payload, cls)
+        except SchemaError as e:
+            self._refuse("command_malformed", on_refused)
+            return reply(0, False, f"malformed command: {e}", False, None)
+        return self.serve_message(kind, cmd, now_s=now_s, check=check, apply=apply, reply=reply,
+                                  describe=describe, on_refused=on_refused)
+
+    def serve_message(self, kind: str, cmd: Any, *, now_s: float, check: Callable[[Any], None],
+                      apply: Callable[[Any], Any], reply: ReplyFn, describe: Callable[[Any], str] | None = None,
+                      on_refused: Callable[[str], None] | None = None) -> bytes:
+        """Steps 3-5 for a decoded command (the harness's scripted commands enter here
+        after the same encode/decode as on the wire)."""
+        seen = self._seen[(kind, cmd.sender)]
+        old = seen.get(cmd.seq)
+        if old is not None:
+            return self.duplicate_of(old)
+        try:
+            check(cmd)
+        except CommandRejectedError as e:
+            self._refuse("command_not_leader" if isinstance(e, NotLeadingError) else "command_out_of_envelope",
+                         on_refused)
+            return self._remember(seen, cmd.seq, reply(cmd.seq, False, e.reason, False, None))
+        effective = getattr(cmd, "effective_s", None)
+        extra: Any = None
+        if effective is not None and effective > now_s + _EPS_S:
+            heapq.heappush(self._pending, (effective, next(self._order), lambda: self._apply(apply, cmd)))
+            verdict = f"accepted for t = {effective:.3f} s"
+        else:
+            if effective is not None:
+                self.late += 1
+            out = self._apply(apply, cmd)
+            if isinstance(out, tuple) and len(out) == 3:
+                accepted, reason, extra = out
+                if not accepted:
+                    self._refuse("command_failed", on_refused)
+                    return self._remember(seen, cmd.seq, reply(cmd.seq, False, reason, False, extra))
+                verdict = reason
+            else:
+                verdict = "accepted (late: executed on receipt)" if effective is not None else "accepted"
+        if describe is not None:
+            verdict = f"{verdict}: {describe(cmd)}"
+        return self._remember(seen, cmd.seq, reply(cmd.seq, True, verdict, False, extra))
+
+    def apply_due(self, t_s: float) -> int:
+        """Apply every scheduled command due at t_s (s, run clock), in effective_s order
+        then arrival order; returns how many ran."""
+        n = 0
+        while self._pending and self._pending[0][0] <= t_s + _EPS_S:
+            _, _, run = heapq.heappop(self._pending)
+            run()
+            n += 1
+        return n
+
+    @property
+    def pending(self) -> int:
+        return len(self._pending)
+
+    # ------------------------------------------------------------------ internals
+    def _apply(self, apply: Callable[[Any], Any], cmd: Any) -> Any:
+        self.applied += 1
+        return apply(cmd)
+
+    def _refuse(self, reason: str, on_refused: Callable[[str], None] | None) -> None:
+        self.rejected[reason] += 1
+        if on_refused is not None:
+            on_refused(reason)
+
+    def _remember(self, seen: dict[int, bytes], seq: int, encoded: bytes) -> bytes:
+        seen[seq] = encoded
+        if len(seen) > self.memory:
+            for k in sorted(seen)[:-self.memory]:
+                del seen[k]
+        return encoded
+
+
+def mark_duplicate(first_reply: bytes) -> bytes:
+    """A CommandReply again with duplicate=True (the agents' answer to a repeated seq)."""
+    rep = msgs.decode(first_reply, msgs.CommandReply)
+    return msgs.encode(dataclasses.replace(rep, duplicate=True))  # type: ignore[type-var]
+
+
+class AgentCommands:
+    """One UAV's command queryables (`cmd/leader`, `cmd/formation`, `cmd/swarm`) over its
+    AgentCore: the agent process serves its Zenoh queries with these, the harness its
+    scenario's scripted commands, so both check and apply a command in the same way.
+
+    `now_s()` is the run clock the replies are stamped with (s); `last_t()` the time of
+    the core's last tick (s), which decides whether a command's effective_s has passed."""
+
+    def __init__(self, core: Any, *, scenario: Any, now_s: Callable[[], float], last_t: Callable[[], float],
+                 bucket: TokenBucket | None = None, on_refused: Callable[[str], None] | None = None,
+                 on_heard: Callable[[], None] | None = None, log: Any = None) -> None:
+        self.core = core
+        self.sc = scenario
+        self.now_s = now_s
+        self.last_t = last_t
+        self.on_refused = on_refused
+        self.on_heard = on_heard  # a well-formed, new command arrived (the ground link is up)
+        self.log = log
+        self.server = CommandServer(bucket=bucket, duplicate_of=mark_duplicate)
+
+    def _reply(self, seq: int, accepted: bool, reason: str, duplicate: bool, _extra: Any) -> bytes:
+        return msgs.encode(msgs.CommandReply(seq=seq, stamp_s=self.now_s(), uav_id=self.core.uav_id,
+                                             accepted=accepted, reason=reason, duplicate=duplicate))
+
+    def _serve(self, kind: str, cls: type[msgs.Message], payload: Any, monotonic_s: float, check: Any,
+               apply: Any, describe: Any = None) -> bytes:
+        def heard_then_check(cmd: Any) -> None:
+            if self.on_heard is not None:
+                self.on_heard()
+            check(cmd)
+
+        return self.server.serve(kind, cls, payload, now_s=self.last_t(), monotonic_s=monotonic_s,
+                                 check=heard_then_check, apply=apply, reply=self._reply, describe=describe,
+                                 on_refused=self.on_refused)
+
+    def apply_due(self, t_s: float) -> int:
+        """At the start of the tick of t_s: apply what is scheduled for it."""
+        return self.server.apply_due(t_s)
+
+    # ------------------------------------------------------------------ the three kinds
+    def leader(self, payload: Any, *, monotonic_s: float) -> bytes:
+        core, sc = self.core, self.sc
+
+        def check(cmd: msgs.LeaderCommand) -> None:
+            if not core.is_leader:
+                raise NotLeadingError(f"UAV {core.uav_id} does not lead (leader is {core.leader_id})")
+            validate_leader_command(cmd, safety=sc.safety, airframe=sc.airframe)
+
+        def apply(cmd: msgs.LeaderCommand) -> None:
+            core.set_command(cmd.applied_to(core.command))
+            if self.log is not None:
+                self.log.info("leader command %d from %s executed: %s", cmd.seq, cmd.sender, core.command)
+
+        return self._serve("leader", msgs.LeaderCommand, payload, monotonic_s, check, apply)
+
+    def formation(self, payload: Any, *, monotonic_s: float) -> bytes:
+        core, sc = self.core, self.sc
+
+        def check(cmd: msgs.FormationCommand) -> None:
+            validate_formation_command(cmd, uav_ids=sc.uav_ids, safety=sc.safety)
+
+        def apply(cmd: msgs.FormationCommand) -> None:
+            g = cmd.gains
+            core.set_formation(shape=cmd.shape, spacing_m=cmd.spacing_m, altitude_offsets_m=cmd.altitude_offsets_m,
+                               gamma0=None if g is None else g.gamma0, gamma1=None if g is None else g.gamma1,
+                               k_h=None if g is None else g.k_h)
+            if self.log is not None:
+                self.log.info("formation command %d executed: %s %.1f m", cmd.seq, cmd.shape, cmd.spacing_m)
+
+        return self._serve("formation", msgs.FormationCommand, payload, monotonic_s, check, apply)
+
+    def swarm(self, payload: Any, *, monotonic_s: float) -> bytes:
+        core = self.core
+
+        def apply(cmd: msgs.SwarmCommand) -> None:
+            core.set_mode(cmd.action)
+            if self.log is not None:
+                self.log.info("swarm command %d executed: %s", cmd.seq, cmd.action)
+
+        return self._serve("swarm", msgs.SwarmCommand, payload, monotonic_s, validate_swarm_command, apply,
+                           describe=lambda cmd: cmd.action)
+
+    def by_kind(self, kind: str) -> Callable[..., bytes]:
+        """The server of a scripted command's kind ("leader", "formation", "swarm")."""
+        return {"leader": self.leader, "formation": self.formation, "swarm": self.swarm}[kind]
