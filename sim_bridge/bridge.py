@@ -4,14 +4,10 @@ Frame: local ENU metres (x east, y north, h up), headings degrees clockwise from
 converted to NED / WGS-84 only inside the MAVLink builders (`zenflock.mav.codec`).
 
 Two parts, kept apart in the PX4 manner:
-- `World` is the pure simulation (no asyncio, Zenoh or MAVLink): one `Airframe`, one
-  `SensorSuite` and one `Transponder` per scenario UAV, one `WindModel`, the obstacles.
-  It is seeded as `sim_bridge.harness.Harness` is (one `SeedSequence(seed)` spawned into
-  wind + one child per UAV in sorted id order; each transponder its own
-  `transponder_rng(seed, id)`) and steps in the harness's order (truth at t_k with the
-  current wind, sensors sampled at t_k, then the transponders in ascending id, then
-  wind.step(dt), then every airframe steps), so a lockstep bridge run draws the same
-  noise as the in-process harness.
+- `sim_bridge.world.World` is the one pure simulation (no asyncio, Zenoh or MAVLink),
+  the very object the in-process harness steps: airframes with their autopilot stand-ins,
+  sensors, transponders, wind, obstacles, faults and the `sim/cmd` actions, seeded and
+  stepped in one order (its module docstring).
 - `Bridge` is the asyncio shell of docs/runtime.md: per UAV k a `MavlinkEndpoint` on
   127.0.0.1:vehicle_port(k) -> agent_port(k) (system k, component 1), the combined GCS
   stream, and a Zenoh peer publishing `sim/truth/<id>`, `sim/obstacle/<oid>`,
@@ -73,15 +69,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, TextIO
 
-import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from onboard.core.delay import DelayLine, split_loop_ticks
-from onboard.core.measurements import AirspeedMeas, BaroAltitude, GpsFix, HeadingMeas, TrafficReport
-from onboard.core.types import AccelSetpoint, KinematicState, Obstacle
-from sim_bridge.plant import Airframe, AirframeState
-from sim_bridge.sensors import SensorSuite, Transponder, transponder_rng
-from sim_bridge.wind import WindModel
+from onboard.core.measurements import AirspeedMeas, BaroAltitude, GpsFix, HeadingMeas
+from onboard.core.types import AccelSetpoint, Obstacle
+from sim_bridge.world import OFFBOARD_LOSS_S, World
 from zenflock import keys
 from zenflock import messages as msgs
 from zenflock.config import Scenario
@@ -91,7 +84,6 @@ from zenflock.mav import codec
 from zenflock.mav.link import MavlinkEndpoint, SignatureVerdict
 from zenflock.mav.ports import COMP_AUTOPILOT, COMP_ONBOARD, PortPlan
 from zenflock.net import NetError, Publisher, ZenohNode
-from zenflock.ratelimit import TokenBucket
 from zenflock.security import pki
 from zenflock.security.runtime import NetSecurity, security_report
 from zenflock.security.zenoh_secure import AclDenialCounter
@@ -102,16 +94,12 @@ ClockMode = Literal["realtime", "lockstep"]
 
 LOOPBACK = "127.0.0.1"
 READY_LINE = "BRIDGE READY"
-OFFBOARD_LOSS_S = 1.0  # no setpoint for longer than this -> hold (runtime.md)
 TRUTH_RATE_HZ = 20.0
 OBSTACLE_RATE_HZ = 5.0
 GCS_RATE_HZ = 4.0
 HEARTBEAT_PERIOD_S = 1.0
 STATUS_PERIOD_S = 1.0
 CSV_FLUSH_PERIOD_S = 0.25
-SEQ_MEMORY = 4096  # sim/cmd replies remembered for seq dedupe
-BRIDGE_FAULTS = ("gps_loss", "baro_bias", "autopilot_link_loss")
-DEFAULT_BARO_BIAS_M = 5.0
 _EPS_S = 1e-9
 AGENT_RESOLVE_PERIOD_S = 1.0
 _UINT32_MOD = 2**32
@@ -153,92 +141,6 @@ class RateSchedule:
             return False
         self._next_n = math.floor((t_s + 1e-6) * self.rate_hz) + 1
         return True
-
-
-def _wrap_deg180(a: float) -> float:
-    return (a + 180.0) % 360.0 - 180.0
-
-
-# ---------------------------------------------------------------------------------------
-# The pure simulation.
-# ---------------------------------------------------------------------------------------
-
-
-class World:
-    """Airframes, sensors, wind and obstacles of a scenario; pure and deterministic.
-
-    t is the run time (s). `truth(uid, t)` is the ground truth with the current wind,
-    `sample(uid, t)` the measurements due at t, `step(dt)` advances wind then airframes.
-    Obstacles: scenario ones exist from their appear_s; `add`/`remove` at run time.
-    """
-
-    def __init__(self, scenario: Scenario, *, seed: int) -> None:
-        self.scenario = scenario
-        self.ids: tuple[int, ...] = scenario.uav_ids
-        ss = np.random.SeedSequence(seed)
-        children = ss.spawn(len(self.ids) + 1)
-        self.wind = WindModel(scenario.wind, np.random.default_rng(children[0]))
-        self.airframes: dict[int, Airframe] = {}
-        self.sensors: dict[int, SensorSuite] = {}
-        for n, u in enumerate(sorted(scenario.uavs, key=lambda u: u.id)):
-            self.airframes[u.id] = Airframe(scenario.airframe, AirframeState(
-                x_m=u.x_m, y_m=u.y_m, h_m=u.h_m, airspeed_mps=u.airspeed_mps,
-                heading_deg=u.heading_deg))
-            self.sensors[u.id] = SensorSuite(scenario.sensors, np.random.default_rng(children[n + 1]))
-        # every autopilot's own broadcast (its own noise stream, as the harness's)
-        self.transponders: dict[int, Transponder] = {
-            uid: Transponder(uid, scenario.sensors, transponder_rng(seed, uid)) for uid in sorted(self.ids)}
-        self.heading_rate_dps: dict[int, float] = dict.fromkeys(self.ids, 0.0)
-        # oid -> (appear_s, obstacle as of its stamp_s)
-        self.obstacles: dict[str, tuple[float, Obstacle]] = {
-            ob.oid: (ob.appear_s, ob.to_obstacle()) for ob in scenario.obstacles
-        }
-
-    def truth(self, uid: int, t_s: float) -> KinematicState:
-        """Ground truth of uid at t_s: ground velocity = air velocity + current wind."""
-        return self.airframes[uid].true_state(uid, t_s, self.wind.current())
-
-    def sample(self, uid: int, t_s: float, truth: KinematicState) -> list:
-        """The measurements of uid due at t_s (noisy, never truth)."""
-        return self.sensors[uid].sample(t_s, truth, self.airframes[uid].state)
-
-    def traffic(self, t_s: float) -> list[TrafficReport]:
-        """The autopilots' broadcasts due at t_s, in ascending UAV id: every airframe's,
-        whether its agent lives or not (the harness's order: after the sensors of t_s)."""
-        out = []
-        for uid in sorted(self.transponders):
-            rep = self.transponders[uid].sample(t_s, self.truth(uid, t_s))
-            if rep is not None:
-                out.append(rep)
-        return out
-
-    def step(self, dt_s: float) -> None:
-        """wind.step(dt), then every airframe steps with that wind (the harness's order)."""
-        before = {uid: af.state.heading_deg for uid, af in self.airframes.items()}
-        wind = self.wind.step(dt_s)
-        for uid, af in self.airframes.items():
-            st = af.step(dt_s, wind)
-            self.heading_rate_dps[uid] = _wrap_deg180(st.heading_deg - before[uid]) / dt_s
-
-    def roll_pitch_rad(self, uid: int) -> tuple[float, float]:
-        """Bank of a coordinated turn at the last heading rate, and the flight-path angle."""
-        st = self.airframes[uid].state
-        roll = codec.fixed_wing_roll_rad(st.airspeed_mps, self.heading_rate_dps[uid])
-        return roll, math.radians(st.flight_path_deg)
-
-    def live_obstacles(self, t_s: float) -> list[Obstacle]:
-        """Obstacles that exist at t_s, moved to t_s (sorted by oid)."""
-        return [ob.at(t_s) for oid, (t0, ob) in sorted(self.obstacles.items()) if t_s >= t0 - _EPS_S]
-
-    def add_obstacle(self, ob: Obstacle, *, appear_s: float) -> None:
-        if ob.oid in self.obstacles:
-            raise ValueError(f"obstacle {ob.oid!r} already exists")
-        self.obstacles[ob.oid] = (appear_s, ob)
-
-    def remove_obstacle(self, oid: str) -> None:
-        if oid not in self.obstacles:
-            raise KeyError(oid)
-        del self.obstacles[oid]
 
 
 # ---------------------------------------------------------------------------------------
@@ -303,20 +205,12 @@ class UavLink:
     uid: int
     endpoint: MavlinkEndpoint
     mode: codec.VehicleMode = codec.VehicleMode.BOOT
-    failsafe: bool = False
-    failsafe_reason: str = ""
-    failsafe_entries: int = 0
     timeouts: int = 0
     setpoints: int = 0  # accepted (parsed) setpoints
-    setpoints_applied: int = 0
     setpoints_stale: int = 0  # lockstep: stamped for another tick
-    setpoints_ignored: int = 0  # autopilot_link_loss fault active
     rejected: collections.Counter[str] = field(default_factory=collections.Counter)
     pending: AccelSetpoint | None = None  # lockstep: the setpoint of the current tick
-    last_sp_t: float = 0.0  # run time of the last applied setpoint (lockstep)
     last_sp_mono: float = 0.0  # wall (monotonic) time of the last setpoint (realtime)
-    link_fault: bool = False
-    fault_until: dict[str, float | None] = field(default_factory=dict)
     last_gps: GpsFix | None = None
     hb_alive: bool = False
     hb_losses: int = 0
@@ -374,13 +268,12 @@ class Bridge:
         self.dt_s = 1.0 / sc.control_rate_hz
         self.steps = round(opts.duration_s / self.dt_s)
         self.lockstep = opts.clock == "lockstep"
-        self.world = World(sc, seed=opts.seed)
+        self.world = World(sc, seed=opts.seed, on_mode=self._on_mode)
         o = sc.origin
         self.origin = GeodeticOrigin(lat_deg=o.lat_deg, lon_deg=o.lon_deg, alt_m=o.alt_m)
         self.links: dict[int, UavLink] = {}
         self.node: ZenohNode | None = None
         self.acl: AclDenialCounter | None = None  # refusals of this node's access control (secure)
-        self.sim_cmd_bucket = TokenBucket()
         self.gcs: MavlinkEndpoint | None = None
         self.live: set[int] = set()
         # realtime: re-read when the run starts
@@ -407,7 +300,6 @@ class Bridge:
         self._obstacle_sched = RateSchedule(OBSTACLE_RATE_HZ)
         self._csv_sched = RateSchedule(TRUTH_RATE_HZ)
         self._obstacles_dirty = False
-        self._replies: collections.OrderedDict[tuple[str, int], bytes] = collections.OrderedDict()
         self._truth_csv: _CsvWriter | None = None
         self._obstacles_csv: _CsvWriter | None = None
         self._tasks: list[asyncio.Task[Any]] = []
@@ -601,7 +493,8 @@ class Bridge:
         self.wall_start_s = time.monotonic()
         for link in self.links.values():
             link.last_sp_mono = self.wall_start_s
-            self._set_mode(link, codec.VehicleMode.HOLD if link.failsafe else codec.VehicleMode.OFFBOARD)
+            holding = self.world.autopilots[link.uid].failsafe
+            self._set_mode(link, codec.VehicleMode.HOLD if holding else codec.VehicleMode.OFFBOARD)
         if self.lockstep:
             await self._run_lockstep()
         else:
@@ -639,7 +532,7 @@ class Bridge:
         for k in range(self.steps + 1):
             t = k * dt
             self.tick, self.t_s = k, t
-            self._expire_faults(t)
+            self._start_tick(t)
             self._publish_tick(k, t, every_tick=True)
             if k == self.steps:
                 break
@@ -679,27 +572,15 @@ class Bridge:
         self._tick_ms = -1
 
     def _apply_lockstep(self, t: float, timed_out: set[int], lost: set[int]) -> None:
+        setpoints = {}
         for uid in self.world.ids:
             link = self.links[uid]
-            af = self.world.airframes[uid]
             sp, link.pending = link.pending, None
-            sp = self._setpoint_lines[uid].step(sp)  # the delay model (0 ticks: as is)
+            setpoints[uid] = self._setpoint_lines[uid].step(sp)  # the delay model (0 ticks: as is)
             if uid in timed_out:
                 link.timeouts += 1
-            if link.link_fault:
-                link.setpoints_ignored += sp is not None
-                self._enter_hold(link, "autopilot_link_loss fault")
-            elif sp is not None:
-                self._resume(link)
-                af.command(sp)
-                link.setpoints_applied += 1
-                link.last_sp_t = t
-            elif uid in timed_out:
-                self._enter_hold(link, f"lockstep timeout ({self.opts.lockstep_timeout_s:g} s)")
-            elif uid in lost:
-                self._enter_hold(link, "agent liveliness lost")
-            elif t - link.last_sp_t > OFFBOARD_LOSS_S + _EPS_S:
-                self._enter_hold(link, f"no setpoint for {t - link.last_sp_t:.3g} s of sim time")
+        self.world.apply_setpoints(t, setpoints, timed_out=timed_out, lost=lost,
+                                   timeout_s=self.opts.lockstep_timeout_s)
 
     def _send_system_time(self, link: UavLink, t: float) -> None:
         msg = mavlink2.MAVLink_system_time_message(time.time_ns() // 1000, round(t * 1000.0))
@@ -716,11 +597,11 @@ class Bridge:
         t = 0.0
         while True:
             self.tick, self.t_s = k, t
-            self._expire_faults(t)
+            self._start_tick(t)
             now = loop.time()
             for link in self.links.values():
-                if not link.failsafe and now - link.last_sp_mono > OFFBOARD_LOSS_S:
-                    self._enter_hold(link, f"no setpoint for {now - link.last_sp_mono:.3g} s")
+                if now - link.last_sp_mono > OFFBOARD_LOSS_S:
+                    self.world.hold(link.uid, f"no setpoint for {now - link.last_sp_mono:.3g} s")
             self._publish_tick(k, t, every_tick=False)
             if k >= self.steps:
                 break
@@ -887,34 +768,21 @@ class Bridge:
                     _resolve(w.future)
             return
         link.last_sp_mono = time.monotonic()
-        if link.link_fault:
-            link.setpoints_ignored += 1
-            return
-        self._resume(link)
-        self.world.airframes[link.uid].command(sp)
-        link.setpoints_applied += 1
+        self.world.command(link.uid, sp, self.t_s)
 
     # ---------------------------------------------------------------- failsafe
 
-    def _enter_hold(self, link: UavLink, reason: str) -> None:
-        if link.failsafe:
-            return
-        self.world.airframes[link.uid].hold()
-        link.failsafe = True
-        link.failsafe_reason = reason
-        link.failsafe_entries += 1
-        tgt = self.world.airframes[link.uid].autopilot.hold_target
-        log.warning("uav %d: failsafe hold at t=%.3f s (%s); holding heading %.1f deg, h %.1f m, V %.1f m/s",
-                    link.uid, self.t_s, reason, *(tgt or (0.0, 0.0, 0.0)))
-        self._set_mode(link, codec.VehicleMode.HOLD)
-
-    def _resume(self, link: UavLink) -> None:
-        if not link.failsafe:
-            return
-        self.world.airframes[link.uid].resume()
-        link.failsafe = False
-        log.info("uav %d: setpoints again at t=%.3f s: offboard", link.uid, self.t_s)
-        self._set_mode(link, codec.VehicleMode.OFFBOARD)
+    def _on_mode(self, uid: int, holding: bool, reason: str) -> None:
+        """The world's autopilot of uid entered or left its hold: log it, tell the agent."""
+        link = self.links.get(uid)
+        if holding:
+            tgt = self.world.airframes[uid].autopilot.hold_target
+            log.warning("uav %d: failsafe hold at t=%.3f s (%s); holding heading %.1f deg, h %.1f m, V %.1f m/s",
+                        uid, self.t_s, reason, *(tgt or (0.0, 0.0, 0.0)))
+        else:
+            log.info("uav %d: setpoints again at t=%.3f s: offboard", uid, self.t_s)
+        if link is not None:
+            self._set_mode(link, codec.VehicleMode.HOLD if holding else codec.VehicleMode.OFFBOARD)
 
     def _set_mode(self, link: UavLink, mode: codec.VehicleMode) -> None:
         if link.mode == mode:
@@ -925,145 +793,47 @@ class Bridge:
 
     # ---------------------------------------------------------------- faults
 
-    def _expire_faults(self, t: float) -> None:
-        for link in self.links.values():
-            for kind, until in list(link.fault_until.items()):
-                if until is not None and t >= until - _EPS_S:
-                    self._clear_fault(link, kind)
-                    log.info("uav %d: fault %s ended at t=%.3f s", link.uid, kind, t)
-
-    def _inject_fault(self, link: UavLink, spec: msgs.FaultSpec) -> None:
-        sensors = self.world.sensors[link.uid]
-        if spec.kind == "gps_loss":
-            sensors.inject("gps_dropout")
-        elif spec.kind == "baro_bias":
-            step = DEFAULT_BARO_BIAS_M if spec.magnitude is None else spec.magnitude
-            sensors.inject("baro_bias_step", step_m=step)
-        elif spec.kind == "autopilot_link_loss":
-            link.link_fault = True
-            self._enter_hold(link, "autopilot_link_loss fault")
-        link.fault_until[spec.kind] = None if spec.duration_s is None else self.t_s + spec.duration_s
-
-    def _clear_fault(self, link: UavLink, kind: str) -> None:
-        sensors = self.world.sensors[link.uid]
-        if kind == "gps_loss":
-            sensors.clear("gps_dropout")
-        elif kind == "baro_bias":
-            sensors.clear("baro_bias_step")
-        elif kind == "autopilot_link_loss":
-            link.link_fault = False  # resume on the next setpoint
-        link.fault_until.pop(kind, None)
+    def _start_tick(self, t: float) -> None:
+        """Start of the tick of t: the world's faults that end, its sim commands due."""
+        for uid, kind in self.world.apply_due(t):
+            log.info("uav %d: fault %s ended at t=%.3f s", uid, kind, t)
 
     # ---------------------------------------------------------------- sim/cmd
 
     async def _on_sim_cmd(self, _key: str, payload: bytes) -> bytes:
+        """sim/cmd through the world's command path (zenflock.command_path): executed at
+        once, or with effective_s (schema /2) on the first tick at or after it."""
         stamp = self.stamp(self.t_s)
-        if not self.sim_cmd_bucket.allow(time.monotonic()):  # a flood is refused unread
-            self._rl.warning("simcmd-rate", "sim/cmd: rate limited")
-            return msgs.encode(msgs.SimReply(seq=0, stamp_s=stamp, accepted=False, reason="rate limited"))
-        try:
-            cmd = msgs.decode(payload, msgs.SimCommand)
-        except SchemaError as exc:
-            self._rl.warning("simcmd", "sim/cmd: bad command: %s", exc)
-            return msgs.encode(msgs.SimReply(seq=0, stamp_s=stamp, accepted=False, reason=f"bad command: {exc}"))
-        assert isinstance(cmd, msgs.SimCommand)
-        key = (cmd.sender, cmd.seq)
-        old = self._replies.get(key)
-        if old is not None:
-            log.info("sim/cmd: repeated seq %d from %r: original reply, not executed again", cmd.seq, cmd.sender)
-            return old
-        accepted, reason, obstacles = self._execute(cmd)
-        reply = msgs.encode(msgs.SimReply(seq=cmd.seq, stamp_s=stamp, accepted=accepted, reason=reason,
-                                          obstacles=obstacles))
-        self._replies[key] = reply
-        while len(self._replies) > SEQ_MEMORY:
-            self._replies.popitem(last=False)
-        self.sim_commands.append({"seq": cmd.seq, "sender": cmd.sender, "action": cmd.action,
-                                  "tick": self.tick, "t_s": self.t_s, "accepted": accepted, "reason": reason})
-        (log.info if accepted else log.warning)("sim/cmd seq %d %s from %r at t=%.3f s: %s (%s)", cmd.seq,
-                                                cmd.action, cmd.sender, self.t_s,
-                                                "accepted" if accepted else "rejected", reason)
-        return reply
 
-    def _execute(self, cmd: msgs.SimCommand) -> tuple[bool, str, tuple[msgs.ObstacleSpec, ...] | None]:
-        t = self.t_s
-        w = self.world
-        if cmd.action == "add_obstacle":
-            spec = cmd.obstacle
-            assert spec is not None
-            try:
-                keys.validate_oid(spec.oid)
-            except SchemaError as exc:
-                return False, f"bad oid: {exc.reason}", None
-            if spec.radius_m <= 0.0 or spec.height_m <= 0.0:
-                return False, "radius_m and height_m must be > 0", None
-            if spec.oid in w.obstacles:
-                return False, f"obstacle {spec.oid!r} already exists", None
-            ob = Obstacle(oid=spec.oid, x_m=spec.x_m, y_m=spec.y_m, radius_m=spec.radius_m, base_m=spec.base_m,
-                          height_m=spec.height_m, vx_mps=spec.vx_mps, vy_mps=spec.vy_mps, stamp_s=t)
-            w.add_obstacle(ob, appear_s=t)
+        def reply(seq: int, accepted: bool, reason: str, _duplicate: bool, extra: Any) -> bytes:
+            if not accepted:
+                self._rl.warning("simcmd", "sim/cmd seq %d: refused: %s", seq, reason)
+            return msgs.encode(msgs.SimReply(seq=seq, stamp_s=stamp, accepted=accepted, reason=reason,
+                                             obstacles=extra))
+
+        return self.world.serve(payload, now_s=self.t_s, monotonic_s=time.monotonic(), reply=reply,
+                                on_applied=self._sim_applied)
+
+    def _sim_applied(self, cmd: msgs.SimCommand, out: tuple) -> None:
+        """A sim command was executed by the world: publish or delete what it changed."""
+        accepted, reason, _ = out
+        if accepted and cmd.action == "add_obstacle":
             self._obstacles_dirty = True
-            return True, f"obstacle {spec.oid!r} added at t={t:.3f} s", None
-        if cmd.action == "remove_obstacle":
-            oid = cmd.oid
-            assert oid is not None
-            if oid not in w.obstacles:
-                return False, f"no obstacle {oid!r}", None
-            w.remove_obstacle(oid)
-            pub = self._obstacle_pubs.pop(oid, None)
+        elif accepted and cmd.action == "remove_obstacle":
+            assert cmd.oid is not None
+            pub = self._obstacle_pubs.pop(cmd.oid, None)
             if pub is not None:
                 try:
                     pub.delete()
                 except NetError as exc:
                     log.warning("delete on %s failed: %s", pub.key, exc)
                 pub.close()
-            return True, f"obstacle {oid!r} removed", None
-        if cmd.action == "list_obstacles":
-            obs = tuple(
-                msgs.ObstacleSpec(oid=o.oid, x_m=o.x_m, y_m=o.y_m, vx_mps=o.vx_mps, vy_mps=o.vy_mps,
-                                  radius_m=o.radius_m, base_m=o.base_m, height_m=o.height_m)
-                for o in w.live_obstacles(t))
-            pending = sum(1 for t0, _ in w.obstacles.values() if t < t0 - _EPS_S)
-            return True, f"{len(obs)} obstacle(s) at t={t:.3f} s, {pending} yet to appear", obs
-        if cmd.action == "set_wind":
-            ws = cmd.wind
-            assert ws is not None
-            bounds = {"east_mps": 60.0, "north_mps": 60.0, "up_mps": 10.0, "gust_sigma_mps": 20.0}
-            for name, lim in bounds.items():
-                if abs(getattr(ws, name)) > lim:
-                    return False, f"wind.{name} {getattr(ws, name)} outside +-{lim:g}", None
-            w.wind.set_constant(ws.east_mps, ws.north_mps, ws.up_mps)
-            w.wind.set_gusts(ws.gust_sigma_mps)
-            return True, (f"wind set to ({ws.east_mps:g}, {ws.north_mps:g}, {ws.up_mps:g}) m/s, "
-                          f"gusts {ws.gust_sigma_mps:g} m/s"), None
-        if cmd.action == "inject_fault":
-            fs = cmd.fault
-            assert fs is not None
-            if fs.kind not in BRIDGE_FAULTS:
-                return False, f"fault {fs.kind!r} is not the bridge's (it handles {', '.join(BRIDGE_FAULTS)})", None
-            link = self.links.get(fs.uav_id)
-            if link is None:
-                return False, f"no UAV {fs.uav_id} in the scenario", None
-            self._inject_fault(link, fs)
-            until = "until cleared" if fs.duration_s is None else f"for {fs.duration_s:g} s"
-            return True, f"fault {fs.kind} on uav {fs.uav_id} {until}", None
-        if cmd.action == "clear_fault":
-            fs = cmd.fault
-            if fs is None:
-                n = 0
-                for link in self.links.values():
-                    for kind in list(link.fault_until):
-                        self._clear_fault(link, kind)
-                        n += 1
-                return True, f"{n} fault(s) cleared", None
-            link = self.links.get(fs.uav_id)
-            if link is None:
-                return False, f"no UAV {fs.uav_id} in the scenario", None
-            if fs.kind not in link.fault_until:
-                return False, f"no active fault {fs.kind!r} on uav {fs.uav_id}", None
-            self._clear_fault(link, fs.kind)
-            return True, f"fault {fs.kind} on uav {fs.uav_id} cleared", None
-        return False, f"unknown action {cmd.action!r}", None
+        self.sim_commands.append({"seq": cmd.seq, "sender": cmd.sender, "action": cmd.action,
+                                  "tick": self.tick, "t_s": self.world.tick_t, "accepted": accepted,
+                                  "reason": reason})
+        (log.info if accepted else log.warning)("sim/cmd seq %d %s from %r at t=%.3f s: %s (%s)", cmd.seq,
+                                                cmd.action, cmd.sender, self.world.tick_t,
+                                                "accepted" if accepted else "rejected", reason)
 
     # ---------------------------------------------------------------- liveliness
 
@@ -1162,7 +932,7 @@ class Bridge:
             log.info("%s: t=%.2f s tick=%d (%.0f ticks/s) live=%s hb=%s hold=%s timeouts=%s mavlink_refused=%s",
                      state, self.t_s, self.tick, rate, sorted(self.live),
                      [u for u, li in self.links.items() if li.hb_alive],
-                     [u for u, li in self.links.items() if li.failsafe],
+                     [u for u, ap in self.world.autopilots.items() if ap.failsafe],
                      {u: li.timeouts for u, li in self.links.items() if li.timeouts},
                      {u: r for u, r in refused.items() if r})
 
@@ -1195,12 +965,12 @@ class Bridge:
             "liveliness_events": self.liveliness_events,
             "lockstep_timeout_s": self.opts.lockstep_timeout_s,
             "timeouts": timeouts,
-            "failsafe_entries": {str(u): li.failsafe_entries for u, li in self.links.items()},
-            "holding_at_end": [u for u, li in self.links.items() if li.failsafe],
+            "failsafe_entries": {str(u): ap.failsafe_entries for u, ap in self.world.autopilots.items()},
+            "holding_at_end": [u for u, ap in self.world.autopilots.items() if ap.failsafe],
             "setpoints_received": {str(u): li.setpoints for u, li in self.links.items()},
-            "setpoints_applied": {str(u): li.setpoints_applied for u, li in self.links.items()},
+            "setpoints_applied": {str(u): ap.setpoints_applied for u, ap in self.world.autopilots.items()},
             "setpoints_stale": {str(u): li.setpoints_stale for u, li in self.links.items()},
-            "setpoints_ignored": {str(u): li.setpoints_ignored for u, li in self.links.items()},
+            "setpoints_ignored": {str(u): ap.setpoints_ignored for u, ap in self.world.autopilots.items()},
             "rejected": {str(u): dict(li.rejected) for u, li in self.links.items()},
             # ADSB_VEHICLE: reports sent to each agent (the others' broadcasts), broadcasts per airframe
             "traffic_reports_sent": {str(u): li.traffic_sent for u, li in self.links.items()},
@@ -1218,7 +988,7 @@ class Bridge:
             "zenoh": self.node.counters if self.node is not None else {},
             "zenoh_security": security_report(self.opts.security, self.acl),
             "sim_commands": self.sim_commands[-200:],
-            "sim_commands_rate_limited": self.sim_cmd_bucket.refused,
+            "sim_commands_rate_limited": self.world.commands.bucket.refused,
             "realtime_overruns": self.overruns,
             "wall_time_s": wall,
             "rtf": rtf,

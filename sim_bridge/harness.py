@@ -13,9 +13,10 @@ spawned from the scenario's seed).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -24,10 +25,10 @@ from onboard.core.agent_core import AgentCore
 from onboard.core.delay import DelayLine, DelayModel
 from onboard.core.graph import FormationGraph
 from onboard.core.monitors import applies, theorem1_margins, theorem2_margin
-from onboard.core.types import KinematicState, LeaderCommand, Obstacle
-from sim_bridge.plant import Airframe, AirframeState
-from sim_bridge.sensors import SensorSuite, Transponder, transponder_rng
-from sim_bridge.wind import WindModel
+from onboard.core.types import KinematicState, Obstacle
+from sim_bridge.world import World
+from zenflock import messages as msgs
+from zenflock.command_path import COMMAND_LEAD_S, AgentCommands
 from zenflock.config import Scenario
 from zenflock.evaluation import (
     Trajectories,
@@ -122,7 +123,13 @@ def _nanmin(a: np.ndarray) -> float | None:
 
 
 class Harness:
-    """Runs a scenario in-process. `avoidance` picks the law (FlightController)."""
+    """Runs a scenario in-process. `avoidance` picks the law (FlightController).
+
+    It steps the one `sim_bridge.world.World` the bridge process steps, and serves the
+    scenario's scripted commands through the one command path (`zenflock.command_path`):
+    each agent's `AgentCommands` (leader commands to the agent that leads, formation and
+    swarm commands to every live agent) and the world's `sim/cmd` server, sent
+    COMMAND_LEAD_S ahead with effective_s = at_s as `zenflock up` sends them."""
 
     def __init__(self, scenario: Scenario, *, avoidance: hz.Avoidance = "composite", seed: int | None = None,
                  sample_every: int = 5, delay: DelayModel | None = None) -> None:
@@ -136,27 +143,24 @@ class Harness:
         sc = scenario
         self.ids = sorted(u.id for u in sc.uavs)
         self.graph = FormationGraph(sc.leader_id, self.ids, sc.edges)
-        ss = np.random.SeedSequence(self.seed)
-        children = ss.spawn(len(self.ids) + 1)
-        self.wind = WindModel(sc.wind, np.random.default_rng(children[0]))
-        self.airframes: dict[int, Airframe] = {}
-        self.sensors: dict[int, SensorSuite] = {}
+        self.world = World(sc, seed=self.seed)
         self.agents: dict[int, AgentCore] = {}
+        self.commands: dict[int, AgentCommands] = {}
+        self._t = 0.0
         cmd0 = sc.leader_command
-        for n, u in enumerate(sorted(sc.uavs, key=lambda u: u.id)):
-            self.airframes[u.id] = Airframe(sc.airframe, AirframeState(
-                x_m=u.x_m, y_m=u.y_m, h_m=u.h_m, airspeed_mps=u.airspeed_mps, heading_deg=u.heading_deg))
-            self.sensors[u.id] = SensorSuite(sc.sensors, np.random.default_rng(children[n + 1]))
-            self.agents[u.id] = AgentCore(
+        for u in sorted(sc.uavs, key=lambda u: u.id):
+            core = AgentCore(
                 uav_id=u.id, graph=self.graph, vertical=sc.vertical, formation=sc.formation,
                 guidance=sc.guidance, safety=sc.safety, airframe=sc.airframe, sensors=sc.sensors, wind=sc.wind,
                 initial_command=cmd0, control_period_s=self.dt_s,
                 neighbour_max_age_s=sc.neighbour_max_age_s, avoidance=avoidance,
                 neighbour_delay_ticks=self.delay.neighbour_ticks, predict_neighbours=self.delay.predict_neighbours,
             )
-        self.transponders = {u: Transponder(u, sc.sensors, transponder_rng(self.seed, u)) for u in self.ids}
-        self.obstacles: list[tuple[float, Obstacle]] = [(ob.appear_s, ob.to_obstacle()) for ob in sc.obstacles]
-        self.commands = sorted(sc.commands, key=lambda c: c.at_s)
+            self.agents[u.id] = core
+            self.commands[u.id] = AgentCommands(core, scenario=sc, now_s=self._now, last_t=self._now)
+        self.script = sorted(sc.commands, key=lambda c: c.at_s)
+        self.replies: list[tuple[float, str, list]] = []  # (at_s, kind, decoded replies) of every scripted command
+        self._seq = 0
         # faults: "agent_lost" = the agent stops for good at at_s (its airframe holds)
         self.faults = list(sc.faults)
         self.lost_at: dict[int, float] = {}
@@ -165,27 +169,40 @@ class Harness:
         self._setpoint_lines = {u: DelayLine[object](self.delay.setpoint_ticks) for u in self.ids}
         self._loss_rng = np.random.default_rng([int(self.delay.seed), 0x10E55])
 
-    def _apply_command(self, c) -> None:
-        kind = c.kind
-        if kind == "leader":
-            for a in self.agents.values():
-                if a.is_leader:
-                    cur = a.command
-                    a.set_command(LeaderCommand(
-                        altitude_m=c.altitude_m if c.altitude_m is not None else cur.altitude_m,
-                        heading_deg=c.heading_deg if c.heading_deg is not None else cur.heading_deg,
-                        airspeed_mps=c.airspeed_mps if c.airspeed_mps is not None else cur.airspeed_mps,
-                        waypoint=tuple(c.waypoint) if c.waypoint is not None else None,
-                    ))
-        elif kind == "formation":
-            for a in self.agents.values():
-                f = a.controller.formation
-                a.controller.formation = replace(
-                    f, shape=c.shape or f.shape, spacing_m=c.spacing_m if c.spacing_m is not None else f.spacing_m)
+    def _now(self) -> float:
+        return self._t
+
+    def _send_script(self, t: float) -> None:
+        """Serve the scripted commands due at t (at_s - COMMAND_LEAD_S <= t), each as the
+        ground station sends it: re-stamped, effective_s = at_s, encoded, then served."""
+        while self.script and self.script[0].at_s - COMMAND_LEAD_S <= t + 1e-9:
+            c = self.script.pop(0)
+            self._seq += 1
+            msg = dataclasses.replace(c.message, seq=self._seq, stamp_s=t, sender="harness")
+            if hasattr(msg, "effective_s"):
+                msg = dataclasses.replace(msg, effective_s=c.at_s)
+            elif c.at_s > t + 1e-9:  # a message without effective_s: served at its time
+                self.script.insert(0, c)
+                self._seq -= 1
+                return
+            payload = msgs.encode(msg)
+            replies: list = []
+            if c.kind == "sim":
+                def reply(seq: int, accepted: bool, reason: str, _dup: bool, extra: object) -> bytes:
+                    return msgs.encode(msgs.SimReply(seq=seq, stamp_s=t, accepted=accepted, reason=reason,
+                                                     obstacles=extra))  # type: ignore[arg-type]
+                replies.append(msgs.decode(self.world.serve(payload, now_s=t, monotonic_s=t, reply=reply)))
+            else:
+                for uid, cmds in self.commands.items():
+                    if c.kind == "leader" and not self.agents[uid].is_leader:
+                        continue  # cmd/leader is served by the agent that leads
+                    replies.append(msgs.decode(cmds.by_kind(c.kind)(payload, monotonic_s=t)))
+            self.replies.append((c.at_s, c.kind, replies))
 
     def run(self, duration_s: float | None = None, *, progress: Progress | None = None) -> HarnessResult:
         """Simulate duration_s (default: the scenario's) and return the sampled result."""
         sc = self.scenario
+        w = self.world
         dur = sc.duration_s if duration_s is None else duration_s
         steps = round(dur / self.dt_s)
         n_ids = len(self.ids)
@@ -199,26 +216,27 @@ class Harness:
         acc = np.zeros((n_samples, n_ids, 3))
         fca = np.zeros((n_samples, n_ids))
         leader = np.zeros(n_samples, dtype=int)
-        obs_series: dict[str, list[Obstacle | None]] = {ob.oid: [None] * n_samples for _, ob in self.obstacles}
-        th1 = {ob.oid: np.full((n_samples, 2), np.nan) for _, ob in self.obstacles}
-        th2 = {ob.oid: np.full((n_samples, 2), np.nan) for _, ob in self.obstacles}
-        cmd_i = 0
-        wind = self.wind.current()
+        obs_series: dict[str, list[Obstacle | None]] = {}
+        th1: dict[str, np.ndarray] = {}
+        th2: dict[str, np.ndarray] = {}
         sample = 0
         for k in range(steps + 1):
             t = k * self.dt_s
-            while cmd_i < len(self.commands) and self.commands[cmd_i].at_s <= t + 1e-9:
-                self._apply_command(self.commands[cmd_i])
-                cmd_i += 1
+            self._t = t
+            # 0. what arrived since the last tick, then the start of tick k (world, agents)
+            self._send_script(t)
             while self.faults and self.faults[0].at_s <= t + 1e-9:
                 self._lose_agent(self.faults.pop(0).uav, t)
-            live_obs = [ob.at(t) for t0, ob in self.obstacles if t >= t0 - 1e-9]
-            truth = {uid: af.true_state(uid, t, wind) for uid, af in self.airframes.items()}
+            w.apply_due(t)
+            for cmds in self.commands.values():
+                cmds.apply_due(t)
+            live_obs = w.live_obstacles(t)
+            truth = {uid: w.truth(uid, t) for uid in self.ids}
             # 1. sensor data for t_k
             d = self.delay
             for uid in self.ids:
                 # sampled for every airframe (as the bridge does), delivered to live agents
-                batch = self._sensor_lines[uid].step(self.sensors[uid].sample(t, truth[uid], self.airframes[uid].state))
+                batch = self._sensor_lines[uid].step(w.sample(uid, t, truth[uid]))
                 agent = self.agents.get(uid)
                 if agent is None:
                     continue
@@ -227,12 +245,10 @@ class Harness:
                         continue
                     agent.on_measurement(m)
             # the autopilots' own broadcasts, forwarded to every other live agent
-            for uid in self.ids:
-                rep = self.transponders[uid].sample(t, truth[uid])
-                if rep is not None:
-                    for j, agent in self.agents.items():
-                        if j != uid:
-                            agent.on_traffic(rep)
+            for rep in w.traffic(t):
+                for j, agent in self.agents.items():
+                    if j != rep.uav_id:
+                        agent.on_traffic(rep)
             # 2. every agent publishes its estimate stamped t_k
             est = {uid: agent.estimate(t) for uid, agent in self.agents.items()}
             for uid, agent in self.agents.items():
@@ -242,8 +258,10 @@ class Harness:
                             continue
                         agent.on_peer_state(s, role="leader" if self.agents[j].is_leader else "follower",
                                             received_s=t, leader_id=self.agents[j].leader_id)
-                for ob in live_obs:
+                for ob in live_obs:  # the bridge publishes every live obstacle each tick ...
                     agent.set_obstacle(ob)
+                for oid in set(agent.obstacles) - {ob.oid for ob in live_obs}:
+                    agent.remove_obstacle(oid)  # ... and deletes a removed one
             # 3. decide and command
             outs = {uid: agent.control(t) for uid, agent in self.agents.items()}
             if k % self.sample_every == 0:
@@ -266,20 +284,31 @@ class Harness:
                     fca[sample, n] = outs[uid].diagnostics.f_ca_mps2
                 lid = next(a.leader_id for a in self.agents.values())
                 leader[sample] = lid
+                for ob in live_obs:  # obstacles added at run time get their series then
+                    if ob.oid not in obs_series:
+                        obs_series[ob.oid] = [None] * n_samples
+                        th1[ob.oid] = np.full((n_samples, 2), np.nan)
+                        th2[ob.oid] = np.full((n_samples, 2), np.nan)
                 self._monitor(sample, truth, lid, live_obs, th1, th2, obs_series)
                 sample += 1
                 if progress is not None:
                     progress(t, dur)
             if k == steps:
                 break
-            for uid, out in outs.items():
-                sp = self._setpoint_lines[uid].step(out.setpoint)
-                if sp is None or (d.mavlink_loss > 0.0 and self._loss_rng.random() < d.mavlink_loss):
-                    continue  # none yet, or lost: the autopilot keeps the previous one
-                self.airframes[uid].command(sp)  # type: ignore[arg-type]
-            wind = self.wind.step(self.dt_s)
-            for af in self.airframes.values():
-                af.step(self.dt_s, wind)
+            setpoints = {}
+            for uid in self.ids:
+                out = outs.get(uid)
+                sp = self._setpoint_lines[uid].step(out.setpoint if out is not None else None)
+                if sp is not None and d.mavlink_loss > 0.0 and self._loss_rng.random() < d.mavlink_loss:
+                    sp = None  # lost on the link: the autopilot keeps the previous one
+                setpoints[uid] = sp
+            w.apply_setpoints(t, setpoints, lost=self.lost_at)
+            w.step(self.dt_s)
+        for oid in [ob.oid for ob in (o.to_obstacle() for o in sc.obstacles)]:
+            if oid not in obs_series:  # a scenario obstacle never met: an empty series still
+                obs_series[oid] = [None] * n_samples
+                th1[oid] = np.full((n_samples, 2), np.nan)
+                th2[oid] = np.full((n_samples, 2), np.nan)
         tr = Trajectories(t_s=t_arr[:sample], ids=list(self.ids), pos_m=pos[:sample], vel_mps=vel[:sample],
                           leader_id=leader[:sample], obstacles={k: v[:sample] for k, v in obs_series.items()})
         return HarnessResult(
@@ -298,8 +327,9 @@ class Harness:
         if uid not in self.agents:
             return
         del self.agents[uid]
+        del self.commands[uid]
         self.lost_at[uid] = t_s
-        self.airframes[uid].hold()
+        self.world.hold(uid, "agent liveliness lost")
         for agent in self.agents.values():
             agent.on_peer_lost(uid)
 

@@ -169,25 +169,23 @@ def test_bad_scenario_exits_2_with_the_config_error(tmp_path: Path) -> None:
 # ---------------------------------------------------------------------- seeding
 
 
-def test_world_draws_the_harness_noise() -> None:
-    # GIVEN the bridge's World and the in-process harness for the same scenario and seed
+def test_the_harness_steps_the_bridges_world() -> None:
+    """GIVEN the bridge and the in-process harness THEN both step the one World class
+    (sim_bridge.world), and two Worlds of one scenario and seed draw bit-identical noise."""
+    import sim_bridge.bridge as bridge_mod
+    import sim_bridge.world as world_mod
+
     sc = load_scenario("default")
-    world = World(sc, seed=sc.seed)
-    harness = Harness(sc)
-    # WHEN both sample their sensors and step their wind and airframes alike
+    assert bridge_mod.World is world_mod.World
+    assert type(Harness(sc).world) is world_mod.World
+    a_w, b_w = World(sc, seed=sc.seed), Harness(sc).world
     for k in range(60):
         t = k * 0.02
         for uid in sc.uav_ids:
-            truth = harness.airframes[uid].true_state(uid, t, harness.wind.current())
-            a = world.sample(uid, t, world.truth(uid, t))
-            b = harness.sensors[uid].sample(t, truth, harness.airframes[uid].state)
-            # THEN the measurements are bit-identical
-            assert a == b
-        world.step(0.02)
-        w = harness.wind.step(0.02)
-        for af in harness.airframes.values():
-            af.step(0.02, w)
-    np.testing.assert_array_equal(world.wind.current(), harness.wind.current())
+            assert a_w.sample(uid, t, a_w.truth(uid, t)) == b_w.sample(uid, t, b_w.truth(uid, t))
+        a_w.step(0.02)
+        b_w.step(0.02)
+    np.testing.assert_array_equal(a_w.wind.current(), b_w.wind.current())
 
 
 # ---------------------------------------------------------------------- lockstep

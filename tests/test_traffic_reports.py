@@ -105,30 +105,24 @@ async def traffic_stubs(node: ZenohNode, swarm: str, offset: int, uavs: tuple[in
 
 
 def test_world_transponders_draw_the_harness_reports() -> None:
-    """GIVEN the bridge's World and the in-process harness for the same scenario and seed
-    WHEN both sample every airframe's transponder each tick for 3.1 s (after the sensors)
-    THEN the reports are bit-identical, one per airframe per second (transponder_rate_hz),
-    in ascending id."""
+    """GIVEN the World (the bridge's and the harness's) for the default scenario and seed
+    WHEN every airframe's transponder is sampled each tick for 3.1 s (after the sensors)
+    THEN the reports are reproducible from the seed, one per airframe per second
+    (transponder_rate_hz), in ascending id."""
     world = World(SCENARIO, seed=SCENARIO.seed)
-    harness = Harness(SCENARIO)
+    again = Harness(SCENARIO).world
     got: list[TrafficReport] = []
     for k in range(155):
         t = k * 0.02
         for uid in SCENARIO.uav_ids:
             world.sample(uid, t, world.truth(uid, t))
-            harness.sensors[uid].sample(t, harness.airframes[uid].true_state(uid, t, harness.wind.current()),
-                                        harness.airframes[uid].state)
+            again.sample(uid, t, again.truth(uid, t))
         reps = world.traffic(t)
-        want = [r for uid in sorted(harness.ids)
-                if (r := harness.transponders[uid].sample(
-                    t, harness.airframes[uid].true_state(uid, t, harness.wind.current()))) is not None]
-        assert reps == want
+        assert reps == again.traffic(t)
         assert [r.uav_id for r in reps] == sorted(r.uav_id for r in reps)
         got += reps
         world.step(0.02)
-        w = harness.wind.step(0.02)
-        for af in harness.airframes.values():
-            af.step(0.02, w)
+        again.step(0.02)
     assert SENS.transponder_rate_hz == 1.0
     assert sorted((r.stamp_s, r.uav_id) for r in got) == [(float(s), u) for s in range(4) for u in (1, 2, 3)]
 

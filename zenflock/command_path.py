@@ -37,8 +37,11 @@ from zenflock.validate import (
     validate_swarm_command,
 )
 
-__all__ = ["SEQ_MEMORY", "CommandServer", "NotLeadingError", "mark_duplicate"]
+__all__ = ["COMMAND_LEAD_S", "SEQ_MEMORY", "AgentCommands", "CommandServer", "NotLeadingError", "mark_duplicate"]
 
+#: How far ahead of its time (s of run clock) a scripted command is sent with effective_s
+#: = its at_s (`zenflock up` and the harness alike).
+COMMAND_LEAD_S = 2.0
 #: Replies remembered per (kind, sender) for the dedupe of repeated seqs.
 SEQ_MEMORY = 256
 _EPS_S = 1e-9

@@ -49,6 +49,7 @@ from typing import Any
 import numpy as np
 
 from zenflock import keys
+from zenflock.command_path import COMMAND_LEAD_S
 from zenflock.config import FaultSpec, Scenario, load_scenario
 from zenflock.errors import ConfigError, ZenflockError
 from zenflock.jsonio import write_json
@@ -61,7 +62,6 @@ log = logging.getLogger("zenflock.up")
 
 SHIPPED_BY_COUNT = {3: "default", 5: "v5", 10: "v10"}
 #: Scripted commands leave this many seconds of run time before they are due.
-COMMAND_LEAD_S = 2.0
 
 
 @dataclasses.dataclass

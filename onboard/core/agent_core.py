@@ -118,7 +118,9 @@ class NeighbourTable:
         """Fresh, valid states predicted to now_s; records each one's age (s)."""
         out: dict[int, KinematicState] = {}
         self.last_ages_s = {}
-        for uid, e in self.entries.items():
+        # in ascending id, whatever the arrival order: the sums over peers (Eq. 13's, the
+        # horizontal repulsion's) then add in one order in the harness and in every run
+        for uid, e in sorted(self.entries.items()):
             age = now_s - e.state.stamp_s
             self.last_ages_s[uid] = age
             if not e.state.valid:
@@ -546,7 +548,8 @@ class AgentCore:
         return False
 
     def sensed_obstacles(self, t_s: float) -> list[Obstacle]:
-        return [ob.at(t_s) for ob in self.obstacles.values()]
+        """The known obstacles moved to t_s, in ascending oid (not in arrival order)."""
+        return [ob.at(t_s) for _, ob in sorted(self.obstacles.items())]
 
     def control(self, t_s: float) -> ControlOutput:
         """Decide the setpoint at t_s from the own estimate and the usable neighbours."""
