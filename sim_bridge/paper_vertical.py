@@ -3,7 +3,9 @@
 Frame: altitude h up (ENU) in metres, vertical speed vh in m/s (positive up),
 accelerations in m/s^2. No sensors, estimator, network or saturation: every UAV knows
 every state exactly, the plant is the double integrator of Eq. 6, the followers run
-Eq. 21 (consensus of Eq. 18 plus f_ca of Eq. 13), the leader flies at a constant climb
+Eq. 21 (consensus of Eq. 18 plus f_ca of Eq. 13, evaluated by the very functions the
+onboard controller calls: `onboard.core.consensus.consensus_accel` and
+`onboard.core.vertical_apf.apf_force_on`), the leader flies at a constant climb
 rate (0 in the paper: constant 600 m). Horizontal distances are frozen, so the safe
 regions overlap horizontally all the time when they are below 2r (default 0 m).
 Integration: classic fourth-order Runge-Kutta at dt = 1 ms, sampled every 10 ms.
@@ -21,8 +23,9 @@ from typing import Any
 import numpy as np
 
 from onboard.core.analysis import lyapunov_v, m_matrix
+from onboard.core.consensus import consensus_accel
 from onboard.core.graph import FormationGraph
-from onboard.core.vertical_apf import pair_force_unchecked, pair_potential
+from onboard.core.vertical_apf import apf_force_on, pair_force_unchecked, total_potential
 from zenflock.params import VerticalParams
 
 PAPER_IDS = (1, 2, 3)
@@ -76,6 +79,22 @@ def _aligned(name: str, values: Sequence[float], n: int) -> list[float]:
     return out
 
 
+def _equidistant_xy(n: int, distance_m: float) -> list[tuple[float, float]]:
+    """Horizontal positions (m) with every pair `distance_m` apart.
+
+    In the plane that exists for n <= 3 (a point, a segment, an equilateral triangle) or
+    distance 0 (all on top of each other); otherwise ValueError: give xy_m.
+    """
+    if distance_m == 0.0:
+        return [(0.0, 0.0)] * n
+    if n > 3:
+        raise ValueError(
+            f"simulate_vertical: {n} UAVs cannot all be horizontal_distance_m = {distance_m} m apart in the plane; give xy_m"
+        )
+    corners = [(0.0, 0.0), (distance_m, 0.0), (0.5 * distance_m, 0.5 * math.sqrt(3.0) * distance_m)]
+    return corners[:n]
+
+
 def simulate_vertical(
     *,
     with_ca: bool,
@@ -95,8 +114,13 @@ def simulate_vertical(
     graph: the communication graph (default: the paper's complete graph on ids 1, 2, 3
     with leader 1); h0 (m), vh0 (m/s), offsets (m) are aligned with graph.uav_ids; the
     leader's offset must be 0 and its vh0 is its constant climb rate. Every pair is
-    `horizontal_distance_m` apart horizontally unless xy_m gives fixed positions.
-    Raises ValueError on inconsistent inputs.
+    `horizontal_distance_m` apart horizontally (possible for up to 3 UAVs, or at 0 m)
+    unless xy_m gives fixed positions (m, aligned with graph.uav_ids).
+    The followers' acceleration is evaluated by the flight code's own functions,
+    `onboard.core.consensus.consensus_accel` (Eq. 18/19) and
+    `onboard.core.vertical_apf.apf_force_on` (Eq. 13, N_all = the number of UAVs), as
+    `onboard.core.controller.FlightController` calls them; U_c in V by
+    `vertical_apf.total_potential`. Raises ValueError on inconsistent inputs.
     """
     g = graph if graph is not None else FormationGraph.complete(PAPER_IDS, PAPER_LEADER)
     ids = g.uav_ids
@@ -118,50 +142,31 @@ def simulate_vertical(
         raise ValueError("simulate_vertical: sample_dt_s must be a multiple of dt_s and duration_s a multiple of sample_dt_s")
 
     if xy_m is None:
-        # all pairs equally far apart (a regular simplex in the horizontal plane)
         if not (horizontal_distance_m >= 0.0 and math.isfinite(horizontal_distance_m)):
             raise ValueError(f"simulate_vertical: horizontal_distance_m must be finite and >= 0, got {horizontal_distance_m}")
-        dist = [[0.0 if a == b else float(horizontal_distance_m) for b in range(n)] for a in range(n)]
+        xy = _equidistant_xy(n, float(horizontal_distance_m))
     else:
-        xy_list = [(float(x), float(y)) for x, y in xy_m]
-        if len(xy_list) != n:
-            raise ValueError(f"simulate_vertical: xy_m has {len(xy_list)} positions for {n} UAVs")
-        dist = [[math.hypot(xy_list[a][0] - xy_list[b][0], xy_list[a][1] - xy_list[b][1]) for b in range(n)] for a in range(n)]
+        xy = [(float(x), float(y)) for x, y in xy_m]
+        if len(xy) != n:
+            raise ValueError(f"simulate_vertical: xy_m has {len(xy)} positions for {n} UAVs")
 
     g0, g1 = params.gamma0, params.gamma1
-    k_h = params.k_h
-    inv_dh1 = 1.0 / (params.safe_height_m + 1.0)
-    dh_safe = params.safe_height_m
-    two_r = 2.0 * params.safe_radius_m
-    use_or = params.overlap_test == "or"
-    factor = 2.0 / (n - 1) if n > 1 else 0.0
     followers = [k for k in range(n) if k != lead]
+    # graph neighbours of each follower (Eq. 18's a_ij, the leader included when linked)
     nbrs = {k: [ids.index(j) for j in g.neighbours(ids[k])] for k in followers}
-    # (j, tie sign for k, horizontally overlapping?) for every other UAV j
-    ca_pairs = {
-        k: [(j, 1.0 if ids[k] > ids[j] else -1.0, dist[k][j] <= two_r) for j in range(n) if j != k]
-        for k in followers
-    }
 
     def forces(hs: list[float], vs: list[float]) -> tuple[list[float], list[float]]:
+        # the flight code's law, the functions the onboard controller calls
         acc = [0.0] * n
         fca = [0.0] * n
+        states = [(ids[j], hs[j], xy[j]) for j in range(n)]  # for Eq. 13, in id order
         for k in followers:
-            hk = hs[k] - d[k]
-            vk = vs[k]
-            a = 0.0
-            for j in nbrs[k]:
-                # Eq. 18 with Eq. 19
-                a -= g0 * (hk - (hs[j] - d[j])) + g1 * (vk - vs[j])
+            # Eq. 18 with Eq. 19
+            a = consensus_accel(h_m=hs[k], vh_mps=vs[k], d_m=d[k], neighbours=[(hs[j], vs[j], d[j]) for j in nbrs[k]],
+                                gamma0=g0, gamma1=g1)
             if with_ca:
-                f = 0.0
-                for j, tie, horiz in ca_pairs[k]:
-                    gap = hs[k] - hs[j]
-                    vert = -dh_safe <= gap <= dh_safe
-                    if (vert or horiz) if use_or else (vert and horiz):
-                        f += pair_force_unchecked(gap, tie, k_h, inv_dh1)
-                # Eq. 13: f_ca = -dU_c/dh_k
-                fca[k] = factor * f
+                # Eq. 13 over every other UAV (Eq. 10 sums over all j), N_all = n
+                fca[k] = apf_force_on(ids[k], hs[k], xy[k], states[:k] + states[k + 1:], n, params)
             acc[k] = a + fca[k]  # Eq. 21
         return acc, fca
 
@@ -172,11 +177,7 @@ def simulate_vertical(
         # Eq. 28 with errors from leader + offsets; U_c of Eqs. 10-12 over all pairs
         e = np.array([hs[k] for k in followers]) - d_f - hs[lead]
         ev = np.array([vs[k] for k in followers]) - vs[lead]
-        u_c = 0.0
-        if with_ca:
-            u_c = factor * sum(
-                pair_potential(hs[a] - hs[b], dist[a][b], params) for a in range(n) for b in range(a + 1, n)
-            )
+        u_c = total_potential(ids, hs, xy, params) if with_ca else 0.0
         return lyapunov_v(e, ev, M, gamma0=g0, U_c=u_c)
 
     T = n_samples + 1

@@ -180,6 +180,10 @@ def test_input_validation():
     g = FormationGraph.complete([1, 2], leader_id=1)
     with pytest.raises(ValueError, match="xy_m"):
         simulate_vertical(with_ca=True, graph=g, h0=(600.0, 601.0), vh0=(0.0, 0.0), offsets=(0.0, 0.0), xy_m=[(0.0, 0.0)])
+    # four UAVs cannot all be 8 m apart in the plane (the flight code's APF takes positions)
+    g4 = FormationGraph.complete([1, 2, 3, 4], leader_id=1)
+    with pytest.raises(ValueError, match="give xy_m"):
+        simulate_vertical(with_ca=True, graph=g4, h0=(600.0,) * 4, vh0=(0.0,) * 4, offsets=(0.0,) * 4, horizontal_distance_m=8.0)
 
 
 def test_csv_long_format(tmp_path):

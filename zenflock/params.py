@@ -52,7 +52,7 @@ class VerticalParams:
 
     gamma0: float = param(1.5, unit="1/s^2", lo=0.0, hi=100.0, doc="consensus position gain gamma0 (paper)")
     gamma1: float = param(3.0, unit="1/s", lo=0.0, hi=100.0, doc="consensus rate gain gamma1 (paper)")
-    k_h: float = param(5.5, unit="m^3/s^2", lo=0.0, hi=1000.0, doc="APF gain k_h of Eq. 9 (paper)")
+    k_h: float = param(5.5, unit="m^4/s^2", lo=0.0, hi=1000.0, doc="APF gain k_h of Eq. 9 (paper; U_ij in m^2/s^2 with a bracket in 1/m)")
     safe_height_m: float = param(3.0, unit="m", lo=0.1, hi=100.0, doc="height dh of a UAV's safe-region cylinder (paper)")
     safe_radius_m: float = param(3.5, unit="m", lo=0.1, hi=100.0, doc="radius r of a UAV's safe-region cylinder (paper)")
     overlap_test: OverlapTest = param(

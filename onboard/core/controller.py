@@ -6,7 +6,10 @@ setpoint (m/s^2, ENU) for the autopilot stand-in.
 Vertical channel (Sec. V-B):
 * follower i: Eq. 20, T_i/m = f_form_i + f_ca_i, with f_form_i the consensus law of
   Eq. 21 over i's graph neighbours (leader included when linked) and f_ca_i the improved
-  APF force of Eq. 13 over every UAV it knows of (Eq. 10 sums over all j);
+  APF force of Eq. 13 over every UAV it knows of (Eq. 10 sums over all j), normalised by
+  the swarm's size N_all = len(graph.uav_ids) (Eq. 10's 1/(N_all-1)), whatever the
+  number of states at hand; the same two functions (`consensus_accel`, `apf_force_on`)
+  make the paper's figures (`sim_bridge.paper_vertical`);
 * leader: unaffected by the followers (Assumption 2): an altitude hold on the commanded
   altitude with a climb-rate limit; its vertical acceleration is the "leader input" whose
   zero value Eq. 28-31 assume.
@@ -172,8 +175,12 @@ class FlightController:
             others += [(h.state.uav_id, h.state.h_m, (h.state.x_m, h.state.y_m)) for h in hazards]
             n_apf = len(others)
             if others:
-                n_all = len(others) + 1 if not is_leader else len(peers) + len(hazards) + 1
-                f_ca = apf_force_on(own.uav_id, own.h_m, (own.x_m, own.y_m), others, max(n_all, 2), self.vertical)
+                # Eq. 10's 1/(N_all-1): N_all is the swarm's size (the scenario's UAVs, lost
+                # airframes included), not the states at hand, so a stale or missing peer drops
+                # its own pair term and leaves the others' unchanged (an aircraft outside the
+                # scenario, should one be known, still counts)
+                n_all = max(len(self.graph.uav_ids), n_apf + 1)
+                f_ca = apf_force_on(own.uav_id, own.h_m, (own.x_m, own.y_m), others, n_all, self.vertical)
                 ah += f_ca
         ah = max(-self.vertical.max_accel_mps2, min(self.vertical.max_accel_mps2, ah))
 
