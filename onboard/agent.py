@@ -29,6 +29,7 @@ from onboard.core.delay import ClockOffsetEstimator, TwoWayClockOffset
 from onboard.core.graph import FormationGraph
 from zenflock import keys
 from zenflock import messages as msgs
+from zenflock.agent_io import own_state_message, peer_input
 from zenflock.command_path import AgentCommands
 from zenflock.config import Scenario, load_scenario
 from zenflock.errors import ConfigError, SchemaError, ZenflockError
@@ -36,6 +37,7 @@ from zenflock.frames import GeodeticOrigin
 from zenflock.mav import codec
 from zenflock.mav.link import MavlinkEndpoint
 from zenflock.mav.ports import COMP_AUTOPILOT, COMP_ONBOARD, PortPlan
+from zenflock.mav.sensor_input import SensorInput
 from zenflock.net.node import ZenohNode
 from zenflock.ratelimit import TokenBucket
 from zenflock.security import pki
@@ -190,9 +192,10 @@ class OnboardAgent:
         self.node: ZenohNode | None = None
         self.mav: MavlinkEndpoint | None = None
         self._pub: Any = None
-        self._pending_stamp: float | None = None
-        self._pending_traffic: list[Any] = []  # lockstep: ADSB_VEHICLE reports of the open batch
-        self.traffic_received: dict[int, int] = defaultdict(int)
+        self.mav_in = SensorInput(self.core, origin=self.origin, sensors=sc.sensors, uav_ids=sc.uav_ids,
+                                  lockstep=self.lockstep, now_s=self.now_s, on_tick=self._tick_queue.put_nowait,
+                                  warn=self._mav_refused, rejected=self.rejected)
+        self.traffic_received = self.mav_in.traffic_received
 
     # ------------------------------------------------------------------ clock
     def now_s(self) -> float:
@@ -201,68 +204,12 @@ class OnboardAgent:
 
     # ------------------------------------------------------------------ MAVLink input
     def on_mavlink(self, msg: Any) -> None:
-        """Sensor data from the autopilot stand-in -> the estimator's queue."""
-        t = msg.get_type()
-        sens = self.opts.scenario.sensors
-        origin = self.origin
-        try:
-            if t == "HIL_GPS":
-                m: Any = codec.parse_hil_gps(msg, origin, sacc_mps=sens.gps_vel_sigma_mps)
-            elif t == "ALTITUDE":
-                m = codec.parse_altitude(msg, origin, sigma_m=sens.baro_sigma_m)
-            elif t == "ATTITUDE":
-                m = codec.parse_attitude(msg, sigma_deg=sens.heading_sigma_deg)
-            elif t == "VFR_HUD":
-                stamp = self._pending_stamp if self.lockstep and self._pending_stamp is not None else self.now_s()
-                m = codec.parse_vfr_hud(msg, stamp_s=stamp, sigma_mps=sens.airspeed_sigma_mps)
-            elif t == "ADSB_VEHICLE":
-                self._on_adsb_vehicle(msg)
-                return
-            elif t == "SYSTEM_TIME":
-                if self.lockstep:
-                    tick_s = msg.time_boot_ms / 1000.0
-                    self._flush_traffic(tick_s)
-                    self._tick_queue.put_nowait(tick_s)
-                return
-            else:
-                return
-        except SchemaError as e:
-            self.rejected[f"mavlink_{t.lower()}"] += 1
-            self._ratelog.warning(f"mav-{t}", f"rejected {t}: {e}")
-            return
-        if self.lockstep:
-            self._pending_stamp = m.stamp_s
-        else:
-            # realtime: stamp on receipt with our own clock (the link's own stamps are the
-            # bridge's clock); lockstep keeps the sim time the bridge stamped
-            m = dataclasses.replace(m, stamp_s=self.now_s())
-        self.core.on_measurement(m)
+        """Sensor data and traffic from the autopilot stand-in -> the core, through the
+        one MAVLink input path (`zenflock.mav.sensor_input`, which the harness uses too)."""
+        self.mav_in.feed(msg)
 
-    def _on_adsb_vehicle(self, msg: Any) -> None:
-        """Another airframe's own broadcast, forwarded by our autopilot (ADSB_VEHICLE). It
-        has no timestamp: lockstep keeps it for the tick its batch closes with (SYSTEM_TIME,
-        the harness's order: after the batch's sensor data); realtime stamps it on receipt.
-        Malformed ones (codec.parse_adsb_vehicle raises) are rejected in on_mavlink."""
-        sens = self.opts.scenario.sensors
-        # lockstep: parsed with stamp 0 (stamp_s = -tslc) until the tick is known
-        rep = codec.parse_adsb_vehicle(msg, self.origin, stamp_s=0.0 if self.lockstep else self.now_s(),
-                                       pos_sigma_m=sens.transponder_pos_sigma_m,
-                                       alt_sigma_m=sens.transponder_alt_sigma_m)
-        if rep.uav_id not in self.opts.scenario.uav_ids:
-            self.rejected["traffic_unknown_uav"] += 1
-            self._ratelog.warning("adsb-unknown", f"ADSB_VEHICLE of UAV {rep.uav_id}, not in the scenario")
-            return
-        self.traffic_received[rep.uav_id] += 1
-        if self.lockstep:
-            self._pending_traffic.append(rep)
-            return
-        self.core.on_traffic(rep)
-
-    def _flush_traffic(self, tick_s: float) -> None:
-        """Lockstep: the batch's traffic reports, stamped with its tick (less their tslc)."""
-        pending, self._pending_traffic = self._pending_traffic, []
-        for rep in pending:
-            self.core.on_traffic(dataclasses.replace(rep, stamp_s=tick_s + rep.stamp_s))
+    def _mav_refused(self, key: str, text: str) -> None:
+        self._ratelog.warning(key, text)
 
     # ------------------------------------------------------------------ Zenoh input
     async def _states_task(self, sub: Any) -> None:
@@ -286,11 +233,11 @@ class OnboardAgent:
             if sender not in self.opts.scenario.uav_ids:
                 self.rejected["state_unknown_uav"] += 1
                 continue
-            ks = msgs.to_kinematic(st)
+            ks, role, leader_id = peer_input(st)
             recv_s = self.now_s()
             if not self.lockstep:
                 ks = self._to_own_clock(sender, ks, recv_s, sample.timestamp)
-            self.core.on_peer_state(ks, role=st.role, received_s=recv_s, leader_id=st.leader_id)
+            self.core.on_peer_state(ks, role=role, received_s=recv_s, leader_id=leader_id)
             self.states_received[sender] += 1
             self.latest_stamp[sender] = max(self.latest_stamp.get(sender, -math.inf), st.stamp_s)
             if not st.valid:
@@ -504,16 +451,8 @@ class OnboardAgent:
         own = self.core.own
         if own is None or self._pub is None:
             return
-        est = self.core.estimator
         self._state_seq += 1
-        ks = dataclasses.replace(own, valid=valid and own.valid)
-        st = msgs.from_kinematic(
-            ks, role="leader" if self.core.is_leader else "follower",
-            cov_diag=tuple(float(v) for v in est.covariance_diag()),  # type: ignore[arg-type]
-            heading_deg=est.heading_deg if math.isfinite(est.heading_deg) else None,
-            airspeed_mps=est.airspeed_mps if math.isfinite(est.airspeed_mps) and est.airspeed_mps >= 0 else None,
-            seq=self._state_seq, leader_id=self.core.leader_id,
-        )
+        st = own_state_message(self.core, seq=self._state_seq, valid=valid)
         try:
             # realtime: an HLC stamp rides along (the receiver's age-error reference)
             self._pub.put(msgs.encode(st), stamp=not self.lockstep)
@@ -734,7 +673,7 @@ class OnboardAgent:
                         "malformed": self.rejected.get("mavlink_adsb_vehicle", 0),
                         "lost_tracks": self.core.counters.get("lost_tracks", 0)},
             "mavlink": dict(self.mav.counters) if self.mav is not None else {},
-            "loop": dataclasses.asdict(self.timer.stats()),
+            "loop": msgs.asdict(self.timer.stats()),
             "neighbour_age_used_s": {"p50": pct(0.5), "p95": pct(0.95), "max": ages[-1] if ages else None},
             "clock_sync": self._clock_report(),
         }

@@ -69,12 +69,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, TextIO
 
-from pymavlink.dialects.v20 import common as mavlink2
-
 from onboard.core.delay import DelayLine, split_loop_ticks
-from onboard.core.measurements import AirspeedMeas, BaroAltitude, GpsFix, HeadingMeas
+from onboard.core.measurements import GpsFix, HeadingMeas
 from onboard.core.types import AccelSetpoint, Obstacle
-from sim_bridge.world import OFFBOARD_LOSS_S, World
+from sim_bridge.autopilot_mav import sensor_messages, system_time, traffic_messages
+from sim_bridge.world import OBSTACLES_HEADER, OFFBOARD_LOSS_S, TRUTH_HEADER, World, obstacle_rows
 from zenflock import keys
 from zenflock import messages as msgs
 from zenflock.config import Scenario
@@ -253,8 +252,6 @@ class _CsvWriter:
             self._f = None
 
 
-TRUTH_HEADER = "t_s,uav_id,x_m,y_m,h_m,vx_mps,vy_mps,vh_mps,heading_deg,airspeed_mps"
-OBSTACLES_HEADER = "t_s,oid,x_m,y_m,radius_m,base_m,height_m"
 
 
 class Bridge:
@@ -583,8 +580,7 @@ class Bridge:
                                    timeout_s=self.opts.lockstep_timeout_s)
 
     def _send_system_time(self, link: UavLink, t: float) -> None:
-        msg = mavlink2.MAVLink_system_time_message(time.time_ns() // 1000, round(t * 1000.0))
-        self._send(link, msg)
+        self._send(link, system_time(t, unix_usec=time.time_ns() // 1000))
 
     # ---------------------------------------------------------------- realtime
 
@@ -645,16 +641,9 @@ class Bridge:
                     heading_deg=wrap_deg_360(st.heading_deg), airspeed_mps=st.airspeed_mps,
                     flight_path_deg=st.flight_path_deg))
         if (every_tick or self._csv_sched.due(t)) and self._truth_csv is not None:
-            rows = []
-            for uid, ks in truth.items():
-                st = self.world.airframes[uid].state
-                rows.append(f"{stamp!r},{uid},{ks.x_m!r},{ks.y_m!r},{ks.h_m!r},{ks.vx_mps!r},"
-                            f"{ks.vy_mps!r},{ks.vh_mps!r},{wrap_deg_360(st.heading_deg)!r},{st.airspeed_mps!r}\n")
-            self._truth_csv.row("".join(rows))
+            self._truth_csv.row(self.world.truth_rows(t, stamp))
             if self._obstacles_csv is not None and obstacles:
-                self._obstacles_csv.row("".join(
-                    f"{stamp!r},{ob.oid},{ob.x_m!r},{ob.y_m!r},{ob.radius_m!r},{ob.base_m!r},{ob.height_m!r}\n"
-                    for ob in obstacles))
+                self._obstacles_csv.row(obstacle_rows(obstacles, stamp))
 
     def _publish_obstacle(self, ob: Obstacle, stamp: float) -> None:
         pub = self._obstacle_pubs.get(ob.oid)
@@ -662,7 +651,7 @@ class Bridge:
             assert self.node is not None
             pub = self.node.publisher(keys.sim_obstacle(self.swarm, ob.oid), congestion=self._congestion)
             self._obstacle_pubs[ob.oid] = pub
-        self._put(pub, dataclasses.replace(msgs.from_obstacle(ob), stamp_s=stamp))
+        self._put(pub, msgs.replace(msgs.from_obstacle(ob), stamp_s=stamp))
 
     def _put(self, pub: Publisher, msg: msgs.Message) -> None:
         try:
@@ -683,33 +672,17 @@ class Bridge:
         return True
 
     def _send_sensors(self, link: UavLink, t: float) -> None:
-        """The sensor messages of link.uid due at t (HIL_GPS, ALTITUDE, ATTITUDE, VFR_HUD)."""
+        """The sensor messages of link.uid due at t (HIL_GPS, ALTITUDE, ATTITUDE, VFR_HUD:
+        `autopilot_mav.sensor_messages`, as the harness builds them)."""
         uid = link.uid
-        world = self.world
-        truth = world.truth(uid, t)
-        stamp = self.stamp(t)
-        st = world.airframes[uid].state
-        batch: list[Any] = []
         try:
-            for m in world.sample(uid, t, truth):
-                if isinstance(m, GpsFix):
-                    fix = dataclasses.replace(m, stamp_s=stamp)
-                    link.last_gps = fix
-                    batch.append(codec.build_hil_gps(fix, self.origin))
-                elif isinstance(m, BaroAltitude):
-                    batch.append(codec.build_altitude(dataclasses.replace(m, stamp_s=stamp), self.origin))
-                elif isinstance(m, HeadingMeas):
-                    roll, pitch = world.roll_pitch_rad(uid)
-                    hm = dataclasses.replace(m, stamp_s=self._boot_ms(t) / 1000.0)
-                    batch.append(codec.build_attitude(
-                        hm, roll_rad=roll, pitch_rad=pitch,
-                        yaw_rate_rps=math.radians(world.heading_rate_dps[uid])))
-                elif isinstance(m, AirspeedMeas):
-                    batch.append(codec.build_vfr_hud(
-                        m, groundspeed_mps=truth.ground_speed_mps, heading_deg=st.heading_deg,
-                        alt_m=self.origin.alt_m + truth.h_m, climb_mps=truth.vh_mps))
+            batch, gps = sensor_messages(self.world, uid, t, stamp_s=self.stamp(t), boot_s=self._boot_ms(t) / 1000.0,
+                                         origin=self.origin)
         except SchemaError as exc:  # a value out of a MAVLink field's range
             self._rl.warning(f"sensor:{uid}", "uav %d: cannot encode a sensor message: %s", uid, exc)
+            batch, gps = [], None
+        if gps is not None:
+            link.last_gps = gps
         for msg in self._sensor_lines[uid].step(batch) or ():  # the delay model (0 ticks: as is)
             self._send(link, msg)
 
@@ -720,7 +693,7 @@ class Bridge:
         for rep in self.world.traffic(t):
             self.traffic_broadcasts[rep.uav_id] += 1
             try:
-                msg = codec.build_adsb_vehicle(rep, self.origin)
+                ((_, msg),) = traffic_messages([rep], self.origin)
             except SchemaError as exc:  # a value out of a MAVLink field's range
                 self.traffic_unencodable += 1
                 self._rl.warning(f"traffic:{rep.uav_id}", "uav %d: cannot encode its broadcast: %s", rep.uav_id, exc)

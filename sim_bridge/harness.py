@@ -1,10 +1,17 @@
-"""In-process, deterministic, seeded simulation harness.
+"""In-process, deterministic, seeded simulation harness: the distributed run without the network.
 
 Steps N agents' decision code (`onboard.core.agent_core.AgentCore`, the very class the
-onboard agent process runs) against the plant (`sim_bridge.plant`), the sensor models and
-the wind, in the brief's lockstep order, without any network: at tick k every agent gets
-its sensor data for t_k, publishes its estimate stamped t_k, reads the others' estimates
-stamped t_k, decides its setpoint; the plant then integrates to t_{k+1}.
+onboard agent process runs) against the one World the bridge process steps
+(`sim_bridge.world`), in the bridge's lockstep order: at tick k the scripted commands due,
+the world's sim commands and faults, the agents' scheduled commands; every agent gets its
+sensor data for t_k as MAVLink messages built by the bridge's builders
+(`sim_bridge.autopilot_mav`) and read by the agent's input path (`zenflock.mav.sensor_input`),
+through `codec.as_received` (the float32 fields of the wire); publishes its estimate
+stamped t_k (encoded and decoded as on Zenoh, `zenflock.agent_io`); reads the others'
+estimates and the obstacles (also through their JSON); decides its setpoint, which goes
+to its autopilot as SET_POSITION_TARGET_LOCAL_NED (built, as received, parsed); the world
+then integrates to t_{k+1}. Nothing differs from `zenflock up --clock lockstep` but the
+transport (tests/test_one_system.py compares the two truth.csv files).
 
 Frame: local ENU (x east, y north, h up), metres, seconds of simulated time. The same
 scenario and seed give bit-identical trajectories (one numpy Generator per random source,
@@ -13,10 +20,12 @@ spawned from the scenario's seed).
 
 from __future__ import annotations
 
-import dataclasses
+import contextlib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TextIO
 
 import numpy as np
 
@@ -26,10 +35,13 @@ from onboard.core.delay import DelayLine, DelayModel
 from onboard.core.graph import FormationGraph
 from onboard.core.monitors import applies, theorem1_margins, theorem2_margin
 from onboard.core.types import KinematicState, Obstacle
-from sim_bridge.world import World
+from sim_bridge.autopilot_mav import sensor_messages, system_time, traffic_messages
+from sim_bridge.world import OBSTACLES_HEADER, TRUTH_HEADER, World, obstacle_rows
 from zenflock import messages as msgs
+from zenflock.agent_io import own_state_message, peer_input
 from zenflock.command_path import COMMAND_LEAD_S, AgentCommands
 from zenflock.config import Scenario
+from zenflock.errors import SchemaError
 from zenflock.evaluation import (
     Trajectories,
     estimation_errors,
@@ -37,6 +49,11 @@ from zenflock.evaluation import (
     obstacle_clearances,
     pair_separations,
 )
+from zenflock.frames import GeodeticOrigin
+from zenflock.mav import codec
+from zenflock.mav.codec import as_received
+from zenflock.mav.ports import COMP_AUTOPILOT
+from zenflock.mav.sensor_input import SensorInput
 
 Progress = Callable[[float, float], None]
 
@@ -146,6 +163,9 @@ class Harness:
         self.world = World(sc, seed=self.seed)
         self.agents: dict[int, AgentCore] = {}
         self.commands: dict[int, AgentCommands] = {}
+        self.mav_in: dict[int, SensorInput] = {}
+        self.origin = GeodeticOrigin(lat_deg=sc.origin.lat_deg, lon_deg=sc.origin.lon_deg, alt_m=sc.origin.alt_m)
+        self._state_seq = dict.fromkeys(self.ids, 0)
         self._t = 0.0
         cmd0 = sc.leader_command
         for u in sorted(sc.uavs, key=lambda u: u.id):
@@ -158,6 +178,8 @@ class Harness:
             )
             self.agents[u.id] = core
             self.commands[u.id] = AgentCommands(core, scenario=sc, now_s=self._now, last_t=self._now)
+            self.mav_in[u.id] = SensorInput(core, origin=self.origin, sensors=sc.sensors, uav_ids=sc.uav_ids,
+                                            lockstep=True, now_s=self._now)
         self.script = sorted(sc.commands, key=lambda c: c.at_s)
         self.replies: list[tuple[float, str, list]] = []  # (at_s, kind, decoded replies) of every scripted command
         self._seq = 0
@@ -178,9 +200,9 @@ class Harness:
         while self.script and self.script[0].at_s - COMMAND_LEAD_S <= t + 1e-9:
             c = self.script.pop(0)
             self._seq += 1
-            msg = dataclasses.replace(c.message, seq=self._seq, stamp_s=t, sender="harness")
+            msg = msgs.replace(c.message, seq=self._seq, stamp_s=t, sender="harness")
             if hasattr(msg, "effective_s"):
-                msg = dataclasses.replace(msg, effective_s=c.at_s)
+                msg = msgs.replace(msg, effective_s=c.at_s)
             elif c.at_s > t + 1e-9:  # a message without effective_s: served at its time
                 self.script.insert(0, c)
                 self._seq -= 1
@@ -199,8 +221,22 @@ class Harness:
                     replies.append(msgs.decode(cmds.by_kind(c.kind)(payload, monotonic_s=t)))
             self.replies.append((c.at_s, c.kind, replies))
 
-    def run(self, duration_s: float | None = None, *, progress: Progress | None = None) -> HarnessResult:
-        """Simulate duration_s (default: the scenario's) and return the sampled result."""
+    def run(self, duration_s: float | None = None, *, progress: Progress | None = None,
+            truth_csv: Path | None = None, obstacles_csv: Path | None = None) -> HarnessResult:
+        """Simulate duration_s (default: the scenario's) and return the sampled result;
+        truth_csv / obstacles_csv: also write every tick's truth and obstacles there, in
+        the bridge's format (`World.truth_rows`: a lockstep run's truth.csv compares to
+        the last bit)."""
+        with contextlib.ExitStack() as files:
+            tf = files.enter_context(truth_csv.open("w")) if truth_csv is not None else None
+            of = files.enter_context(obstacles_csv.open("w")) if obstacles_csv is not None else None
+            for f, header in ((tf, TRUTH_HEADER), (of, OBSTACLES_HEADER)):
+                if f is not None:
+                    f.write(header + "\n")
+            return self._run(duration_s, progress, tf, of)
+
+    def _run(self, duration_s: float | None, progress: Progress | None, tf: TextIO | None,
+             of: TextIO | None) -> HarnessResult:
         sc = self.scenario
         w = self.world
         dur = sc.duration_s if duration_s is None else duration_s
@@ -232,35 +268,59 @@ class Harness:
                 cmds.apply_due(t)
             live_obs = w.live_obstacles(t)
             truth = {uid: w.truth(uid, t) for uid in self.ids}
-            # 1. sensor data for t_k
+            if tf is not None:
+                tf.write(w.truth_rows(t, t))
+            if of is not None and live_obs:
+                of.write(obstacle_rows(live_obs, t))
+            # 1. sensor data for t_k: the bridge's MAVLink messages, as the agents decode them
             d = self.delay
+            boot_s = round(t * 1000.0) / 1000.0
+            batches: dict[int, list] = {}
             for uid in self.ids:
-                # sampled for every airframe (as the bridge does), delivered to live agents
-                batch = self._sensor_lines[uid].step(w.sample(uid, t, truth[uid]))
-                agent = self.agents.get(uid)
-                if agent is None:
+                # built for every airframe (as the bridge does), delivered to live agents
+                try:
+                    built, _ = sensor_messages(w, uid, t, stamp_s=t, boot_s=boot_s, origin=self.origin)
+                except SchemaError:
+                    built = []
+                batches[uid] = self._sensor_lines[uid].step(built) or []
+            traffic = []
+            for rep in w.traffic(t):
+                try:
+                    traffic += traffic_messages([rep], self.origin)
+                except SchemaError:
                     continue
-                for m in batch or ():
+            tick = system_time(t)
+            for uid, mav_in in self.mav_in.items():
+                for m in batches[uid]:
                     if d.mavlink_loss > 0.0 and self._loss_rng.random() < d.mavlink_loss:
                         continue
-                    agent.on_measurement(m)
-            # the autopilots' own broadcasts, forwarded to every other live agent
-            for rep in w.traffic(t):
-                for j, agent in self.agents.items():
-                    if j != rep.uav_id:
-                        agent.on_traffic(rep)
-            # 2. every agent publishes its estimate stamped t_k
+                    mav_in.feed(as_received(m))
+                for sender, m in traffic:  # the autopilots' own broadcasts, to every other agent
+                    if sender != uid:
+                        mav_in.feed(as_received(m))
+                mav_in.feed(tick)
+            # 2. every agent publishes its estimate stamped t_k (uav/<id>/state, JSON)
             est = {uid: agent.estimate(t) for uid, agent in self.agents.items()}
+            states = {}
             for uid, agent in self.agents.items():
-                for j, s in est.items():
+                self._state_seq[uid] += 1
+                try:
+                    states[uid] = msgs.decode(msgs.encode(own_state_message(agent, seq=self._state_seq[uid])),
+                                              msgs.State)
+                except SchemaError:
+                    continue  # a non-finite estimate is not publishable (the agent counts it)
+            obs_in = [msgs.to_obstacle(msgs.decode(msgs.encode(msgs.from_obstacle(ob)), msgs.ObstacleMsg))
+                      for ob in live_obs]
+            for uid, agent in self.agents.items():
+                for j, st in states.items():
                     if j != uid:
                         if d.neighbour_loss > 0.0 and self._loss_rng.random() < d.neighbour_loss:
                             continue
-                        agent.on_peer_state(s, role="leader" if self.agents[j].is_leader else "follower",
-                                            received_s=t, leader_id=self.agents[j].leader_id)
-                for ob in live_obs:  # the bridge publishes every live obstacle each tick ...
+                        ks, role, lid = peer_input(st)
+                        agent.on_peer_state(ks, role=role, received_s=t, leader_id=lid)
+                for ob in obs_in:  # the bridge publishes every live obstacle each tick ...
                     agent.set_obstacle(ob)
-                for oid in set(agent.obstacles) - {ob.oid for ob in live_obs}:
+                for oid in set(agent.obstacles) - {ob.oid for ob in obs_in}:
                     agent.remove_obstacle(oid)  # ... and deletes a removed one
             # 3. decide and command
             outs = {uid: agent.control(t) for uid, agent in self.agents.items()}
@@ -298,10 +358,16 @@ class Harness:
             setpoints = {}
             for uid in self.ids:
                 out = outs.get(uid)
-                sp = self._setpoint_lines[uid].step(out.setpoint if out is not None else None)
-                if sp is not None and d.mavlink_loss > 0.0 and self._loss_rng.random() < d.mavlink_loss:
-                    sp = None  # lost on the link: the autopilot keeps the previous one
-                setpoints[uid] = sp
+                m = None
+                if out is not None:
+                    try:  # SET_POSITION_TARGET_LOCAL_NED as the agent sends it
+                        m = codec.build_accel_setpoint(out.setpoint, target_system=uid, target_component=COMP_AUTOPILOT)
+                    except SchemaError:
+                        m = None  # not encodable: not sent (the agent counts it)
+                m = self._setpoint_lines[uid].step(m)
+                if m is not None and d.mavlink_loss > 0.0 and self._loss_rng.random() < d.mavlink_loss:
+                    m = None  # lost on the link: the autopilot keeps the previous one
+                setpoints[uid] = None if m is None else codec.parse_accel_setpoint(as_received(m), own_system=uid)
             w.apply_setpoints(t, setpoints, lost=self.lost_at)
             w.step(self.dt_s)
         for oid in [ob.oid for ob in (o.to_obstacle() for o in sc.obstacles)]:
@@ -328,6 +394,7 @@ class Harness:
             return
         del self.agents[uid]
         del self.commands[uid]
+        del self.mav_in[uid]
         self.lost_at[uid] = t_s
         self.world.hold(uid, "agent liveliness lost")
         for agent in self.agents.values():

@@ -246,7 +246,9 @@ def sim_main(ns: argparse.Namespace) -> int:
             last[0] = t
             print(f"\r[sim] {sc.name}: t = {t:6.1f} / {dur:.0f} s", end="", file=sys.stderr, flush=True)
 
-    res = Harness(sc, avoidance=ns.avoidance, seed=ns.seed).run(ns.duration, progress=progress)
+    res = Harness(sc, avoidance=ns.avoidance, seed=ns.seed).run(ns.duration, progress=progress,
+                                                                 truth_csv=out / "truth.csv",
+                                                                 obstacles_csv=out / "obstacles.csv")
     print(file=sys.stderr)
     write_trajectory_csv(out / "trajectories.csv", res)
     s = res.summary()

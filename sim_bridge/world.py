@@ -40,18 +40,30 @@ from zenflock import messages as msgs
 from zenflock.command_path import CommandServer
 from zenflock.config import Scenario
 from zenflock.errors import CommandRejectedError, SchemaError
+from zenflock.frames import wrap_deg_360
 from zenflock.mav import codec
 
-__all__ = ["BRIDGE_FAULTS", "OFFBOARD_LOSS_S", "AutopilotState", "World", "wrap_deg180"]
+__all__ = ["BRIDGE_FAULTS", "OBSTACLES_HEADER", "OFFBOARD_LOSS_S", "TRUTH_HEADER", "AutopilotState", "World",
+           "obstacle_rows", "wrap_deg180"]
 
 OFFBOARD_LOSS_S = 1.0  # no setpoint for longer than this -> hold (runtime.md)
 BRIDGE_FAULTS = ("gps_loss", "baro_bias", "autopilot_link_loss")
 DEFAULT_BARO_BIAS_M = 5.0
 WIND_LIMITS_MPS = {"east_mps": 60.0, "north_mps": 60.0, "up_mps": 10.0, "gust_sigma_mps": 20.0}
 _EPS_S = 1e-9
+#: truth.csv and obstacles.csv, as the bridge and `zenflock sim` write them (every tick in
+#: lockstep; floats as repr, so a file compares to the last bit)
+TRUTH_HEADER = "t_s,uav_id,x_m,y_m,h_m,vx_mps,vy_mps,vh_mps,heading_deg,airspeed_mps"
+OBSTACLES_HEADER = "t_s,oid,x_m,y_m,radius_m,base_m,height_m"
 
 #: on_mode(uid, holding, reason): an autopilot entered (True) or left (False) its hold
 ModeHook = Callable[[int, bool, str], None]
+
+
+def obstacle_rows(obstacles: Iterable[Obstacle], stamp_s: float) -> str:
+    """obstacles.csv rows of the given obstacles, stamped stamp_s."""
+    return "".join(f"{stamp_s!r},{ob.oid},{ob.x_m!r},{ob.y_m!r},{ob.radius_m!r},{ob.base_m!r},{ob.height_m!r}\n"
+                   for ob in obstacles)
 
 
 def wrap_deg180(a_deg: float) -> float:
@@ -123,6 +135,17 @@ class World:
             if rep is not None:
                 out.append(rep)
         return out
+
+    def truth_rows(self, t_s: float, stamp_s: float) -> str:
+        """truth.csv rows of every airframe at t_s (ascending id), stamped stamp_s."""
+        wind = self.wind.current()
+        rows = []
+        for uid in sorted(self.airframes):
+            af = self.airframes[uid]
+            ks, st = af.true_state(uid, t_s, wind), af.state
+            rows.append(f"{stamp_s!r},{uid},{ks.x_m!r},{ks.y_m!r},{ks.h_m!r},{ks.vx_mps!r},"
+                        f"{ks.vy_mps!r},{ks.vh_mps!r},{wrap_deg_360(st.heading_deg)!r},{st.airspeed_mps!r}\n")
+        return "".join(rows)
 
     def roll_pitch_rad(self, uid: int) -> tuple[float, float]:
         """Bank of a coordinated turn at the last heading rate, and the flight-path angle."""

@@ -15,7 +15,9 @@ takes its R from parameters.
 
 from __future__ import annotations
 
+import copy
 import math
+import struct
 from collections.abc import Iterable
 from dataclasses import dataclass
 from enum import IntEnum
@@ -234,6 +236,30 @@ def decode(datagram: bytes, mav: mavlink2.MAVLink | None = None) -> list[MAVLink
 
 
 # ---------------------------------------------------------------- heartbeats
+
+
+_F32 = struct.Struct("<f")
+
+
+def as_received(msg: MAVLinkMessage) -> MAVLinkMessage:
+    """A built message as its receiver decodes it, without packing: every `float` field
+    (and float array) rounded to IEEE single precision as MAVLink's wire format carries
+    it; integers, doubles and strings pass as built (the builders range-check them). The
+    in-process harness sends its sensor data, broadcasts and setpoints through this, so
+    its agents see the very numbers the agent processes get from pymavlink's unpack
+    (tested against pack/decode in tests/test_mav_codec*.py), at a fraction of the cost
+    and for any system id. Returns a copy; `msg` is unchanged."""
+    out = copy.copy(msg)
+    pack, unpack = _F32.pack, _F32.unpack
+    for name, ftype, n in zip(msg.fieldnames, msg.fieldtypes, msg.array_lengths, strict=True):
+        if ftype != "float":
+            continue
+        v = getattr(msg, name)
+        if n:
+            setattr(out, name, [unpack(pack(x))[0] for x in v])
+        else:
+            setattr(out, name, unpack(pack(v))[0])
+    return out
 
 
 def build_agent_heartbeat(*, system_status: int = mavlink2.MAV_STATE_ACTIVE) -> MAVLinkMessage:

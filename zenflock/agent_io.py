@@ -1,0 +1,39 @@
+"""The agent's Zenoh boundary as pure functions: its own state out, a peer's state in.
+
+The onboard agent process and the in-process harness build and read `uav/<id>/state`
+with these, through the same JSON encode/decode (`zenflock.messages`), so nothing differs
+between them but the transport. Frame: local ENU metres and m/s; times on the run clock.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+from onboard.core.types import KinematicState
+from zenflock import messages as msgs
+
+__all__ = ["own_state_message", "peer_input"]
+
+
+def own_state_message(core: Any, *, seq: int, valid: bool = True) -> msgs.State:
+    """The State an agent publishes after its estimate: the core's own estimate (invalid
+    when `valid` is False or the estimate is), its role, covariance diagonal, heading and
+    airspeed estimates where finite, and whom it takes for the leader."""
+    own = core.own
+    est = core.estimator
+    ks = dataclasses.replace(own, valid=valid and own.valid)
+    return msgs.from_kinematic(
+        ks, role="leader" if core.is_leader else "follower",
+        cov_diag=tuple(float(v) for v in est.covariance_diag()),  # type: ignore[arg-type]
+        heading_deg=est.heading_deg if math.isfinite(est.heading_deg) else None,
+        airspeed_mps=est.airspeed_mps if math.isfinite(est.airspeed_mps) and est.airspeed_mps >= 0 else None,
+        seq=seq, leader_id=core.leader_id,
+    )
+
+
+def peer_input(st: msgs.State) -> tuple[KinematicState, str, int | None]:
+    """A decoded peer State -> (its kinematic state, its role, whom it takes for the leader),
+    what `AgentCore.on_peer_state` takes."""
+    return msgs.to_kinematic(st), st.role, st.leader_id
