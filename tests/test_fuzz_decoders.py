@@ -7,6 +7,11 @@ and `scenario_from_dict` (garbage, and the shipped scenario with one value repla
 fed directly and through real bytes -> `codec.decode`; garbage and bit-flipped datagrams),
 the MAVLink signature check, and the `zenflock.keys` parsers.
 
+Whatever decodes must also round-trip: a decoded message encodes and decodes to itself
+(the same bytes the second time), a loaded scenario goes through `scenario_to_dict` and
+back unchanged, and every SchemaError/ConfigError names a field. Valid messages drawn
+from the types themselves (tests/strategies.py) round-trip exactly.
+
 Seeded (``derandomize=True``) and bounded, so a run is the same every time and takes a few
 seconds. A failure names the decoder and the input: a decoder bug to fix, not to hide.
 """
@@ -28,10 +33,11 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from onboard.core.measurements import AirspeedMeas, BaroAltitude, GpsFix, HeadingMeas
 from onboard.core.types import AccelSetpoint
+from tests.strategies import valid
 from tests.test_messages import SAMPLES
 from zenflock import keys
 from zenflock import messages as m
-from zenflock.config import loads_scenario, scenario_from_dict
+from zenflock.config import Scenario, loads_scenario, scenario_from_dict, scenario_to_dict
 from zenflock.errors import ConfigError, SchemaError
 from zenflock.frames import GeodeticOrigin
 from zenflock.mav import codec
@@ -55,15 +61,21 @@ json_values = st.recursive(
 SCHEMAS = sorted(m.message_types())
 ENCODED: dict[str, dict[str, Any]] = {}
 for _msg in SAMPLES:
-    ENCODED.setdefault(_msg.SCHEMA, json.loads(m.encode(_msg)))
+    ENCODED.setdefault(m.schema_of(_msg), json.loads(m.encode(_msg)))
 assert set(ENCODED) == set(SCHEMAS), "every message type needs a sample in tests.test_messages.SAMPLES"
 
 
 def decodes_or_schema_error(fn: Callable[[], Any]) -> None:
+    """`fn` returns a message that round-trips, or raises a SchemaError naming a field."""
     try:
-        fn()
-    except SchemaError:
-        pass
+        msg = fn()
+    except SchemaError as e:
+        assert e.field and e.reason
+        return
+    assert isinstance(msg, m.Message)
+    payload = m.encode(msg)
+    assert m.decode(payload, type(msg)) == msg
+    assert m.encode(m.decode(payload)) == payload
 
 
 # ------------------------------------------------------------------------- messages
@@ -120,6 +132,37 @@ def test_messages_decode_one_field_mutated(schema: str, data: st.DataObject) -> 
     decodes_or_schema_error(lambda: m.decode(text))
 
 
+@FUZZ
+@given(st.sampled_from(sorted(set(m.message_types().values()), key=lambda c: c.__name__)), st.data())
+def test_messages_generated_valid_round_trip(cls: type[m.Message], data: st.DataObject) -> None:
+    # GIVEN a valid message of any type drawn from its declaration (bounds, literals, lengths)
+    msg = data.draw(valid(cls))
+    try:
+        m.check(msg)
+    except SchemaError:
+        return  # an action without its argument
+    # WHEN encoded and decoded THEN the same message; the same bytes again; its schema version
+    decodes_or_schema_error(lambda: m.decode(m.encode(msg)))
+    assert m.decode(m.encode(msg)) == msg
+    assert json.loads(m.encode(msg))["schema"] == m.schema_of(msg)
+
+
+@FUZZ
+@given(st.sampled_from(SCHEMAS), st.data())
+def test_messages_generated_valid_with_one_byte_changed(schema: str, data: st.DataObject) -> None:
+    # GIVEN the bytes of a valid message with one byte replaced
+    cls = m.message_types()[schema]
+    msg = data.draw(valid(cls))
+    try:
+        payload = bytearray(m.encode(msg))
+    except SchemaError:
+        return
+    i = data.draw(st.integers(0, len(payload) - 1))
+    payload[i] = data.draw(st.integers(0, 255))
+    # WHEN decoded THEN a message that round-trips, or a SchemaError naming a field
+    decodes_or_schema_error(lambda: m.decode(bytes(payload)))
+
+
 # --------------------------------------------------------------------------- scenario
 SHIPPED = resources.files("zenflock").joinpath("scenarios/default.toml").read_text(encoding="utf-8")
 SHIPPED_DICT = tomllib.loads(SHIPPED)
@@ -129,10 +172,15 @@ TOML_TOKENS = ["nan", "inf", "-inf", "-1", "0", "1e400", "99999999999999999999",
 
 
 def config_or_error(fn: Callable[[], Any]) -> None:
+    """`fn` returns a Scenario that round-trips through its dict, or raises a ConfigError
+    naming a field."""
     try:
-        fn()
-    except ConfigError:
-        pass
+        sc = fn()
+    except ConfigError as e:
+        assert e.field and e.reason
+        return
+    assert isinstance(sc, Scenario)
+    assert scenario_from_dict(scenario_to_dict(sc)) == sc
 
 
 @FUZZ

@@ -70,20 +70,22 @@ def recording(router_ep: str, swarm: Proc, tmp_path_factory: pytest.TempPathFact
 
 
 def test_json_schema_of_state_has_typed_properties() -> None:
-    """GIVEN the State dataclass WHEN its JSON schema is generated THEN it is an object
-    with typed properties, the const schema member, bounds and required fields."""
+    """GIVEN the State Struct WHEN its JSON schema is generated THEN it is an object
+    with typed properties (units and descriptions), the const schema member, bounds and
+    required fields, no references left to resolve."""
     sch = message_json_schema(m.State)
-    assert sch["type"] == "object"
+    assert sch["type"] == "object" and sch == message_json_schema("zenflock.State/1")
     props = sch["properties"]
     assert props["schema"] == {"type": "string", "const": "zenflock.State/1"}
-    assert props["x_m"] == {"type": "number"}
+    assert props["x_m"]["type"] == "number" and props["x_m"]["unit"] == "m"
     assert props["uav_id"]["type"] == "integer" and props["uav_id"]["minimum"] == 1
-    assert props["role"]["enum"] == ["leader", "follower"]
+    assert sorted(props["role"]["enum"]) == ["follower", "leader"]
     assert props["cov_diag"]["type"] == "array" and props["cov_diag"]["minItems"] == 7
     assert props["seq"]["anyOf"][1] == {"type": "null"}
     assert {"schema", "uav_id", "x_m", "valid"} <= set(sch["required"]) and "seq" not in sch["required"]
-    for cls in m.message_types().values():  # every registered message has one
-        assert message_json_schema(cls)["properties"]
+    for name in m.message_types():  # every schema on the wire has one, self-contained
+        body = message_json_schema(name)
+        assert body["properties"]["schema"]["const"] == name and "$ref" not in json.dumps(body)
 
 
 def test_record_writes_channels_schemas_and_json(recording: tuple[Path, object]) -> None:
@@ -113,7 +115,7 @@ def test_record_writes_channels_schemas_and_json(recording: tuple[Path, object])
                 st = m.decode(msg.data, m.State)
                 assert channel.topic == keys.state("rec", st.uav_id)
                 assert abs(msg.publish_time - st.stamp_s * 1e9) < 1e3
-                assert json.loads(summary.schemas[channel.schema_id].data)["properties"]["h_m"] == {"type": "number"}
+                assert json.loads(summary.schemas[channel.schema_id].data)["properties"]["h_m"]["type"] == "number"
     for u in (1, 2, 3):
         assert keys.state("rec", u) in topics and keys.sim_truth("rec", u) in topics
         assert schema_of[keys.state("rec", u)] == "zenflock.State/1"

@@ -2,17 +2,20 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import time
+from dataclasses import fields
 
+import msgspec
 import pytest
-from hypothesis import given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from onboard.core.types import KinematicState, Obstacle
+from onboard.core.measurements import TrafficReport
+from onboard.core.types import KINEMATIC_FIELDS, KinematicState, Obstacle
 from onboard.core.types import LeaderCommand as CoreLeaderCommand
+from tests.strategies import valid
 from zenflock import keys
 from zenflock import messages as m
 from zenflock.errors import SchemaError
@@ -25,7 +28,7 @@ STATE = m.State(
 
 SAMPLES: list[m.Message] = [
     STATE,
-    dataclasses.replace(STATE, seq=None, leader_id=None, valid=False),
+    msgspec.structs.replace(STATE, seq=None, leader_id=None, valid=False),
     m.Alive(uav_id=3, stamp_s=1.0),
     m.Status(
         uav_id=1, stamp_s=3.0, role="leader", health="degraded",
@@ -54,6 +57,7 @@ SAMPLES: list[m.Message] = [
     m.SimCommand(seq=10, stamp_s=2.0, sender="gcs", action="inject_fault",
                  fault=m.FaultSpec(uav_id=2, kind="baro_bias", duration_s=10.0, magnitude=5.0)),
     m.SimCommand(seq=11, stamp_s=2.0, sender="gcs", action="clear_fault"),
+    m.SimCommand(seq=12, stamp_s=2.0, sender="gcs", action="remove_obstacle", oid="o1", effective_s=2.5),
     m.SimReply(seq=8, stamp_s=2.0, accepted=True, reason="",
                obstacles=(m.ObstacleSpec(oid="o1", x_m=0.0, y_m=1500.0),)),
     m.Truth(uav_id=1, stamp_s=4.0, x_m=1.0, y_m=2.0, h_m=600.0, vx_mps=0.0, vy_mps=56.0,
@@ -92,7 +96,7 @@ def test_round_trip(msg: m.Message):
     payload = m.encode(msg)
     assert isinstance(payload, bytes)
     obj = json.loads(payload.decode("utf-8"))
-    assert obj["schema"] == type(msg).SCHEMA
+    assert obj["schema"] == m.schema_of(msg)
     assert "stamp_s" in obj
     back = m.decode(payload, expected=type(msg))
     assert back == msg
@@ -216,7 +220,7 @@ def test_nested_paths_are_dotted():
     cmd = _wire(SAMPLES[6])
     cmd["gains"]["gamma1"] = -1
     assert _bad(cmd).field == "gains.gamma1"
-    reply = _wire(SAMPLES[16])
+    reply = _wire(next(s for s in SAMPLES if isinstance(s, m.SimReply)))
     reply["obstacles"][0]["radius_m"] = []
     assert _bad(reply).field == "obstacles[0].radius_m"
 
@@ -260,13 +264,13 @@ def test_out_of_range_enum():
 def test_encode_refuses_non_finite_and_wrong_types():
     """GIVEN messages built with NaN, a string or None in a number WHEN encoded THEN SchemaError."""
     with pytest.raises(SchemaError, match="h_m"):
-        m.encode(dataclasses.replace(STATE, h_m=math.nan))
+        m.encode(msgspec.structs.replace(STATE, h_m=math.nan))
     with pytest.raises(SchemaError, match=r"cov_diag\[6\]"):
-        m.encode(dataclasses.replace(STATE, cov_diag=(0.0,) * 6 + (math.inf,)))
+        m.encode(msgspec.structs.replace(STATE, cov_diag=(0.0,) * 6 + (math.inf,)))
     with pytest.raises(SchemaError, match="x_m"):
-        m.encode(dataclasses.replace(STATE, x_m="0"))  # type: ignore[arg-type]
+        m.encode(msgspec.structs.replace(STATE, x_m="0"))  # type: ignore[arg-type]
     with pytest.raises(SchemaError, match="valid"):
-        m.encode(dataclasses.replace(STATE, valid=None))  # type: ignore[arg-type]
+        m.encode(msgspec.structs.replace(STATE, valid=None))  # type: ignore[arg-type]
 
 
 def test_schema_error_is_value_error():
@@ -309,6 +313,77 @@ def test_fuzz_mutated_members(msg: m.Message, which: int, value: object):
         assert e.field
     else:
         assert m.decode(m.encode(back)) == back
+
+
+@pytest.mark.parametrize("cls", sorted(set(m.message_types().values()), key=lambda c: c.__name__),
+                         ids=lambda c: c.__name__)
+@settings(max_examples=150, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data())
+def test_generated_messages_round_trip(cls: type[m.Message], data: st.DataObject):
+    """GIVEN any valid message of a type (drawn from its declared fields, bounds and
+    literals) WHEN encoded and decoded THEN the same message, and the same bytes again."""
+    msg = data.draw(valid(cls))
+    try:
+        m.check(msg)
+    except SchemaError:
+        return  # an action without its argument: refused by encode, tested apart
+    payload = m.encode(msg)
+    back = m.decode(payload, cls)
+    assert back == msg
+    assert m.encode(back) == payload
+    assert json.loads(payload)["schema"] == m.schema_of(msg)
+
+
+# --- schema versions --------------------------------------------------------------------
+
+
+def test_sim_command_without_effective_s_is_version_1():
+    """GIVEN a SimCommand without effective_s WHEN encoded THEN it is a SimCommand/1 (what
+    /1 readers know), and a /1 payload decodes to a SimCommand that encodes to the same bytes."""
+    cmd = m.SimCommand(seq=1, stamp_s=2.0, sender="gcs", action="remove_obstacle", oid="o1")
+    payload = m.encode(cmd)
+    assert json.loads(payload)["schema"] == "zenflock.SimCommand/1" and b"effective_s" not in payload
+    back = m.decode(payload, m.SimCommand)
+    assert back == cmd and type(back) is m.SimCommand and m.encode(back) == payload
+
+
+def test_sim_command_with_effective_s_is_version_2():
+    """GIVEN a SimCommand with effective_s WHEN encoded THEN a SimCommand/2 carrying it; a
+    /1 payload with an effective_s member (not a /1 field) decodes with the member ignored."""
+    cmd = m.SimCommand(seq=1, stamp_s=2.0, sender="gcs", action="list_obstacles", effective_s=7.25)
+    payload = m.encode(cmd)
+    assert json.loads(payload)["schema"] == m.SimCommand.SCHEMA == "zenflock.SimCommand/2"
+    assert m.decode(payload, m.SimCommand).effective_s == 7.25
+    old = json.loads(payload) | {"schema": "zenflock.SimCommand/1"}
+    assert m.decode(json.dumps(old), m.SimCommand).effective_s is None
+    assert m.message_types()["zenflock.SimCommand/1"] is m.message_types()["zenflock.SimCommand/2"] is m.SimCommand
+
+
+def test_units_and_bounds_are_declared_on_the_types():
+    """GIVEN the message types WHEN inspected THEN units and bounds sit on the fields, the
+    parameters' ones taken from zenflock.params, and the JSON schema carries them."""
+    def meta(cls: type, name: str) -> msgspec.inspect.Metadata:
+        (f,) = [f for f in msgspec.inspect.type_info(cls).fields if f.name == name]
+        t = f.type
+        return t.types[0] if isinstance(t, msgspec.inspect.UnionType) else t
+    assert meta(m.State, "x_m").extra == {"unit": "m"}
+    assert meta(m.Gains, "gamma1").type.le == 100.0
+    assert meta(m.FormationCommand, "spacing_m").type.ge == 2.0
+    sch = m.json_schema("zenflock.State/1")
+    assert sch["properties"]["vh_mps"]["unit"] == "m/s" and sch["properties"]["uav_id"]["maximum"] == 254
+    assert "$defs" not in json.dumps(m.json_schema(m.Status)) and "$ref" not in json.dumps(m.json_schema(m.Status))
+    assert "effective_s" not in m.json_schema("zenflock.SimCommand/1")["properties"]
+    assert "effective_s" in m.json_schema("zenflock.SimCommand/2")["properties"]
+
+
+def test_kinematic_block_is_declared_once():
+    """GIVEN the core KinematicState WHEN compared with the wire's block and the traffic
+    report THEN they share its fields, in order."""
+    assert tuple(m.Kinematic.__struct_fields__) == KINEMATIC_FIELDS
+    assert m.State.__struct_fields__[:len(KINEMATIC_FIELDS)] == KINEMATIC_FIELDS
+    assert m.Truth.__struct_fields__[:len(KINEMATIC_FIELDS)] == KINEMATIC_FIELDS
+    assert tuple(f.name for f in fields(TrafficReport))[:len(KINEMATIC_FIELDS)] == KINEMATIC_FIELDS
+    assert issubclass(TrafficReport, KinematicState)
 
 
 # --- conversions -----------------------------------------------------------------------

@@ -5,13 +5,19 @@ headings in degrees clockwise from north; times in seconds from the start of the
 
 A file is a top-level table of run settings, one table per parameter group of
 `zenflock.params` (`[vertical]`, `[formation]`, `[guidance]`, `[airframe]`, `[sensors]`,
-`[wind]`, `[safety]`), `[origin]`, `[leader_command]`, `[expect]`, and arrays of tables
-`[[uav]]`, `[[obstacle]]`, `[[command]]`; `edges = [[i, j], ...]` lists the bidirectional
-communication graph (default: complete). Every key is checked against the dataclasses
-below and the param groups' metadata (type, lo, hi, choices) by the hint-driven validator
-of `zenflock.messages` in strict mode: unknown keys are refused with a suggestion. Then
-the cross-field rules: unique UAV ids, exactly one leader, edges between known UAVs with a
-spanning tree rooted at the leader, scripted commands inside the run.
+`[wind]`, `[safety]`), `[origin]` (`zenflock.frames.GeodeticOrigin`), `[leader_command]`,
+`[expect]`, and arrays of tables `[[uav]]`, `[[obstacle]]` (`zenflock.messages.ObstacleSpec`
+plus `appear_s`), `[[command]]` (the wire commands of `zenflock.messages`, by `kind`),
+`[[fault]]`; `edges = [[i, j], ...]` lists the bidirectional communication graph (default:
+complete).
+
+Each type is declared once, as a dataclass with `param()` metadata (type, unit, lo, hi,
+doc) or as a msgspec Struct of the wire schema; the file format is derived from those
+declarations (`file_type`: a strict msgspec Struct per type, unknown keys refused with a
+suggestion) and msgspec validates a whole file in one pass (`scenario_json_schema()` is
+its JSON Schema). Then the cross-field rules: unique UAV ids, exactly one leader, edges
+between known UAVs with a spanning tree rooted at the leader, scripted commands inside
+the run.
 
 Every failure is a ConfigError naming the file and the field, e.g.
     default.toml: 'uav[2].h_m': expected a number, got string 'abc'
@@ -24,18 +30,24 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.resources
+import json
 import sys
 import tomllib
-from collections.abc import Sequence
+import types
+import typing
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar, Literal
+from typing import Annotated, Any, ClassVar, Literal, Union
+
+import msgspec
 
 from onboard.core.types import LeaderCommand as CoreLeaderCommand
-from onboard.core.types import Obstacle, Role
+from onboard.core.types import Role
 from zenflock import keys
 from zenflock import messages as msgs
 from zenflock.errors import ConfigError, SchemaError
+from zenflock.frames import GeodeticOrigin
 from zenflock.params import (
     AirframeParams,
     FormationParams,
@@ -46,6 +58,7 @@ from zenflock.params import (
     WindParams,
     param,
 )
+from zenflock.wire_errors import find_bad_value, schema_error
 
 ClockMode = Literal["realtime", "lockstep"]
 CommandKind = Literal["leader", "formation", "swarm", "sim"]
@@ -60,15 +73,6 @@ def _req(*, unit: str = "", doc: str, lo: float | None = None, hi: float | None 
     if key is not None:
         meta["key"] = key
     return field(metadata=meta)
-
-
-@dataclass(frozen=True, slots=True)
-class GeodeticOrigin:
-    """The WGS-84 point of the local ENU frame's origin (used at the MAVLink boundary)."""
-
-    lat_deg: float = param(47.397742, unit="deg", lo=-90.0, hi=90.0, doc="latitude (default: the PX4 SITL field)")
-    lon_deg: float = param(8.545594, unit="deg", lo=-180.0, hi=180.0, doc="longitude")
-    alt_m: float = param(488.0, unit="m", lo=-500.0, hi=9000.0, doc="altitude above mean sea level of h = 0")
 
 
 @dataclass(frozen=True, slots=True)
@@ -108,26 +112,11 @@ class LeaderCommandSpec:
                                  airspeed_mps=self.airspeed_mps, waypoint=self.waypoint)
 
 
-@dataclass(frozen=True, slots=True)
-class ObstacleSpec:
-    """A cylindrical obstacle: centre (x_m, y_m) at t = 0 moving at (vx_mps, vy_mps),
-    occupying altitudes [base_m, base_m + height_m]; sensed from appear_s on."""
+class ScenarioObstacle(msgs.ObstacleSpec, frozen=True):
+    """An `[[obstacle]]`: the wire's ObstacleSpec (centre at t = 0) sensed from appear_s on."""
 
-    oid: str = _req(doc="obstacle id (one key chunk: no '/', '*', '$', '#', '?')")
-    x_m: float = _req(unit="m", lo=-1e7, hi=1e7, doc="east position of the centre at t = 0")
-    y_m: float = _req(unit="m", lo=-1e7, hi=1e7, doc="north position of the centre at t = 0")
-    base_m: float = _req(unit="m", lo=-500.0, hi=30000.0, doc="altitude of the cylinder's bottom")
-    vx_mps: float = param(0.0, unit="m/s", lo=-500.0, hi=500.0, doc="velocity towards east")
-    vy_mps: float = param(0.0, unit="m/s", lo=-500.0, hi=500.0, doc="velocity towards north")
-    radius_m: float = param(15.0, unit="m", lo=0.1, hi=10000.0, doc="cylinder radius (zenflock default)")
-    height_m: float = param(60.0, unit="m", lo=0.1, hi=30000.0, doc="cylinder height (zenflock default)")
-    appear_s: float = param(0.0, unit="s", lo=0.0, hi=1e6, doc="the obstacle exists (is sensed) from this time on")
-
-    def to_obstacle(self) -> Obstacle:
-        """The core Obstacle (stamped t = 0; `.at(t)` moves it)."""
-        return Obstacle(oid=self.oid, x_m=self.x_m, y_m=self.y_m, radius_m=self.radius_m,
-                        base_m=self.base_m, height_m=self.height_m, vx_mps=self.vx_mps,
-                        vy_mps=self.vy_mps, stamp_s=0.0)
+    appear_s: Annotated[float, msgs.quantity("s", "the obstacle exists (is sensed) from this time on",
+                                             ge=0.0, le=1e6)] = msgs.always(0.0)
 
 
 FaultKind = Literal["agent_lost"]
@@ -205,11 +194,9 @@ class Scenario:
     safety: SafetyParams = field(default_factory=SafetyParams, metadata={"doc": "safety criteria"})
     edges: tuple[tuple[int, int], ...] | None = param(None, lo=1, hi=254, doc="bidirectional links [i, j]; normalised (i < j, sorted); default complete")
     leader_command: LeaderCommandSpec = field(default_factory=LeaderCommandSpec, metadata={"doc": "the leader's initial command"})
-    obstacles: tuple[ObstacleSpec, ...] = field(default=(), metadata={"doc": "obstacles, as [[obstacle]] tables", "key": "obstacle"})
+    obstacles: tuple[ScenarioObstacle, ...] = field(default=(), metadata={"doc": "obstacles, as [[obstacle]] tables", "key": "obstacle"})
     commands: tuple[ScriptedCommand, ...] = field(default=(), metadata={
-        "doc": "scripted commands, as [[command]] tables (sorted by at_s)", "key": "command",
-        "codec": (lambda v: v, lambda v: v),  # decoded apart: each table is a wire message
-    })
+        "doc": "scripted commands, as [[command]] tables (sorted by at_s)", "key": "command"})
     expect: Expectations = field(default_factory=Expectations, metadata={"doc": "pass/fail criteria"})
     faults: tuple[FaultSpec, ...] = field(default=(), metadata={"doc": "faults of the run, as [[fault]] tables (sorted by at_s)", "key": "fault"})
 
@@ -238,48 +225,136 @@ class Scenario:
         return tuple(sorted({j for i, j in edges if i == uav_id} | {i for i, j in edges if j == uav_id}))
 
 
-# Hints in params.py too loose for validation (bare dict / list).
-_OVERRIDES: msgs.Overrides = {
+# ---------------------------------------------------------------------------------------
+# The file format, derived from the declarations above and the wire schema's Structs.
+# ---------------------------------------------------------------------------------------
+
+_COMMAND_KEY = "command"
+_FILE_STRUCTS: dict[type, Any] = {}  # declared type -> its strict file Struct
+_BUILDERS: dict[type, Callable[[Any], Any]] = {}  # file Struct -> builder of the declared value
+# Hints in params.py too loose for a file format (bare dict / list).
+_HINTS: dict[tuple[type, str], Any] = {
     (FormationParams, "altitude_offsets_m"): dict[int, float],
     (SensorParams, "gps_dropouts_s"): list[tuple[float, float]],
 }
-_SCENARIO_CODEC = msgs.Codec(Scenario, strict=True, overrides=_OVERRIDES)
-_COMMAND_CODECS = {kind: msgs.Codec(cls, strict=True) for kind, cls in ScriptedCommand.MESSAGE_TYPES.items()}
-_COMMAND_KEY = "command"
+
+
+def _bounded(tp: Any, lo: float | None, hi: float | None) -> Any:
+    """`tp` with the inclusive bounds of a `param()` on its numbers (also the elements of
+    sequences and the values of mappings)."""
+    if lo is None and hi is None:
+        return tp
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if tp in (int, float):
+        return Annotated[tp, msgspec.Meta(ge=lo, le=hi)]
+    if origin in (Union, types.UnionType):
+        return Union[tuple(_bounded(a, lo, hi) for a in args)]  # noqa: UP007
+    if origin in (tuple, list):
+        return origin[tuple(a if a is Ellipsis else _bounded(a, lo, hi) for a in args)]
+    if origin is dict:
+        return dict[args[0], _bounded(args[1], lo, hi)]  # type: ignore[valid-type]
+    return tp
+
+
+def file_type(tp: Any) -> Any:
+    """The type a scenario file holds for a declared type: every dataclass (with its
+    `param()` metadata) and every msgspec Struct becomes a strict Struct of its own (file
+    keys, bounds, units, docs; unknown keys refused; absent = the declared default)."""
+    if tp in _BUILDERS:
+        return tp
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin is Annotated:
+        return Annotated[(file_type(args[0]), *tp.__metadata__)]
+    if origin in (Union, types.UnionType):
+        return Union[tuple(file_type(a) for a in args)]  # noqa: UP007
+    if origin in (tuple, list, dict):
+        return origin[tuple(a if a is Ellipsis else file_type(a) for a in args)]
+    if isinstance(tp, type) and (dataclasses.is_dataclass(tp) or issubclass(tp, msgspec.Struct)):
+        if tp not in _FILE_STRUCTS:
+            _FILE_STRUCTS[tp] = _file_struct(tp)
+        return _FILE_STRUCTS[tp]
+    return tp
+
+
+def _file_struct(cls: type, *, kind: str | None = None, drop: tuple[str, ...] = (),
+                 extra: tuple[tuple[str, str, Any, bool], ...] = (),
+                 build: Callable[[dict[str, Any]], Any] | None = None) -> Any:
+    """The strict file Struct of a dataclass or Struct `cls` (tagged by `kind` in the
+    `[[command]]` union, without the fields `drop`, with the `extra` ones), and the builder
+    of the declared value from an instance of it."""
+    specs: list[tuple[str, str, Any, bool]] = list(extra)  # attribute, file key, type, required
+    if dataclasses.is_dataclass(cls):
+        hints = typing.get_type_hints(cls, include_extras=True)
+        for f in dataclasses.fields(cls):
+            m = f.metadata
+            tp = _bounded(_HINTS.get((cls, f.name), hints[f.name]), m.get("lo"), m.get("hi"))
+            if m.get("doc"):
+                unit = {"unit": m["unit"]} if m.get("unit") else None
+                tp = Annotated[tp, msgspec.Meta(description=m["doc"], extra_json_schema=unit)]
+            required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+            specs.append((f.name, m.get("key", f.name), tp, required))
+    else:
+        specs += [(f.name, f.encode_name, f.type, f.required) for f in msgspec.structs.fields(cls)
+                  if f.name not in drop]
+    fields_ = []
+    for name, key, tp, required in specs:
+        ftp = file_type(tp)
+        if required:
+            fields_.append((name, ftp, msgspec.field(name=key)))
+        else:
+            fields_.append((name, Union[ftp, msgspec.UnsetType], msgspec.field(name=key, default=msgspec.UNSET)))  # noqa: UP007
+    tagged: dict[str, Any] = {"tag_field": "kind", "tag": kind} if kind else {}
+    struct = msgspec.defstruct(f"{cls.__name__}File", fields_, kw_only=True, frozen=True,
+                               forbid_unknown_fields=True, module=__name__, **tagged)
+    names = tuple(name for name, *_ in specs)
+    make = build or (lambda kw: cls(**kw))
+    _BUILDERS[struct] = lambda v: make({n: _build(getattr(v, n)) for n in names
+                                         if getattr(v, n) is not msgspec.UNSET})
+    return struct
+
+
+def _build(v: Any) -> Any:
+    """The declared value of a decoded file value."""
+    builder = _BUILDERS.get(type(v))
+    if builder is not None:
+        return builder(v)
+    if isinstance(v, tuple | list):
+        return type(v)(_build(x) for x in v)
+    if isinstance(v, dict):
+        return {k: _build(x) for k, x in v.items()}
+    return v
+
+
+def _command_file_types() -> Any:
+    """The `[[command]]` tables, one tagged Struct per `kind`: the wire message's fields
+    but the runner's (seq, stamp_s, sender), plus at_s."""
+    at_s = ("at_s", "at_s", Annotated[float, msgs.quantity("s", "run time of the command", ge=0.0, le=1e6)], True)
+    out = []
+    for kind, cls in ScriptedCommand.MESSAGE_TYPES.items():
+        def build(kw: dict[str, Any], kind: str = kind, cls: type = cls) -> ScriptedCommand:
+            t = kw.pop("at_s")
+            return ScriptedCommand(at_s=t, kind=kind, message=cls(seq=0, stamp_s=t, sender="script", **kw))  # type: ignore[arg-type]
+
+        out.append(_file_struct(cls, kind=kind, drop=ScriptedCommand.RUNNER_FIELDS, extra=(at_s,), build=build))
+    return Union[tuple(out)]  # noqa: UP007
+
+
+_HINTS[(Scenario, "commands")] = tuple[_command_file_types(), ...]  # type: ignore[misc]
+SCENARIO_FILE = file_type(Scenario)
+_SCENARIO_DECODER = msgspec.json.Decoder(SCENARIO_FILE)
+
+
+def scenario_json_schema() -> dict[str, Any]:
+    """The JSON Schema of a scenario file (as parsed TOML), generated from the declarations."""
+    return msgspec.json.schema(SCENARIO_FILE)
 
 
 def _err(field_name: str, reason: str, source: str | None) -> ConfigError:
     return ConfigError(field_name, reason, source=source)
 
 
-def _decode_commands(raw: Any, source: str | None) -> tuple[ScriptedCommand, ...]:
-    if not isinstance(raw, list):
-        raise _err(_COMMAND_KEY, "expected an array of [[command]] tables", source)
-    out = []
-    kinds = tuple(ScriptedCommand.MESSAGE_TYPES)
-    for i, item in enumerate(raw):
-        where = f"{_COMMAND_KEY}[{i}]"
-        if not isinstance(item, dict):
-            raise _err(where, "expected a table", source)
-        body = dict(item)
-        at_s = body.pop("at_s", None)
-        if at_s is None:
-            raise _err(f"{where}.at_s", "missing required field", source)
-        if isinstance(at_s, bool) or not isinstance(at_s, (int, float)) or not 0.0 <= at_s <= 1e6:
-            raise _err(f"{where}.at_s", f"expected a time in 0..1e6 s, got {at_s!r}", source)
-        kind = body.pop("kind", None)
-        if kind not in kinds:
-            raise _err(f"{where}.kind", f"expected one of {', '.join(map(repr, kinds))}, got {kind!r}", source)
-        for name in ScriptedCommand.RUNNER_FIELDS:
-            if name in body:
-                raise _err(f"{where}.{name}", "is set by the runner, not in the file", source)
-        body |= {"seq": 0, "stamp_s": float(at_s), "sender": "script"}
-        try:
-            message = _COMMAND_CODECS[kind].decode_obj(body, root=where)
-        except SchemaError as e:
-            raise _err(e.field, e.reason, source) from None
-        out.append(ScriptedCommand(at_s=float(at_s), kind=kind, message=message))
-    return tuple(sorted(out, key=lambda c: c.at_s))
+def _json_default(v: Any) -> Any:  # TOML dates and times: strings, refused where a number is due
+    return v.isoformat() if hasattr(v, "isoformat") else str(v)
 
 
 def scenario_from_dict(data: dict[str, Any], *, source: str | None = None, default_name: str | None = None) -> Scenario:
@@ -287,14 +362,28 @@ def scenario_from_dict(data: dict[str, Any], *, source: str | None = None, defau
     if not isinstance(data, dict):
         raise _err("<file>", "expected a table", source)
     data = dict(data)
-    raw_commands = data.pop(_COMMAND_KEY, [])
     if "name" not in data and default_name is not None:
         data["name"] = default_name
+    raw_commands = data.get(_COMMAND_KEY)
+    for i, item in enumerate(raw_commands if isinstance(raw_commands, list) else ()):
+        for name in ScriptedCommand.RUNNER_FIELDS:
+            if isinstance(item, dict) and name in item:
+                raise _err(f"{_COMMAND_KEY}[{i}].{name}", "is set by the runner, not in the file", source)
+    bad = find_bad_value(data)  # TOML has nan and inf; JSON (and msgspec) has not
+    if bad is not None:
+        raise _err(*bad, source)
     try:
-        sc = _SCENARIO_CODEC.decode_obj(data)
-    except SchemaError as e:
-        raise _err(e.field, e.reason, source) from None
-    sc = dataclasses.replace(sc, commands=_decode_commands(raw_commands, source))
+        parsed = _SCENARIO_DECODER.decode(json.dumps(data, default=_json_default))
+    except msgspec.ValidationError as e:
+        err = schema_error(str(e), data, SCENARIO_FILE)
+        raise _err(err.field, err.reason, source) from None
+    sc: Scenario = _build(parsed)
+    for i, c in enumerate(sc.commands):
+        try:
+            msgs.check(c.message)
+        except SchemaError as e:
+            raise _err(f"{_COMMAND_KEY}[{i}].{e.field}", e.reason, source) from None
+    sc = dataclasses.replace(sc, commands=tuple(sorted(sc.commands, key=lambda c: c.at_s)))
     return _resolve(sc, source)
 
 
@@ -395,14 +484,29 @@ def _resolve(sc: Scenario, source: str | None) -> Scenario:
                                faults=tuple(sorted(sc.faults, key=lambda f: (f.at_s, f.uav))))
 
 
+def _plain(v: Any) -> Any:
+    """A TOML-able value: file keys, no None, lists, string keys."""
+    if isinstance(v, msgspec.Struct):
+        out = msgspec.to_builtins(v, str_keys=True)
+        out.pop("schema", None)
+        return out
+    if dataclasses.is_dataclass(v):
+        return {f.metadata.get("key", f.name): _plain(x) for f in dataclasses.fields(v)
+                if (x := getattr(v, f.name)) is not None}
+    if isinstance(v, tuple | list):
+        return [_plain(x) for x in v]
+    if isinstance(v, dict):
+        return {str(k): _plain(x) for k, x in v.items()}
+    return v
+
+
 def scenario_to_dict(sc: Scenario) -> dict[str, Any]:
     """A plain TOML-able dict (file keys, no None) that `scenario_from_dict` loads back equal."""
-    out = _SCENARIO_CODEC.encode_obj(dataclasses.replace(sc, commands=()))
+    out = _plain(dataclasses.replace(sc, commands=()))
     out.pop(_COMMAND_KEY, None)
-    out.pop("commands", None)
     commands = []
     for c in sc.commands:
-        body = _COMMAND_CODECS[c.kind].encode_obj(c.message)
+        body = _plain(c.message)
         for name in ScriptedCommand.RUNNER_FIELDS:
             body.pop(name, None)
         commands.append({"at_s": c.at_s, "kind": c.kind, **body})

@@ -21,9 +21,10 @@ Good for a display at a GCS and for a flat-earth simulation; not a survey-grade 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 from zenflock.errors import ConfigError
+from zenflock.params import param
 
 # WGS-84 ellipsoid
 WGS84_A_M = 6378137.0
@@ -76,27 +77,23 @@ def course_deg_from_enu_velocity(vx_mps: float, vy_mps: float) -> float:
 
 @dataclass(frozen=True, slots=True)
 class GeodeticOrigin:
-    """The geodetic point that local ENU (0, 0, 0) sits on.
+    """The geodetic point that local ENU (0, 0, 0) sits on, declared once (the scenario's
+    `[origin]` table is this type): WGS-84 latitude and longitude (deg), altitude above
+    mean sea level of h = 0 (m). Default: the PX4 SITL field. Out-of-range or non-finite
+    values raise ConfigError naming the field, here and when a scenario is loaded."""
 
-    lat_deg: WGS-84 latitude (deg, within +-89); lon_deg: longitude (deg, [-180, 180]);
-    alt_m: altitude above mean sea level of h = 0 (m).
-    """
-
-    lat_deg: float = 47.397742
-    lon_deg: float = 8.545594
-    alt_m: float = 0.0
+    lat_deg: float = param(47.397742, unit="deg", lo=-89.0, hi=89.0,
+                           doc="latitude (default: the PX4 SITL field); the flat-earth projection degenerates at the poles")
+    lon_deg: float = param(8.545594, unit="deg", lo=-180.0, hi=180.0, doc="longitude")
+    alt_m: float = param(488.0, unit="m", lo=-1000.0, hi=20000.0, doc="altitude above mean sea level of h = 0")
 
     def __post_init__(self) -> None:
-        for name in ("lat_deg", "lon_deg", "alt_m"):
-            if not math.isfinite(getattr(self, name)):
-                raise ConfigError(name, "must be finite")
-        # the flat-earth projection degenerates at the poles (cos(lat0) -> 0)
-        if not -89.0 <= self.lat_deg <= 89.0:
-            raise ConfigError("lat_deg", f"{self.lat_deg} outside [-89, 89]")
-        if not -180.0 <= self.lon_deg <= 180.0:
-            raise ConfigError("lon_deg", f"{self.lon_deg} outside [-180, 180]")
-        if not -1000.0 <= self.alt_m <= 20000.0:
-            raise ConfigError("alt_m", f"{self.alt_m} outside [-1000, 20000]")
+        for f in fields(self):
+            v, lo, hi = getattr(self, f.name), f.metadata["lo"], f.metadata["hi"]
+            if not math.isfinite(v):
+                raise ConfigError(f.name, "must be finite")
+            if not lo <= v <= hi:
+                raise ConfigError(f.name, f"{v} outside [{lo:g}, {hi:g}]")
 
     @property
     def meridian_radius_m(self) -> float:

@@ -11,6 +11,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
+from onboard.core.types import KinematicState
+
 
 class _Finite:
     __slots__ = ()
@@ -80,24 +82,16 @@ class AirspeedMeas(_Finite):
 Measurement = GpsFix | BaroAltitude | HeadingMeas | AirspeedMeas
 
 
-@dataclass(frozen=True, slots=True)
-class TrafficReport(_Finite):
+@dataclass(frozen=True, slots=True, kw_only=True)
+class TrafficReport(KinematicState, _Finite):
     """Another aircraft's own position broadcast (ADS-B out / Remote ID style), as this
     UAV's autopilot receives and forwards it (MAVLink ADSB_VEHICLE).
 
     It comes from that aircraft's autopilot and its own GPS, not from its onboard agent,
-    so it keeps coming when the agent is dead. uav_id: the broadcaster; x_m, y_m, h_m:
-    its position (m, ENU); vx_mps, vy_mps, vh_mps: its ground velocity (m/s);
+    so it keeps coming when the agent is dead. The kinematic block of `KinematicState`
+    (uav_id: the broadcaster; position m ENU, ground velocity m/s, stamp_s) plus
     pos_sigma_m: horizontal accuracy, 1 sigma per axis (m); alt_sigma_m: altitude
     accuracy (m)."""
 
-    uav_id: int
-    stamp_s: float
-    x_m: float
-    y_m: float
-    h_m: float
-    vx_mps: float
-    vy_mps: float
-    vh_mps: float
     pos_sigma_m: float
     alt_sigma_m: float

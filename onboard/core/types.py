@@ -7,7 +7,7 @@ heading degrees, 0 = north, clockwise; times in seconds of the run's clock.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Literal
 
 Role = Literal["leader", "follower"]
@@ -56,6 +56,11 @@ class KinematicState:
             vh_mps=self.vh_mps,
             valid=self.valid,
         )
+
+
+#: The kinematic field block (every UAV state carries it: the wire's State and Truth, the
+#: traffic reports of other airframes), in order.
+KINEMATIC_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(KinematicState) if f.name != "valid")
 
 
 @dataclass(frozen=True, slots=True)
