@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import dataclasses
 import logging
 import math
 import os
@@ -56,6 +55,7 @@ from zenflock.messages import (
     Truth,
     decode,
     encode,
+    replace,
 )
 from zenflock.net import Reply, ZenohNode
 from zenflock.security.pki import GCS
@@ -503,7 +503,7 @@ class GroundStation:
     async def send(self, msg: Message, *, check: bool = True, timeout_s: float | None = None) -> list[Any]:
         """Send a ready message (e.g. a scenario's scripted command), re-stamped with a
         fresh seq, the wall clock and this sender; routed by its type."""
-        msg = dataclasses.replace(msg, seq=self.next_seq(), stamp_s=_wall_s(), sender=self.sender)  # type: ignore[type-var]
+        msg = replace(msg, seq=self.next_seq(), stamp_s=_wall_s(), sender=self.sender)
         route: dict[type, tuple[str, type[Message]]] = {
             LeaderCommand: (keys.cmd_leader(self.swarm_id), CommandReply),
             FormationCommand: (keys.cmd_formation(self.swarm_id), CommandReply),

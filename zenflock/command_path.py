@@ -21,7 +21,6 @@ for the rate limit), replies are built by a callback. Frames: none; times in sec
 
 from __future__ import annotations
 
-import dataclasses
 import heapq
 import itertools
 from collections import defaultdict
@@ -165,7 +164,7 @@ class CommandServer:
 def mark_duplicate(first_reply: bytes) -> bytes:
     """A CommandReply again with duplicate=True (the agents' answer to a repeated seq)."""
     rep = msgs.decode(first_reply, msgs.CommandReply)
-    return msgs.encode(dataclasses.replace(rep, duplicate=True))  # type: ignore[type-var]
+    return msgs.encode(msgs.replace(rep, duplicate=True))
 
 
 class AgentCommands:

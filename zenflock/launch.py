@@ -49,6 +49,7 @@ from typing import Any
 import numpy as np
 
 from zenflock import keys
+from zenflock import messages as msgs
 from zenflock.command_path import COMMAND_LEAD_S
 from zenflock.config import FaultSpec, Scenario, load_scenario
 from zenflock.errors import ConfigError, ZenflockError
@@ -392,7 +393,7 @@ class Run:
             self._say(text)
 
     async def _send(self, gs: Any, c: Any, t0_stamp: float) -> None:
-        msg = dataclasses.replace(c.message, effective_s=t0_stamp + c.at_s) if hasattr(c.message, "effective_s") else c.message
+        msg = msgs.replace(c.message, effective_s=t0_stamp + c.at_s) if hasattr(c.message, "effective_s") else c.message
         entry: dict[str, Any] = {"at_s": c.at_s, "kind": c.kind, "sent": True}
         try:
             replies = await gs.send(msg, check=True)
