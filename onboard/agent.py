@@ -185,6 +185,8 @@ class OnboardAgent:
         self._ratelog = RateLimitedLog(log)
         self._state_seq = 0
         self._tick_queue: asyncio.Queue[float] = asyncio.Queue()
+        self._obstacle_sub: Any = None
+        self.latest_tick_s = -math.inf  # lockstep: the stamp of the last ClockTick (sim/clock)
         self._wake = asyncio.Event()
         self._leader_q: Any = None
         self._stop = asyncio.Event()
@@ -300,26 +302,51 @@ class OnboardAgent:
 
     async def _obstacles_task(self, sub: Any) -> None:
         async for sample in sub:
+            self._on_obstacle(sample)
+
+    def _on_obstacle(self, sample: Any) -> None:
+        try:
+            oid = keys.oid_from_key(sample.key)
+        except SchemaError:
+            self.dropped["obstacle_bad_key"] += 1
+            return
+        if sample.kind == "delete":
+            self.core.remove_obstacle(oid)
+            return
+        try:
+            ob = msgs.decode(sample.payload, msgs.ObstacleMsg)
+        except SchemaError as e:
+            self.dropped["obstacle_malformed"] += 1
+            self._ratelog.warning("obs-bad", f"dropped malformed obstacle on {sample.key}: {e}")
+            return
+        assert isinstance(ob, msgs.ObstacleMsg)
+        if ob.oid != oid:
+            self.rejected["obstacle_oid_mismatch"] += 1
+            self._ratelog.warning("obs-oid", f"obstacle on {sample.key} claims oid {ob.oid!r}")
+            return
+        self.core.set_obstacle(msgs.to_obstacle(ob))
+
+    async def _clock_task(self, sub: Any) -> None:
+        """Lockstep: the bridge's ClockTick k (sim/clock) follows tick k's obstacle samples
+        and deletions on the same session and priority, so when it is here they are too:
+        the obstacles queued so far are taken in now, and tick k may run (the barrier
+        `_wait_for_neighbours` waits for it). Obstacles never race the MAVLink tick."""
+        async for sample in sub:
             try:
-                oid = keys.oid_from_key(sample.key)
-            except SchemaError:
-                self.dropped["obstacle_bad_key"] += 1
-                continue
-            if sample.kind == "delete":
-                self.core.remove_obstacle(oid)
-                continue
-            try:
-                ob = msgs.decode(sample.payload, msgs.ObstacleMsg)
+                tick = msgs.decode(sample.payload, msgs.ClockTick)
             except SchemaError as e:
-                self.dropped["obstacle_malformed"] += 1
-                self._ratelog.warning("obs-bad", f"dropped malformed obstacle on {sample.key}: {e}")
+                self.dropped["clock_tick_malformed"] += 1
+                self._ratelog.warning("tick-bad", f"dropped malformed clock tick: {e}")
                 continue
-            assert isinstance(ob, msgs.ObstacleMsg)
-            if ob.oid != oid:
-                self.rejected["obstacle_oid_mismatch"] += 1
-                self._ratelog.warning("obs-oid", f"obstacle on {sample.key} claims oid {ob.oid!r}")
-                continue
-            self.core.set_obstacle(msgs.to_obstacle(ob))
+            assert isinstance(tick, msgs.ClockTick)
+            obs = self._obstacle_sub
+            while obs is not None:
+                try:
+                    self._on_obstacle(obs.get_nowait())
+                except IndexError:
+                    break
+            self.latest_tick_s = max(self.latest_tick_s, tick.stamp_s)
+            self._wake.set()
 
     def _on_leader_change(self, previous: int) -> None:
         lead = self.core.leader_id
@@ -536,7 +563,9 @@ class OnboardAgent:
         deadline = time.monotonic() + self.opts.lockstep_timeout_s
         while True:
             expected = self.live | self.not_seen_yet  # not_seen_yet is empty after the first tick
-            missing = [u for u in expected if self.latest_stamp.get(u, -math.inf) < t - 1e-9]
+            missing: list[Any] = [u for u in expected if self.latest_stamp.get(u, -math.inf) < t - 1e-9]
+            if self.latest_tick_s < t - 1e-9:
+                missing.append("sim/clock")  # the tick's obstacles are not all in yet
             if not missing:
                 break
             remaining = deadline - time.monotonic()
@@ -601,6 +630,8 @@ class OnboardAgent:
                 node.subscribe(keys.all_obstacles(self.swarm), maxsize=1024),
                 node.liveliness_subscribe(keys.all_gcs_alive(self.swarm), history=True),
             ]
+            self._obstacle_sub = subs[2]
+            clock_sub = node.subscribe(keys.sim_clock(self.swarm), maxsize=1024) if self.lockstep else None
             node.declare_queryable(keys.status(self.swarm, self.uav_id), self._on_status)
             node.declare_queryable(keys.clock(self.swarm, self.uav_id), self._on_clock)
             node.declare_queryable(keys.cmd_formation(self.swarm), self._on_formation_cmd)
@@ -610,6 +641,7 @@ class OnboardAgent:
                 asyncio.create_task(self._states_task(subs[0]), name="states"),
                 asyncio.create_task(self._liveliness_task(subs[1]), name="liveliness"),
                 asyncio.create_task(self._obstacles_task(subs[2]), name="obstacles"),
+                *([] if clock_sub is None else [asyncio.create_task(self._clock_task(clock_sub), name="sim_clock")]),
                 asyncio.create_task(self._ground_task(subs[3]), name="ground_link"),
                 asyncio.create_task(self._heartbeat_loop(), name="heartbeat"),
                 asyncio.create_task(self._ground_watch(), name="ground"),

@@ -93,6 +93,7 @@ ClockMode = Literal["realtime", "lockstep"]
 
 LOOPBACK = "127.0.0.1"
 READY_LINE = "BRIDGE READY"
+CLOCK_PRIORITY = "interactive_high"  # sim/clock and sim/obstacle/* (one lane: they stay in order)
 TRUTH_RATE_HZ = 20.0
 OBSTACLE_RATE_HZ = 5.0
 GCS_RATE_HZ = 4.0
@@ -452,7 +453,7 @@ class Bridge:
         cc = self._congestion
         for uid in self.world.ids:
             self._truth_pubs[uid] = node.publisher(keys.sim_truth(self.swarm, uid), congestion=cc)
-        self._clock_pub = node.publisher(keys.sim_clock(self.swarm), congestion=cc, priority="interactive_high")
+        self._clock_pub = node.publisher(keys.sim_clock(self.swarm), congestion=cc, priority=CLOCK_PRIORITY)
         node.declare_queryable(keys.sim_cmd(self.swarm), self._on_sim_cmd)
         node.liveliness_token(f"{keys.ROOT}/{self.swarm}/sim/alive")
         self._alive_sub = node.liveliness_subscribe(keys.all_alive(self.swarm), history=True)
@@ -649,7 +650,10 @@ class Bridge:
         pub = self._obstacle_pubs.get(ob.oid)
         if pub is None:
             assert self.node is not None
-            pub = self.node.publisher(keys.sim_obstacle(self.swarm, ob.oid), congestion=self._congestion)
+            # the clock's priority: a ClockTick never overtakes the obstacle samples (and the
+            # deletes) of its tick, so a lockstep agent that has ClockTick k has them too
+            pub = self.node.publisher(keys.sim_obstacle(self.swarm, ob.oid), congestion=self._congestion,
+                                      priority=CLOCK_PRIORITY)
             self._obstacle_pubs[ob.oid] = pub
         self._put(pub, msgs.replace(msgs.from_obstacle(ob), stamp_s=stamp))
 

@@ -1,0 +1,137 @@
+"""One system: the in-process harness and `zenflock up --clock lockstep` fly the same flight.
+
+GIVEN a shipped scenario (the default triangle, the V of five) with scripted commands of
+every kind: an obstacle added and removed at run time, a wind with gusts, a formation
+command with a new spacing and gains, leader commands, and the swarm commands hold, rtl and
+resume
+WHEN it is flown once in the harness (`Harness.run(truth_csv=...)`, as `zenflock sim`
+writes it) and once by `zenflock up --clock lockstep` (router, bridge, one agent process
+per UAV, recorder; Zenoh and MAVLink)
+THEN the two truth.csv files are equal byte for byte: every position, velocity, heading
+and airspeed of every UAV at every tick, to the last bit; and every scripted command was
+accepted by both.
+
+What makes it so (issue 12): one World (sim_bridge.world) stepped by the bridge and the
+harness, one command path (zenflock.command_path: sim commands too, at effective_s),
+sensor data and setpoints through the same MAVLink builders/parsers (with the wire's
+float32 rounding, `codec.as_received`), states and obstacles through the same JSON,
+peers and obstacles summed in ascending id.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from sim_bridge.harness import Harness
+from tests.helpers_procs import REPO_ROOT, free_port
+from zenflock import config
+
+DURATION_S = 40.0
+
+# appended to the shipped scenario: every command kind, while the formation flies
+SCRIPT = """
+[[command]]
+at_s = 6.0
+kind = "sim"
+action = "add_obstacle"
+obstacle = {{ oid = "late", x_m = 40.0, y_m = 1100.0, radius_m = 10.0, base_m = 560.0, height_m = 80.0 }}
+
+[[command]]
+at_s = 9.0
+kind = "sim"
+action = "set_wind"
+wind = {{ east_mps = 3.0, north_mps = -2.0, up_mps = 0.0, gust_sigma_mps = 1.5 }}
+
+[[command]]
+at_s = 11.0
+kind = "formation"
+shape = "{shape}"
+spacing_m = 12.0
+gains = {{ gamma0 = 0.9 }}
+
+[[command]]
+at_s = 13.0
+kind = "leader"
+heading_deg = 15.0
+altitude_m = 610.0
+
+[[command]]
+at_s = 22.0
+kind = "sim"
+action = "remove_obstacle"
+oid = "late"
+
+[[command]]
+at_s = 24.0
+kind = "swarm"
+action = "hold"
+
+[[command]]
+at_s = 28.0
+kind = "swarm"
+action = "resume"
+
+[[command]]
+at_s = 31.0
+kind = "swarm"
+action = "rtl"
+
+[[command]]
+at_s = 35.0
+kind = "swarm"
+action = "resume"
+"""
+
+
+def _scenario(tmp_path: Path, name: str) -> Path:
+    text = (Path(config.__file__).parent / "scenarios" / f"{name}.toml").read_text()
+    shape = config.load_scenario(name).formation.shape
+    p = tmp_path / f"{name}_every_command.toml"
+    p.write_text(text + SCRIPT.format(shape=shape))
+    sc = config.load_scenario(str(p))
+    assert {c.kind for c in sc.commands} >= {"sim", "formation", "leader", "swarm"}
+    return p
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+@pytest.mark.parametrize("name,secure", [("default", True), ("v5", False)])
+def test_harness_and_lockstep_processes_fly_the_same_truth(tmp_path: Path, name: str, secure: bool) -> None:
+    path = _scenario(tmp_path, name)
+    # the harness
+    h = Harness(config.load_scenario(str(path)))
+    res = h.run(DURATION_S, truth_csv=tmp_path / "harness_truth.csv")
+    refused = [(at, kind, r.reason) for at, kind, rs in h.replies for r in rs if not r.accepted]
+    assert not refused, refused
+    assert len(h.replies) == len(config.load_scenario(str(path)).commands)
+    # the distributed run
+    out = tmp_path / "up"
+    router = f"{'tls' if secure else 'tcp'}/127.0.0.1:{free_port()}"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1",
+           "PYTHONPATH": os.pathsep.join([str(REPO_ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}
+    r = subprocess.run([sys.executable, "-m", "zenflock.cli", "up", "--scenario", str(path), "--clock", "lockstep",
+                        "--duration", f"{DURATION_S:g}", "--out", str(out), "--router", router,
+                        "--port-offset", str(2300 + (free_port() % 40) * 20), "--quiet",
+                        *([] if secure else ["--insecure"])],
+                       capture_output=True, text=True, timeout=200, cwd=REPO_ROOT, env=env)
+    assert r.returncode in (0, 1), r.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    sent = summary["commands"]
+    assert all(c.get("accepted") for c in sent), sent
+    bridge = json.loads((out / "bridge.json").read_text())
+    assert bridge["deterministic"] is True, bridge.get("nondeterminism")
+    # THEN: byte for byte
+    a = (tmp_path / "harness_truth.csv").read_text().splitlines()
+    b = (out / "truth.csv").read_text().splitlines()
+    assert len(a) == len(b) == 1 + len(h.ids) * (round(DURATION_S * 50) + 1)
+    first = next((i for i, (x, y) in enumerate(zip(a, b, strict=True)) if x != y), None)
+    assert first is None, f"first difference at line {first + 1}:\nharness {a[first]}\nup      {b[first]}"
+    # the commands did something: the obstacle was met and the run held and returned
+    clear = res.summary()["obstacle_clearance_m"]
+    assert all("late" in per for per in clear.values()), clear
