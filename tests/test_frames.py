@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
 from zenflock.errors import ConfigError
@@ -15,7 +17,9 @@ from zenflock.frames import (
     enu_to_ned,
     heading_deg_to_yaw_rad,
     ned_to_enu,
+    wrap_deg_180,
     wrap_deg_360,
+    wrap_pi,
     yaw_rad_to_heading_deg,
 )
 
@@ -113,3 +117,40 @@ def test_origin_validation() -> None:
         GeodeticOrigin(lat_deg=0.0, lon_deg=200.0)
     with pytest.raises(ConfigError, match="alt_m"):
         GeodeticOrigin(lat_deg=0.0, lon_deg=0.0, alt_m=math.nan)
+
+
+@settings(derandomize=True, max_examples=300, deadline=None)
+@given(st.floats(min_value=-1e6, max_value=1e6, allow_nan=False))
+def test_wrap_functions_ranges_and_congruence(a: float) -> None:
+    """GIVEN any angle WHEN wrapped THEN inside its range and congruent to the input; the
+    signed degree wrap equals the `% 360` form it replaced except at the +-180 boundary."""
+    d = wrap_deg_180(a)
+    assert -180.0 < d <= 180.0
+    assert math.isclose(math.remainder(d - a, 360.0), 0.0, abs_tol=1e-6)
+    old = (a + 180.0) % 360.0 - 180.0  # sim_bridge's and the estimator's former [-180, 180)
+    assert d == old or (d == 180.0 and old == -180.0)
+    assert 0.0 <= wrap_deg_360(a) < 360.0
+    r = wrap_pi(math.radians(a))
+    assert -math.pi < r <= math.pi
+
+
+def test_angle_wrapping_is_defined_once() -> None:
+    """GIVEN the control law, the plant and the world WHEN they wrap angles THEN with the
+    functions of zenflock.frames."""
+    from onboard.core import horizontal
+    from sim_bridge import plant, world
+
+    assert horizontal.wrap_deg is wrap_deg_180
+    assert plant.wrap_pi is wrap_pi and not hasattr(plant, "_wrap_pi")
+    assert world.wrap_deg_180 is wrap_deg_180 and not hasattr(world, "wrap_deg180")
+    assert wrap_deg_180(180.0) == 180.0 and wrap_deg_180(-180.0) == 180.0 and wrap_deg_180(-190.0) == 170.0
+
+
+def test_origin_declared_once_with_the_scenario_default() -> None:
+    """GIVEN the scenario format and the MAVLink boundary WHEN they take a geodetic origin
+    THEN the same type, with one default (the PX4 SITL field at 488 m MSL)."""
+    from zenflock import config
+
+    assert config.GeodeticOrigin is GeodeticOrigin
+    assert config.load_scenario("default").origin == GeodeticOrigin() == GeodeticOrigin(
+        lat_deg=47.397742, lon_deg=8.545594, alt_m=488.0)

@@ -1,4 +1,7 @@
-"""Frame conversions used at the MAVLink boundary (and nowhere else).
+"""Frame conversions used at the MAVLink boundary, and the angle wrapping every layer uses.
+
+Pure (no I/O), at the bottom of the layers with the core: the control law, the plant and
+the codec wrap angles with `wrap_deg_180`, `wrap_deg_360` and `wrap_pi`, defined here only.
 
 Conventions: zenflock's local frame is ENU in metres (x east, y north, h up); MAVLink's
 local frame is NED (north, east, down). Heading is degrees, 0 = north, clockwise, in
@@ -45,6 +48,15 @@ def ned_to_enu(north: float, east: float, down: float) -> Vec3:
     return (east, north, -down)
 
 
+def wrap_deg_180(angle_deg: float) -> float:
+    """Wrap an angle to (-180, 180] degrees (a heading difference: the shorter turn,
+    positive clockwise). Exact: fmod, then at most one addition of 360."""
+    a = math.fmod(angle_deg + 180.0, 360.0)
+    if a <= 0.0:
+        a += 360.0
+    return a - 180.0
+
+
 def wrap_deg_360(angle_deg: float) -> float:
     """Wrap an angle to [0, 360) degrees."""
     a = math.fmod(angle_deg, 360.0)
@@ -55,7 +67,7 @@ def wrap_deg_360(angle_deg: float) -> float:
 
 
 def wrap_pi(angle_rad: float) -> float:
-    """Wrap an angle to (-pi, pi] radians."""
+    """Wrap an angle to (-pi, pi] radians (exact: IEEE remainder)."""
     a = math.remainder(angle_rad, 2.0 * math.pi)
     return math.pi if a == -math.pi else a
 
