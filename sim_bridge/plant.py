@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from onboard.core.types import AccelSetpoint, KinematicState
+from zenflock.frames import wrap_pi
 from zenflock.params import AirframeParams
 
 #: Largest integration sub-step (s).
@@ -39,10 +40,6 @@ _HOLD_ALT_KD_PER_S = 1.0
 
 def _clamp(v: float, lim: float) -> float:
     return lim if v > lim else (-lim if v < -lim else v)
-
-
-def _wrap_pi(a_rad: float) -> float:
-    return (a_rad + math.pi) % (2.0 * math.pi) - math.pi
 
 
 @dataclass(frozen=True, slots=True)
@@ -133,7 +130,7 @@ class AutopilotStandIn:
             psi_dot = (ax * cp - ay * sp) / vcg
         else:
             psi0, h0, v0 = self._hold
-            psi_dot = _HOLD_HEADING_GAIN_PER_S * _wrap_pi(psi0 - psi_rad)
+            psi_dot = _HOLD_HEADING_GAIN_PER_S * wrap_pi(psi0 - psi_rad)
             vdot = _HOLD_AIRSPEED_GAIN_PER_S * (v0 - v_mps)
             vh_ground = v_mps * sg + wind_up_mps
             ah = _HOLD_ALT_KP_PER_S2 * (h0 - h_m) - _HOLD_ALT_KD_PER_S * vh_ground

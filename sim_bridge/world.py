@@ -40,11 +40,11 @@ from zenflock import messages as msgs
 from zenflock.command_path import CommandServer
 from zenflock.config import Scenario
 from zenflock.errors import CommandRejectedError, SchemaError
-from zenflock.frames import wrap_deg_360
+from zenflock.frames import wrap_deg_180, wrap_deg_360
 from zenflock.mav import codec
 
 __all__ = ["BRIDGE_FAULTS", "OBSTACLES_HEADER", "OFFBOARD_LOSS_S", "TRUTH_HEADER", "AutopilotState", "World",
-           "obstacle_rows", "wrap_deg180"]
+           "obstacle_rows"]
 
 OFFBOARD_LOSS_S = 1.0  # no setpoint for longer than this -> hold (runtime.md)
 BRIDGE_FAULTS = ("gps_loss", "baro_bias", "autopilot_link_loss")
@@ -64,11 +64,6 @@ def obstacle_rows(obstacles: Iterable[Obstacle], stamp_s: float) -> str:
     """obstacles.csv rows of the given obstacles, stamped stamp_s."""
     return "".join(f"{stamp_s!r},{ob.oid},{ob.x_m!r},{ob.y_m!r},{ob.radius_m!r},{ob.base_m!r},{ob.height_m!r}\n"
                    for ob in obstacles)
-
-
-def wrap_deg180(a_deg: float) -> float:
-    """An angle (deg) wrapped into [-180, 180)."""
-    return (a_deg + 180.0) % 360.0 - 180.0
 
 
 @dataclass
@@ -160,7 +155,7 @@ class World:
         wind = self.wind.step(dt_s)
         for uid, af in self.airframes.items():
             st = af.step(dt_s, wind)
-            self.heading_rate_dps[uid] = wrap_deg180(st.heading_deg - before[uid]) / dt_s
+            self.heading_rate_dps[uid] = wrap_deg_180(st.heading_deg - before[uid]) / dt_s
 
     # ------------------------------------------------------------------ autopilots
     def hold(self, uid: int, reason: str) -> bool:

@@ -34,6 +34,7 @@ from scipy.stats import chi2
 
 from onboard.core.measurements import AirspeedMeas, BaroAltitude, GpsFix, HeadingMeas, Measurement
 from onboard.core.types import KinematicState
+from zenflock.frames import wrap_deg_180
 from zenflock.params import SensorParams, WindParams
 
 DIM_X: Final = 7
@@ -84,7 +85,7 @@ class _AngleSmoother:
         else:
             dt = max(0.0, stamp_s - self.stamp_s)
             alpha = 1.0 - math.exp(-dt / self.tau_s) if self.tau_s > 0 else 1.0
-            d = ((v - self.value + 180.0) % 360.0 - 180.0) if wrap else (v - self.value)
+            d = wrap_deg_180(v - self.value) if wrap else (v - self.value)
             self.value = self.value + alpha * d
             if wrap:
                 self.value %= 360.0

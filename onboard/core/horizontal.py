@@ -36,18 +36,11 @@ from typing import Literal
 
 from onboard.core.hazards import Hazard
 from onboard.core.types import KinematicState, LeaderCommand, Obstacle
+from zenflock.frames import wrap_deg_180 as wrap_deg
 from zenflock.params import GuidanceParams
 
 Avoidance = Literal["composite", "improved", "classic", "off"]
 _EPS = 1e-9
-
-
-def wrap_deg(angle_deg: float) -> float:
-    """Wrap an angle to (-180, 180] degrees."""
-    a = math.fmod(angle_deg + 180.0, 360.0)
-    if a <= 0.0:
-        a += 360.0
-    return a - 180.0
 
 
 def forward_right(heading_deg: float) -> tuple[tuple[float, float], tuple[float, float]]:
