@@ -39,7 +39,7 @@ from zenflock.mav.link import MavlinkEndpoint
 from zenflock.mav.ports import COMP_AUTOPILOT, COMP_ONBOARD, PortPlan
 from zenflock.mav.sensor_input import SensorInput
 from zenflock.net.node import ZenohNode
-from zenflock.ratelimit import TokenBucket
+from zenflock.ratelimit import RateLimitedLog, TokenBucket
 from zenflock.security import pki
 from zenflock.security.runtime import (
     NetSecurity,
@@ -49,23 +49,6 @@ from zenflock.security.runtime import (
 )
 
 log = logging.getLogger("zenflock.agent")
-
-
-class RateLimitedLog:
-    """Logs a repeated warning at most once per `period_s` per key, with a count."""
-
-    def __init__(self, logger: logging.Logger, period_s: float = 5.0) -> None:
-        self.logger = logger
-        self.period_s = period_s
-        self._last: dict[str, float] = {}
-        self._count: dict[str, int] = defaultdict(int)
-
-    def warning(self, key: str, text: str) -> None:
-        self._count[key] += 1
-        now = time.monotonic()
-        if now - self._last.get(key, -math.inf) >= self.period_s:
-            self._last[key] = now
-            self.logger.warning("%s (x%d so far)", text, self._count[key])
 
 
 @dataclasses.dataclass
@@ -211,7 +194,7 @@ class OnboardAgent:
         self.mav_in.feed(msg)
 
     def _mav_refused(self, key: str, text: str) -> None:
-        self._ratelog.warning(key, text)
+        self._ratelog.warning(key, "%s", text)
 
     # ------------------------------------------------------------------ Zenoh input
     async def _states_task(self, sub: Any) -> None:
@@ -223,12 +206,12 @@ class OnboardAgent:
                 st = msgs.decode(sample.payload, msgs.State)
             except SchemaError as e:
                 self.dropped["state_malformed"] += 1
-                self._ratelog.warning("state-bad", f"dropped malformed state on {sample.key}: {e}")
+                self._ratelog.warning("state-bad", "%s", f"dropped malformed state on {sample.key}: {e}")
                 continue
             assert isinstance(st, msgs.State)
             if st.uav_id != sender:
                 self.rejected["state_id_mismatch"] += 1
-                self._ratelog.warning("state-id", f"state on {sample.key} claims uav_id {st.uav_id}")
+                self._ratelog.warning("state-id", "%s", f"state on {sample.key} claims uav_id {st.uav_id}")
                 continue
             if sender == self.uav_id:
                 continue
@@ -317,12 +300,12 @@ class OnboardAgent:
             ob = msgs.decode(sample.payload, msgs.ObstacleMsg)
         except SchemaError as e:
             self.dropped["obstacle_malformed"] += 1
-            self._ratelog.warning("obs-bad", f"dropped malformed obstacle on {sample.key}: {e}")
+            self._ratelog.warning("obs-bad", "%s", f"dropped malformed obstacle on {sample.key}: {e}")
             return
         assert isinstance(ob, msgs.ObstacleMsg)
         if ob.oid != oid:
             self.rejected["obstacle_oid_mismatch"] += 1
-            self._ratelog.warning("obs-oid", f"obstacle on {sample.key} claims oid {ob.oid!r}")
+            self._ratelog.warning("obs-oid", "%s", f"obstacle on {sample.key} claims oid {ob.oid!r}")
             return
         self.core.set_obstacle(msgs.to_obstacle(ob))
 
@@ -336,7 +319,7 @@ class OnboardAgent:
                 tick = msgs.decode(sample.payload, msgs.ClockTick)
             except SchemaError as e:
                 self.dropped["clock_tick_malformed"] += 1
-                self._ratelog.warning("tick-bad", f"dropped malformed clock tick: {e}")
+                self._ratelog.warning("tick-bad", "%s", f"dropped malformed clock tick: {e}")
                 continue
             assert isinstance(tick, msgs.ClockTick)
             obs = self._obstacle_sub
@@ -486,7 +469,7 @@ class OnboardAgent:
             self.states_sent += 1
         except SchemaError as e:  # a non-finite estimate: published invalid once, not held
             self.rejected["own_state_unencodable"] += 1
-            self._ratelog.warning("own-bad", f"own state not publishable: {e}")
+            self._ratelog.warning("own-bad", "%s", f"own state not publishable: {e}")
 
     def _send_setpoint(self, sp: Any) -> None:
         if self.mav is None:
@@ -497,7 +480,7 @@ class OnboardAgent:
                                                      target_component=COMP_AUTOPILOT))
         except SchemaError as e:
             self.rejected["setpoint_unencodable"] += 1
-            self._ratelog.warning("sp-bad", f"setpoint not sent: {e}")
+            self._ratelog.warning("sp-bad", "%s", f"setpoint not sent: {e}")
 
     def _record_ages(self, t_s: float | None = None) -> None:
         entries = self.core.neighbours.entries
@@ -571,7 +554,7 @@ class OnboardAgent:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 self.lockstep_timeouts += 1
-                self._ratelog.warning("ls-timeout", f"tick t={t:.3f}: no state from {missing} in time")
+                self._ratelog.warning("ls-timeout", "%s", f"tick t={t:.3f}: no state from {missing} in time")
                 break
             self._wake.clear()
             with contextlib.suppress(TimeoutError):

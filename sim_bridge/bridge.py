@@ -83,6 +83,7 @@ from zenflock.mav import codec
 from zenflock.mav.link import MavlinkEndpoint, SignatureVerdict
 from zenflock.mav.ports import COMP_AUTOPILOT, COMP_ONBOARD, PortPlan
 from zenflock.net import NetError, Publisher, ZenohNode
+from zenflock.ratelimit import RateLimitedLog
 from zenflock.security import pki
 from zenflock.security.runtime import NetSecurity, security_report
 from zenflock.security.zenoh_secure import AclDenialCounter
@@ -103,27 +104,6 @@ CSV_FLUSH_PERIOD_S = 0.25
 _EPS_S = 1e-9
 AGENT_RESOLVE_PERIOD_S = 1.0
 _UINT32_MOD = 2**32
-
-
-class RateLimitedLog:
-    """Log at most one message per key every `period_s`, counting the ones suppressed."""
-
-    def __init__(self, logger: logging.Logger, period_s: float = 5.0) -> None:
-        self._log = logger
-        self._period_s = period_s
-        self._last: dict[str, float] = {}
-        self._suppressed: collections.Counter[str] = collections.Counter()
-
-    def warning(self, key: str, fmt: str, *args: Any) -> None:
-        now = time.monotonic()
-        last = self._last.get(key)
-        if last is not None and now - last < self._period_s:
-            self._suppressed[key] += 1
-            return
-        n = self._suppressed.pop(key, 0)
-        self._last[key] = now
-        suffix = f" ({n} similar suppressed)" if n else ""
-        self._log.warning(fmt + suffix, *args)
 
 
 class RateSchedule:

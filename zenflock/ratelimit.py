@@ -1,4 +1,5 @@
-"""A token bucket: the command rate limit of every command queryable (agent and bridge).
+"""Rate limits: the token bucket of every command queryable (agent and bridge) and the
+rate-limited warning log of every process.
 
 `TokenBucket(rate_per_s, burst)` admits `burst` requests at once and `rate_per_s` on
 average after that; `allow(now_s)` takes the time from the caller (seconds of a monotonic
@@ -7,9 +8,12 @@ clock), so it is pure and unit-tested without sleeping.
 
 from __future__ import annotations
 
+import logging
 import math
+import time
+from collections import Counter
 
-__all__ = ["COMMAND_BURST", "COMMAND_RATE_PER_S", "TokenBucket"]
+__all__ = ["COMMAND_BURST", "COMMAND_RATE_PER_S", "RateLimitedLog", "TokenBucket"]
 
 #: Commands per second a node serves on average (a ground station sends ~1 per second;
 #: a scripted run a few at once) and the burst it takes at once.
@@ -41,3 +45,23 @@ class TokenBucket:
             return True
         self.refused += 1
         return False
+
+
+class RateLimitedLog:
+    """A repeated warning logged at most once per key every `period_s` (s, monotonic), with
+    how many times it happened so far: `warning(key, fmt, *args)` as `logging` takes them."""
+
+    def __init__(self, logger: logging.Logger, period_s: float = 5.0) -> None:
+        self.logger = logger
+        self.period_s = period_s
+        self._last: dict[str, float] = {}
+        self.counts: Counter[str] = Counter()
+
+    def warning(self, key: str, fmt: str, *args: object) -> None:
+        self.counts[key] += 1
+        now = time.monotonic()
+        last = self._last.get(key)
+        if last is not None and now - last < self.period_s:
+            return
+        self._last[key] = now
+        self.logger.warning(fmt + " (x%d so far)", *args, self.counts[key])
