@@ -252,3 +252,27 @@ def test_check_main_in_process(tmp_path: Path, capsys: pytest.CaptureFixture[str
     assert "ok" in capsys.readouterr().out
     assert config.check_scenario_main([str(_write(tmp_path, "seed = -1\n" + MINIMAL))]) == 2
     assert "seed" in capsys.readouterr().err
+
+
+def test_file_format_is_derived_from_the_declarations():
+    """GIVEN the scenario declarations WHEN the file's JSON schema is generated THEN the
+    params' bounds, units and sentences are in it, unknown keys are refused, and a scripted
+    sim command and an [[obstacle]] are the wire's types."""
+    sch = config.scenario_json_schema()["$defs"]
+    k_h = sch["VerticalParamsFile"]["properties"]["k_h"]
+    assert k_h["maximum"] == 1000.0 and k_h["unit"] == "m^4/s^2" and "Eq. 9" in k_h["description"]
+    assert sch["ScenarioFile"]["additionalProperties"] is False
+    assert issubclass(config.ScenarioObstacle, m.ObstacleSpec)
+    sc = config.load_scenario("default")
+    (ob,) = sc.obstacles
+    assert ob.to_obstacle().stamp_s == 0.0 and ob.appear_s == 0.0
+
+
+def test_scripted_command_tables_are_wire_commands(tmp_path: Path):
+    """GIVEN a [[command]] table with a runner field, or an obstacle without base_m WHEN
+    loaded THEN the runner field is refused by name; base_m takes the wire default 0."""
+    err = _fails(tmp_path, MINIMAL + '\n[[command]]\nat_s = 5\nkind = "swarm"\naction = "hold"\nseq = 3\n')
+    assert err.field == "command[0].seq" and "runner" in err.reason
+    text = MINIMAL + '\n[[obstacle]]\noid = "o"\nx_m = 0\ny_m = 100\n'
+    (ob,) = config.load_scenario(_write(tmp_path, text)).obstacles
+    assert ob.base_m == 0.0 and ob.radius_m == 15.0
