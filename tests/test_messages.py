@@ -386,6 +386,21 @@ def test_kinematic_block_is_declared_once():
     assert issubclass(TrafficReport, KinematicState)
 
 
+def test_obstacle_is_declared_once():
+    """GIVEN the core Obstacle, the sensed ObstacleMsg and the ObstacleSpec of sim/cmd and
+    scenario files WHEN compared THEN the message carries exactly the core's fields and both
+    wire forms take each quantity (unit, bounds) from one declaration."""
+    assert set(m.ObstacleMsg.__struct_fields__) == {f.name for f in fields(Obstacle)}
+    spec = {f.name: f.type for f in msgspec.structs.fields(m.ObstacleSpec)}
+    sensed = {f.name: f.type for f in msgspec.structs.fields(m.ObstacleMsg)}
+    assert set(spec) == set(sensed) - {"stamp_s"}
+    assert all(spec[k] == sensed[k] for k in spec)
+    ob = Obstacle(oid="o", x_m=1.0, y_m=2.0, radius_m=15.0, base_m=0.0, height_m=60.0, stamp_s=3.0)
+    assert m.to_obstacle(m.decode(m.encode(m.from_obstacle(ob)), m.ObstacleMsg)) == ob
+    spec_ob = m.ObstacleSpec(oid="o", x_m=1.0, y_m=2.0, base_m=0.0)
+    assert spec_ob.to_obstacle(3.0) == ob
+
+
 # --- conversions -----------------------------------------------------------------------
 
 

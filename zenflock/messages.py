@@ -296,6 +296,12 @@ class ObstacleSpec(Value):
                         base_m=self.base_m, height_m=self.height_m, vx_mps=self.vx_mps,
                         vy_mps=self.vy_mps, stamp_s=stamp_s)
 
+    @classmethod
+    def from_obstacle(cls, ob: Obstacle) -> "ObstacleSpec":
+        """The spec of a core Obstacle, its centre as of the obstacle's stamp_s."""
+        return cls(oid=ob.oid, x_m=ob.x_m, y_m=ob.y_m, vx_mps=ob.vx_mps, vy_mps=ob.vy_mps,
+                   radius_m=ob.radius_m, base_m=ob.base_m, height_m=ob.height_m)
+
 
 class WindSpec(Value):
     """Constant wind towards east/north/up plus gust sigma, as `zenflock.params.WindParams`
