@@ -312,9 +312,7 @@ class World:
             assert spec is not None
             if spec.oid in self.obstacles:
                 return False, f"obstacle {spec.oid!r} already exists", None
-            ob = Obstacle(oid=spec.oid, x_m=spec.x_m, y_m=spec.y_m, radius_m=spec.radius_m, base_m=spec.base_m,
-                          height_m=spec.height_m, vx_mps=spec.vx_mps, vy_mps=spec.vy_mps, stamp_s=t)
-            self.add_obstacle(ob, appear_s=t)
+            self.add_obstacle(spec.to_obstacle(t), appear_s=t)
             return True, f"obstacle {spec.oid!r} added at t={t:.3f} s", None
         if cmd.action == "remove_obstacle":
             oid = cmd.oid
@@ -325,9 +323,7 @@ class World:
             return True, f"obstacle {oid!r} removed", None
         if cmd.action == "list_obstacles":
             obs = tuple(
-                msgs.ObstacleSpec(oid=o.oid, x_m=o.x_m, y_m=o.y_m, vx_mps=o.vx_mps, vy_mps=o.vy_mps,
-                                  radius_m=o.radius_m, base_m=o.base_m, height_m=o.height_m)
-                for o in self.live_obstacles(t))
+                msgs.ObstacleSpec.from_obstacle(o) for o in self.live_obstacles(t))
             pending = sum(1 for t0, _ in self.obstacles.values() if t < t0 - _EPS_S)
             return True, f"{len(obs)} obstacle(s) at t={t:.3f} s, {pending} yet to appear", obs
         if cmd.action == "set_wind":
