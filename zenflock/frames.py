@@ -78,8 +78,9 @@ def heading_deg_to_yaw_rad(heading_deg: float) -> float:
 
 
 def yaw_rad_to_heading_deg(yaw_rad: float) -> float:
-    """NED yaw (rad) -> heading (deg, 0 = north, clockwise, [0, 360))."""
-    return wrap_deg_360(math.degrees(yaw_rad))
+    """NED yaw (rad) -> heading (deg, 0 = north, clockwise, [0, 360)). Wrapped in radians
+    first (exact, the identity for a yaw in (-pi, pi]), so no finite yaw overflows."""
+    return wrap_deg_360(math.degrees(wrap_pi(yaw_rad)))
 
 
 def course_deg_from_enu_velocity(vx_mps: float, vy_mps: float) -> float:

@@ -472,7 +472,8 @@ def encode(msg: Message) -> bytes:
     try:
         data = _ENCODER.encode(wire)
     except (TypeError, OverflowError) as e:
-        raise SchemaError(PAYLOAD, f"cannot encode: {e}", schema=wire.SCHEMA) from None
+        field, reason = find_bad_value(wire, json_types=True) or (PAYLOAD, f"cannot encode: {e}")
+        raise SchemaError(field, reason, schema=wire.SCHEMA) from None
     if b"null" in data:  # msgspec writes NaN/inf as null: refuse them by name
         bad = find_bad_value(wire)
         if bad is not None:
@@ -480,7 +481,7 @@ def encode(msg: Message) -> bytes:
     try:
         _TYPED[type(wire)].decode(data)
     except msgspec.ValidationError as e:
-        raise schema_error(str(e), msgspec.json.decode(data), type(wire)) from None
+        raise schema_error(str(e), msgspec.json.decode(data), type(wire), schema=wire.SCHEMA) from None
     check(msg)
     return data
 

@@ -94,7 +94,8 @@ def _fields(tp: Any, value: Any = None) -> dict[str, Any]:
         if len(tags) == 1:
             (tag_field,) = tags
             by_tag = {m.__struct_config__.tag: m for m in members}
-            chosen = by_tag.get(value.get(tag_field)) if isinstance(value, dict) else None
+            tag = value.get(tag_field) if isinstance(value, dict) else None
+            chosen = by_tag.get(tag) if isinstance(tag, str) else None
             if chosen is None:
                 return {tag_field: Literal[tuple(by_tag)]}  # type: ignore[misc]
             tp = chosen
@@ -216,7 +217,7 @@ def _reason(text: str, value: Any, tp: Any, *, top: bool) -> str:
     if top and text.startswith("Expected `object`"):
         return f"expected a JSON object, got {kind_of(value)}"
     if (m := _BOUND.fullmatch(text)) is not None:
-        bound = float(m[2])
+        bound = int(m[2]) if m[2].lstrip("-").isdigit() else float(m[2])
         side = "below the minimum" if m[1] in (">=", ">") else "above the maximum"
         return f"{_num(value)} is {side} {_num(bound)}"
     if (m := re.fullmatch(r"Expected `array` of length (\d+)", text)) is not None and isinstance(value, list):
@@ -232,14 +233,20 @@ def _reason(text: str, value: Any, tp: Any, *, top: bool) -> str:
     return text[:1].lower() + text[1:]
 
 
-def find_bad_value(v: Any) -> tuple[str, str] | None:
+def find_bad_value(v: Any, *, json_types: bool = False) -> tuple[str, str] | None:
     """(dotted path, reason) of the first non-finite number or lone-surrogate string
-    inside a parsed document or a struct, else None."""
-    bad = _find_bad_value(v, [])
+    inside a parsed document or a struct (with `json_types`, also of the first value
+    that is not exactly a JSON type, such as a numpy float), else None."""
+    bad = _find_bad_value(v, [], json_types)
     return None if bad is None else (_path_str(bad[0]), bad[1])
 
 
-def _find_bad_value(v: Any, path: list[str | int]) -> tuple[list[str | int], str] | None:
+_JSON_SCALARS = (bool, int, type(None))
+
+
+def _find_bad_value(v: Any, path: list[str | int], json_types: bool) -> tuple[list[str | int], str] | None:
+    if json_types and not isinstance(v, Struct) and type(v) not in (*_JSON_SCALARS, float, str, dict, list, tuple):
+        return path, f"{type(v).__name__} {v!r} is not a JSON value"
     if isinstance(v, float):
         return None if math.isfinite(v) else (path, f"non-finite number {v!r} is not allowed")
     if isinstance(v, str):
@@ -258,9 +265,7 @@ def _find_bad_value(v: Any, path: list[str | int]) -> tuple[list[str | int], str
     else:
         return None
     for k, x in items:
-        bad = _find_bad_value(x, [*path, k])
+        bad = _find_bad_value(x, [*path, k], json_types)
         if bad is not None:
             return bad
     return None
-
-
