@@ -27,10 +27,11 @@ from typing import Any
 from ground_station.recorder import DELETE_SCHEMA, LIVELINESS_SCHEMA, RecordedMessage, iter_mcap
 from zenflock import keys
 from zenflock.errors import SchemaError, ZenflockError
+from zenflock.messages import Status
 from zenflock.net import Publisher, ZenohNode
 
 log = logging.getLogger(__name__)
-STATUS_SCHEMA = "zenflock.Status/1"
+STATUS_SCHEMA = Status.SCHEMA
 
 
 class ReplayError(ZenflockError, ValueError):
