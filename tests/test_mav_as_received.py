@@ -60,14 +60,18 @@ def test_as_received_equals_pack_then_decode() -> None:
     rounded = 0
     for m in built:
         (wire,) = codec.decode(codec.pack(m, mav))
+        built_fields = _fields(m)
         got = codec.as_received(m)
+        assert _fields(codec.as_received(got)) == _fields(got)  # idempotent
         fw, fg = _fields(wire), _fields(got)
         bad = {n: (fw[n], fg[n]) for n in fw if not _bits_equal(fw[n], fg[n])}
         assert not bad, (m.get_type(), bad)
-        rounded += any(isinstance(v, float) and v != getattr(m, n) for n, v in fg.items())
+        rounded += any(isinstance(v, float) and v != built_fields[n] for n, v in fg.items())
     assert rounded > 100  # float32 rounding really happened (the built values are float64)
     # the parse the receivers run gives the same from both
-    sp = next(m for m in built if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED")
+    a = rng.normal(0.0, 3.0, 3)
+    sp = codec.build_accel_setpoint(AccelSetpoint(stamp_s=1.0, ax_mps2=a[0], ay_mps2=a[1], ah_mps2=a[2]),
+                                    target_system=2)
     (wire,) = codec.decode(codec.pack(sp, mav))
     assert codec.parse_accel_setpoint(codec.as_received(sp), own_system=2) == codec.parse_accel_setpoint(
         wire, own_system=2)

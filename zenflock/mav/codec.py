@@ -15,7 +15,6 @@ takes its R from parameters.
 
 from __future__ import annotations
 
-import copy
 import math
 import struct
 from collections.abc import Iterable
@@ -241,25 +240,29 @@ def decode(datagram: bytes, mav: mavlink2.MAVLink | None = None) -> list[MAVLink
 _F32 = struct.Struct("<f")
 
 
+_FLOAT_FIELDS: dict[type, tuple[tuple[str, int], ...]] = {}
+
+
 def as_received(msg: MAVLinkMessage) -> MAVLinkMessage:
     """A built message as its receiver decodes it, without packing: every `float` field
     (and float array) rounded to IEEE single precision as MAVLink's wire format carries
     it; integers, doubles and strings pass as built (the builders range-check them). The
     in-process harness sends its sensor data, broadcasts and setpoints through this, so
     its agents see the very numbers the agent processes get from pymavlink's unpack
-    (tested against pack/decode in tests/test_mav_codec*.py), at a fraction of the cost
-    and for any system id. Returns a copy; `msg` is unchanged."""
-    out = copy.copy(msg)
+    (tests/test_mav_as_received.py compares it with pack/decode), at a fraction of the
+    cost and for any system id. In place (the rounding is idempotent: a message fed to
+    several receivers is rounded once); returns `msg`."""
+    cls = type(msg)
+    fields = _FLOAT_FIELDS.get(cls)
+    if fields is None:
+        fields = _FLOAT_FIELDS[cls] = tuple(
+            (name, n) for name, ftype, n in zip(msg.fieldnames, msg.fieldtypes, msg.array_lengths, strict=True)
+            if ftype == "float")
     pack, unpack = _F32.pack, _F32.unpack
-    for name, ftype, n in zip(msg.fieldnames, msg.fieldtypes, msg.array_lengths, strict=True):
-        if ftype != "float":
-            continue
+    for name, n in fields:
         v = getattr(msg, name)
-        if n:
-            setattr(out, name, [unpack(pack(x))[0] for x in v])
-        else:
-            setattr(out, name, unpack(pack(v))[0])
-    return out
+        setattr(msg, name, [unpack(pack(x))[0] for x in v] if n else unpack(pack(v))[0])
+    return msg
 
 
 def build_agent_heartbeat(*, system_status: int = mavlink2.MAV_STATE_ACTIVE) -> MAVLinkMessage:
