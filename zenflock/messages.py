@@ -91,6 +91,15 @@ NorthMps = Annotated[float, quantity("m/s", "velocity towards north", ge=-500.0,
 RadiusM = Annotated[float, quantity("m", "cylinder radius", ge=0.1, le=10000.0)]
 BaseM = Annotated[float, quantity("m", "altitude of the cylinder's bottom", ge=-500.0, le=30000.0)]
 HeightM = Annotated[float, quantity("m", "cylinder height", ge=0.1, le=30000.0)]
+# Quantities a command sets as parameters take the parameter's declaration (zenflock.params).
+Gamma0 = from_param(VerticalParams, "gamma0")  # 1/s^2
+Gamma1 = from_param(VerticalParams, "gamma1")  # 1/s
+KH = from_param(VerticalParams, "k_h")  # m^4/s^2
+SpacingM = from_param(FormationParams, "spacing_m")  # m
+WindEastMps = from_param(WindParams, "east_mps")
+WindNorthMps = from_param(WindParams, "north_mps")
+WindUpMps = from_param(WindParams, "up_mps")
+GustSigmaMps = from_param(WindParams, "gust_sigma_mps")
 
 Health = Literal["ok", "degraded", "failed"]
 SwarmAction = Literal["hold", "rtl", "resume"]
@@ -236,9 +245,9 @@ class Gains(Value):
     """Consensus/APF gains (Eqs. 9, 21) as `zenflock.params.VerticalParams` declares them
     (gamma0 1/s^2, gamma1 1/s, k_h m^4/s^2); unset ones are left unchanged."""
 
-    gamma0: from_param(VerticalParams, "gamma0") | None = None
-    gamma1: from_param(VerticalParams, "gamma1") | None = None
-    k_h: from_param(VerticalParams, "k_h") | None = None  # m^4/s^2
+    gamma0: Gamma0 | None = None  # 1/s^2
+    gamma1: Gamma1 | None = None  # 1/s
+    k_h: KH | None = None  # m^4/s^2
 
 
 class FormationCommand(Message, tag="zenflock.FormationCommand/1"):
@@ -249,7 +258,7 @@ class FormationCommand(Message, tag="zenflock.FormationCommand/1"):
     stamp_s: Stamp
     sender: Sender
     shape: FormationShape
-    spacing_m: from_param(FormationParams, "spacing_m")
+    spacing_m: SpacingM
     gains: Gains | None = None
     altitude_offsets_m: Annotated[dict[int, float], quantity("m", "desired offset d_i from the leader")] | None = None
     effective_s: RunTime | None = None
@@ -307,10 +316,10 @@ class WindSpec(Value):
     """Constant wind towards east/north/up plus gust sigma, as `zenflock.params.WindParams`
     declares them (m/s)."""
 
-    east_mps: from_param(WindParams, "east_mps") = always(0.0)
-    north_mps: from_param(WindParams, "north_mps") = always(0.0)
-    up_mps: from_param(WindParams, "up_mps") = always(0.0)
-    gust_sigma_mps: from_param(WindParams, "gust_sigma_mps") = always(0.0)
+    east_mps: WindEastMps = always(0.0)
+    north_mps: WindNorthMps = always(0.0)
+    up_mps: WindUpMps = always(0.0)
+    gust_sigma_mps: GustSigmaMps = always(0.0)
 
 
 class FaultSpec(Value):
