@@ -18,8 +18,12 @@ codec plus the rules the wire has always had:
   unknown members are ignored (forward compatibility);
 - any failure is a SchemaError whose `field` is the dotted path ("cov_diag[3]",
   "loop.period_max_s", "neighbour_ages_s.7"); failures of the payload as a whole use the
-  field "<payload>". msgspec decides what is valid; `_schema_error` only words its
-  verdict the way zenflock always has, naming the value.
+  field "<payload>". msgspec decides what is valid; `zenflock.wire_errors` only words
+  its verdict the way zenflock always has, naming the value.
+
+Members are written in declaration order (State and Truth start with the shared kinematic
+block, so a State's `role` follows `vh_mps`); a float field given a Python int is written
+as that integer (JSON-equal; it decodes as a float).
 
 `encode` validates what it writes by decoding it again (what goes out is exactly what a
 receiver accepts). `json_schema(name)` gives the JSON Schema of a wire type (the MCAP
