@@ -373,7 +373,11 @@ def scenario_from_dict(data: dict[str, Any], *, source: str | None = None, defau
     if bad is not None:
         raise _err(*bad, source)
     try:
-        parsed = _SCENARIO_DECODER.decode(json.dumps(data, default=_json_default))
+        doc = json.dumps(data, default=_json_default)
+    except (TypeError, ValueError) as e:  # a dict built in code, with keys TOML cannot have
+        raise _err("<file>", f"not a TOML document: {e}", source) from None
+    try:
+        parsed = _SCENARIO_DECODER.decode(doc)
     except msgspec.ValidationError as e:
         err = schema_error(str(e), data, SCENARIO_FILE)
         raise _err(err.field, err.reason, source) from None
