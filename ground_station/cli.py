@@ -42,7 +42,6 @@ from collections.abc import Sequence
 from typing import Any
 
 from ground_station.client import GroundStation, NoReplyError, fmt_opt
-from zenflock.validate import Limits
 from zenflock import keys
 from zenflock.errors import CommandRejectedError, ConfigError, SchemaError, ZenflockError
 from zenflock.messages import CommandReply, ObstacleSpec, SimReply
@@ -51,6 +50,7 @@ from zenflock.pipes import stdout_closed
 from zenflock.security import pki
 from zenflock.security import zenoh_secure as zs
 from zenflock.security.runtime import NetSecurity, add_security_args
+from zenflock.validate import Limits
 
 log = logging.getLogger("zenflock-gcs")
 DEFAULT_SWARM = "demo"

@@ -35,7 +35,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from zenflock.validate import Limits
 from zenflock import keys
 from zenflock.errors import CommandRejectedError, ConfigError, SchemaError, ZenflockError
 from zenflock.messages import (
@@ -60,6 +59,7 @@ from zenflock.messages import (
 from zenflock.net import Reply, ZenohNode
 from zenflock.security.pki import GCS
 from zenflock.security.runtime import NetSecurity
+from zenflock.validate import Limits
 
 log = logging.getLogger(__name__)
 

@@ -21,9 +21,9 @@ import time
 from typing import TextIO
 
 from ground_station.client import GroundStation, SwarmView, fmt_opt, status_rows
-from zenflock.validate import Limits
 from onboard.core import horizontal as hz
 from onboard.core.types import KinematicState
+from zenflock.validate import Limits
 
 CLEAR = "\x1b[H\x1b[2J"
 STATE_STALE_S = 1.0
