@@ -25,7 +25,6 @@ import sys
 import time
 from collections.abc import Iterator
 
-from zenflock.validate import Limits
 from onboard.core import horizontal as hz
 from onboard.core.types import KinematicState
 from tests.helpers_procs import Proc, running
@@ -33,6 +32,7 @@ from zenflock import keys
 from zenflock import messages as m
 from zenflock.errors import CommandRejectedError, SchemaError
 from zenflock.net import ZenohNode, peer_settings
+from zenflock.validate import Limits
 
 SPEED_MPS = 56.0
 ALT_M = 600.0

@@ -7,6 +7,10 @@ import math
 
 import pytest
 
+from zenflock import messages as m
+from zenflock.config import load_scenario
+from zenflock.errors import CommandRejectedError
+from zenflock.params import AirframeParams, SafetyParams
 from zenflock.validate import (
     Limits,
     field_of,
@@ -15,10 +19,6 @@ from zenflock.validate import (
     validate_obstacle_spec,
     validate_swarm_command,
 )
-from zenflock import messages as m
-from zenflock.config import load_scenario
-from zenflock.errors import CommandRejectedError
-from zenflock.params import AirframeParams, SafetyParams
 
 SAFETY = SafetyParams(altitude_floor_m=100.0, altitude_ceiling_m=1500.0, geofence_radius_m=20000.0)
 AIRFRAME = AirframeParams(airspeed_min_mps=40.0, airspeed_max_mps=72.0)
