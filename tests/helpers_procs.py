@@ -11,15 +11,24 @@ whole test session (`swarm_keys`, UAVs 1..10), so agents, bridge and ground tool
 mutual TLS with the swarm's access control unless a test passes ``--insecure``;
 `secure_endpoint` gives a free ``tls/`` endpoint, `security(swarm)` the in-process
 settings. `loopback_endpoint` (plain ``tcp/``) is for the tests of the Zenoh layer itself.
+
+`wait_exit(proc)` and `wait_until(pred)` wait (bounded, in a running event loop) and say
+how long it took; `run_into_closed_pipe` runs a command line whose stdout reader is gone.
+
+Ports: `free_port` (TCP) and `free_udp_port` give one port that was free a moment ago;
+`free_port_offset` a MAVLink port offset whose whole UDP block was free a moment ago and
+shares no port with any other block handed out in this test session.
 """
 
 from __future__ import annotations
 
+import asyncio
 import atexit
 import contextlib
 import functools
 import os
 import queue
+import random
 import shutil
 import signal
 import socket
@@ -28,9 +37,10 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
+from zenflock.mav.ports import PortPlan
 from zenflock.security import pki
 from zenflock.security.runtime import KEYS_ENV, NetSecurity
 
@@ -58,6 +68,75 @@ def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that was free a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+#: lowest offset `free_port_offset` draws: clear of the unshifted plan (14550..15854), which
+#: PX4 SITL or a `zenflock up` without --port-offset on this host may hold
+PORT_OFFSET_MIN = 1400
+_offset_rng = random.Random()  # seeded from the OS: parallel sessions draw differently
+_offset_lock = threading.Lock()
+_ports_handed_out: set[int] = set()  # every port of every block handed out in this session
+
+
+def mav_ports(port_offset: int, *, n_uavs: int = len(TEST_UAV_IDS)) -> set[int]:
+    """The UDP ports of `PortPlan(port_offset=port_offset)` for UAVs 1..n_uavs: the GCS
+    stream, each bridge (autopilot) side and each agent side."""
+    plan = PortPlan(port_offset=port_offset)
+    ids = range(1, n_uavs + 1)
+    return {plan.gcs_stream_port, *map(plan.vehicle_port, ids), *map(plan.agent_port, ids)}
+
+
+def _udp_port_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:  # no SO_REUSEADDR: a held port fails
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def _ephemeral_port_min() -> int:
+    try:
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
+
+
+def free_port_offset(*, n_uavs: int = len(TEST_UAV_IDS), shifts: Sequence[int] = (0,), tries: int = 500) -> int:
+    """A MAVLink port offset (``--port-offset``) whose whole block was free a moment ago.
+
+    The block of offset o is every port of `mav_ports(o + s, n_uavs=n_uavs)` for s in
+    `shifts`: 14550+o (GCS stream), 14600+k+o (bridge side), 15600+k+o (agent side) for
+    k = 1..n_uavs, UDP on 127.0.0.1. Pass ``shifts=(0, AGENT_PORT_SHIFT)`` for a ``--net``
+    run, whose agents sit at o + AGENT_PORT_SHIFT behind the relays
+    (zenflock/netem/runplan.py).
+
+    Every port of a candidate is bound and released again, so "free" only means that
+    nobody held it a moment ago: another program may take one before the test's processes
+    bind it (they then fail with a bind error, not with crossed links). Within this test
+    session no two blocks handed out share a port, so tests running side by side in one
+    session never collide. Candidates are drawn at random from PORT_OFFSET_MIN up to where
+    the block would reach the kernel's ephemeral range (where `free_port` ports and unbound
+    client sockets land), so that parallel test sessions rarely try the same block.
+    """
+    top = _ephemeral_port_min() - 1 - (PortPlan().agent_base + n_uavs + max(shifts))
+    if top < PORT_OFFSET_MIN or min(shifts) < 0:
+        raise ValueError(f"no room for a MAVLink block of {n_uavs} UAVs with shifts {tuple(shifts)}")
+    with _offset_lock:
+        for _ in range(tries):
+            offset = _offset_rng.randint(PORT_OFFSET_MIN, top)
+            block = set().union(*(mav_ports(offset + s, n_uavs=n_uavs) for s in shifts))
+            if block.isdisjoint(_ports_handed_out) and all(map(_udp_port_free, sorted(block))):
+                _ports_handed_out.update(block)
+                return offset
+    raise RuntimeError(f"no MAVLink port offset with a free block of {n_uavs} UAVs in {tries} tries")
 
 
 def loopback_endpoint() -> str:
@@ -225,3 +304,34 @@ def router(endpoint: str, *extra: str, swarm: str = "demo", timeout_s: float = 1
         timeout_s=timeout_s,
     ) as proc:
         yield proc
+
+
+async def wait_exit(proc: Proc, timeout_s: float) -> int:
+    """The exit code of `proc` (AssertionError if it still runs after timeout_s)."""
+    deadline = time.monotonic() + timeout_s
+    while proc.popen.poll() is None:
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{proc.args} still running after {timeout_s} s: {proc.stderr_text()}")
+        await asyncio.sleep(0.02)
+    return int(proc.popen.returncode)
+
+
+async def wait_until(pred: Callable[[], bool], timeout_s: float, what: str) -> float:
+    """Wait for pred (polled every 10 ms); the seconds it took (AssertionError on timeout)."""
+    t0 = time.monotonic()
+    while not pred():
+        if time.monotonic() - t0 > timeout_s:
+            raise AssertionError(f"not within {timeout_s} s: {what}")
+        await asyncio.sleep(0.01)
+    return time.monotonic() - t0
+
+
+def run_into_closed_pipe(*argv: str) -> subprocess.CompletedProcess[str]:
+    """``sys.executable ARGV`` with stdout into a pipe whose read end is already closed."""
+    r, w = os.pipe()
+    os.close(r)
+    try:
+        return subprocess.run([sys.executable, *argv], stdout=w, stderr=subprocess.PIPE, text=True, cwd=REPO_ROOT,
+                              env={**os.environ, "PYTHONPATH": str(REPO_ROOT)}, timeout=45)
+    finally:
+        os.close(w)

@@ -15,7 +15,7 @@ from onboard.core.analysis import (
     theorem3_limit,
 )
 from onboard.core.graph import FormationGraph
-from tests.test_graph import random_connected_graph
+from tests.helpers_graph import random_connected_graph
 
 G0, G1 = 1.5, 3.0
 

@@ -16,15 +16,12 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import csv
-import itertools
-import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
-from collections.abc import AsyncIterator, Callable, Iterator
+from collections.abc import AsyncIterator
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +29,15 @@ import pytest
 
 from sim_bridge.bridge import World
 from sim_bridge.harness import Harness
-from tests.helpers_procs import REPO_ROOT, Proc, loopback_endpoint, router, start_module
+from tests.helpers_bridge import bridge, read_json, swarm_id
+from tests.helpers_procs import (
+    REPO_ROOT,
+    free_port_offset,
+    free_udp_port,
+    start_module,
+    wait_exit,
+    wait_until,
+)
 from tests.mav_agent_stub import StubAgent
 from zenflock import keys
 from zenflock import messages as msgs
@@ -45,61 +50,6 @@ from zenflock.net import ZenohNode, client_settings, peer_settings
 pytestmark = pytest.mark.timeout(60)
 
 UAVS = (1, 2, 3)
-_N = itertools.count()
-
-
-def port_offset() -> int:
-    """Offsets 3000..3995: vehicle ports (14600+k) never meet agent ports (15600+k)."""
-    return 3000 + (os.getpid() % 90) * 10 + 5 * (next(_N) % 10)
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def swarm_id(name: str) -> str:
-    return f"t{os.getpid()}{name}{next(_N)}"
-
-
-@pytest.fixture(scope="module")
-def router_ep() -> Iterator[str]:
-    ep = loopback_endpoint()  # tcp/: an insecure router (see the module docstring)
-    with router(ep):
-        yield ep
-
-
-@contextlib.contextmanager
-def bridge(router_ep: str, swarm: str, offset: int, *args: str) -> Iterator[Proc]:
-    proc = start_module(
-        "sim_bridge", "--scenario", "default", "--swarm", swarm, "--router", router_ep, "--insecure",
-        "--port-offset", str(offset), "--gcs-port", str(free_udp_port()), *args,
-        ready="BRIDGE READY", timeout_s=20,
-    )
-    try:
-        yield proc
-    finally:
-        proc.close()
-
-
-async def wait_exit(proc: Proc, timeout_s: float) -> int:
-    deadline = time.monotonic() + timeout_s
-    while proc.popen.poll() is None:
-        if time.monotonic() > deadline:
-            raise AssertionError(f"bridge still running after {timeout_s} s: {proc.stderr_text()}")
-        await asyncio.sleep(0.02)
-    return int(proc.popen.returncode)
-
-
-async def wait_until(pred: Callable[[], bool], timeout_s: float, what: str) -> float:
-    """Wait for pred; the seconds it took."""
-    t0 = time.monotonic()
-    while not pred():
-        if time.monotonic() - t0 > timeout_s:
-            raise AssertionError(f"not within {timeout_s} s: {what}")
-        await asyncio.sleep(0.01)
-    return time.monotonic() - t0
 
 
 @contextlib.asynccontextmanager
@@ -116,10 +66,6 @@ async def stubs(router_ep: str, swarm: str, offset: int, **kw) -> AsyncIterator[
         finally:
             for a in agents.values():
                 await a.aclose()
-
-
-def read_json(path: Path) -> dict:
-    return json.loads(path.read_text(encoding="utf-8"))
 
 
 # ---------------------------------------------------------------------- command line
@@ -193,7 +139,7 @@ def test_the_harness_steps_the_bridges_world() -> None:
 
 async def _lockstep_run(router_ep: str, out: Path, *, duration_s: float,
                         truth_counts: dict[int, int] | None = None) -> tuple[dict, float]:
-    swarm, off = swarm_id("ls"), port_offset()
+    swarm, off = swarm_id("ls"), free_port_offset()
     with bridge(router_ep, swarm, off, "--clock", "lockstep", "--duration", str(duration_s),
                 "--out", str(out), "--exit-at-end", "--lockstep-timeout", "2") as proc:
         async with stubs(router_ep, swarm, off) as (node, agents):
@@ -240,7 +186,7 @@ async def test_lockstep_three_agents_faster_than_realtime_and_reproducible(route
 
 async def test_lockstep_silent_agent_times_out_holds_and_run_goes_on(router_ep: str, tmp_path: Path) -> None:
     # GIVEN a lockstep run of 50 ticks whose UAV 3 stops answering from tick 30
-    swarm, off = swarm_id("silent"), port_offset()
+    swarm, off = swarm_id("silent"), free_port_offset()
     timeout_s = 0.1
     with bridge(router_ep, swarm, off, "--clock", "lockstep", "--duration", "1.0", "--out", str(tmp_path),
                 "--exit-at-end", "--lockstep-timeout", str(timeout_s)) as proc:
@@ -267,7 +213,7 @@ async def test_lockstep_silent_agent_times_out_holds_and_run_goes_on(router_ep: 
 
 async def test_lockstep_lost_liveliness_ends_the_wait_at_once(router_ep: str, tmp_path: Path) -> None:
     # GIVEN a lockstep run with a long timeout (5 s), and UAV 2 silent from tick 20
-    swarm, off = swarm_id("lost"), port_offset()
+    swarm, off = swarm_id("lost"), free_port_offset()
     with bridge(router_ep, swarm, off, "--clock", "lockstep", "--duration", "1.0", "--out", str(tmp_path),
                 "--exit-at-end", "--lockstep-timeout", "5") as proc:
         async with stubs(router_ep, swarm, off, per_uav={2: {"silent_from_tick": 20}}) as (_node, agents):
@@ -292,7 +238,7 @@ async def test_lockstep_signed_links(router_ep: str, tmp_path: Path) -> None:
     key_file = tmp_path / "swarm.key"
     key_file.write_text("zenflock-test-swarm\n", encoding="utf-8")
     key = signing_key_from_passphrase("zenflock-test-swarm")
-    swarm, off = swarm_id("sig"), port_offset()
+    swarm, off = swarm_id("sig"), free_port_offset()
     with bridge(router_ep, swarm, off, "--clock", "lockstep", "--duration", "0.5", "--out", str(tmp_path),
                 "--exit-at-end", "--signing-key-file", str(key_file)) as proc:
         async with stubs(router_ep, swarm, off, signing_key=key) as (_node, agents):
@@ -311,7 +257,7 @@ async def test_lockstep_signed_links(router_ep: str, tmp_path: Path) -> None:
 
 async def test_realtime_offboard_loss_holds_then_resumes(router_ep: str, tmp_path: Path) -> None:
     # GIVEN a realtime run and three agents streaming setpoints at 25 Hz
-    swarm, off = swarm_id("rt"), port_offset()
+    swarm, off = swarm_id("rt"), free_port_offset()
     with bridge(router_ep, swarm, off, "--clock", "realtime", "--duration", "30", "--out", str(tmp_path)) as proc:
         async with stubs(router_ep, swarm, off, clock="realtime") as (node, agents):
             a2 = agents[2]
@@ -354,7 +300,7 @@ async def test_realtime_offboard_loss_holds_then_resumes(router_ep: str, tmp_pat
 
 async def test_sim_cmd_obstacles_round_trip_and_seq_dedupe(router_ep: str, tmp_path: Path) -> None:
     # GIVEN a running bridge (no agents needed) and a ground client
-    swarm, off = swarm_id("cmd"), port_offset()
+    swarm, off = swarm_id("cmd"), free_port_offset()
     with bridge(router_ep, swarm, off, "--clock", "realtime", "--duration", "60", "--start-timeout", "0"):
         async with ZenohNode(client_settings(connect=[router_ep]), name="gcs") as gcs:
             obs_sub = gcs.subscribe(keys.all_obstacles(swarm), maxsize=1000)
@@ -429,7 +375,7 @@ def _read_gcs(port: int, timeout_s: float) -> dict[tuple[str, int], object]:
 
 async def test_gcs_stream_shows_every_vehicle(router_ep: str) -> None:
     # GIVEN a ground station listening on the GCS port
-    swarm, off, port = swarm_id("gcs"), port_offset(), free_udp_port()
+    swarm, off, port = swarm_id("gcs"), free_port_offset(), free_udp_port()
     reader = asyncio.create_task(asyncio.to_thread(_read_gcs, port, 8.0))
     await asyncio.sleep(0.2)
     # WHEN the bridge runs (GCS stream to that port)
@@ -454,7 +400,7 @@ async def test_gcs_stream_shows_every_vehicle(router_ep: str) -> None:
 
 async def test_sigterm_exits_0_and_leaves_readable_files(router_ep: str, tmp_path: Path) -> None:
     # GIVEN a realtime bridge writing to --out
-    swarm, off = swarm_id("term"), port_offset()
+    swarm, off = swarm_id("term"), free_port_offset()
     with bridge(router_ep, swarm, off, "--clock", "realtime", "--duration", "60", "--start-timeout", "0",
                 "--out", str(tmp_path)) as proc:
         await asyncio.sleep(1.5)

@@ -3,26 +3,11 @@
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
-
 import pytest
 
-from tests.helpers_procs import REPO_ROOT
+from tests.helpers_procs import run_into_closed_pipe
 
 pytestmark = pytest.mark.timeout(60)
-
-
-def run_into_closed_pipe(*argv: str) -> subprocess.CompletedProcess[str]:
-    """``sys.executable ARGV`` with stdout into a pipe whose read end is already closed."""
-    r, w = os.pipe()
-    os.close(r)
-    try:
-        return subprocess.run([sys.executable, *argv], stdout=w, stderr=subprocess.PIPE, text=True, cwd=REPO_ROOT,
-                              env={**os.environ, "PYTHONPATH": str(REPO_ROOT)}, timeout=45)
-    finally:
-        os.close(w)
 
 
 @pytest.mark.parametrize("argv", [

@@ -9,7 +9,7 @@ import pytest
 
 from onboard.core.analysis import m_matrix
 from onboard.core.consensus import consensus_accel, consensus_accel_all
-from tests.test_graph import random_connected_graph
+from tests.helpers_graph import random_connected_graph
 
 G0, G1 = 1.5, 3.0
 

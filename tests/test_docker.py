@@ -123,22 +123,6 @@ def _run(argv: Sequence[str], *, timeout_s: float = 120.0, env: dict[str, str] |
     return proc
 
 
-def docker_answers() -> str | None:
-    """None when a Docker Engine answers, else why not."""
-    if os.environ.get("ZENFLOCK_SKIP_DOCKER") == "1":
-        return "ZENFLOCK_SKIP_DOCKER=1"
-    if shutil.which("docker") is None:
-        return "no docker command"
-    try:
-        proc = subprocess.run(["docker", "info", "--format", "{{.ServerVersion}}"], capture_output=True,
-                              text=True, timeout=30, check=False)
-    except subprocess.TimeoutExpired:
-        return "docker info timed out"
-    if proc.returncode != 0 or not proc.stdout.strip():
-        return f"no Docker Engine answers: {proc.stderr.strip()[:200]}"
-    return None
-
-
 def compose_command() -> list[str]:
     """`docker compose` (v2) where there is one, else `docker-compose`; $ZENFLOCK_COMPOSE overrides."""
     if os.environ.get("ZENFLOCK_COMPOSE"):
@@ -346,10 +330,8 @@ async def _fresh_states(gs: object, ids: Sequence[int], *, max_age_s: float = 1.
 
 @pytest.mark.slow
 @pytest.mark.timeout(2400)
+@pytest.mark.usefixtures("docker_engine")
 async def test_compose_swarm_end_to_end(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
-    why = docker_answers()
-    if why is not None:
-        pytest.skip(why)
     from ground_station.client import GroundStation
     from zenflock.security import pki
     from zenflock.security.runtime import NetSecurity

@@ -29,8 +29,6 @@ from pathlib import Path
 
 import pytest
 
-from tests.test_docker import docker_answers
-
 REPO = Path(__file__).resolve().parent.parent
 BASE_IMAGE = "zenflock-base:bookworm"
 #: pip settings that would let a wheel-only proof pass by accident (a local wheel folder
@@ -92,11 +90,8 @@ def _docker(*argv: str, timeout_s: float = 600.0, check: bool = True) -> subproc
 
 
 @pytest.fixture(scope="module")
-def fresh_image() -> str:
+def fresh_image(docker_engine: None) -> str:
     """The debootstrap base plus `make`: what a new user's bare Debian machine has."""
-    why = docker_answers()
-    if why:
-        pytest.skip(why)
     subprocess.run([str(REPO / "docker" / "build-base"), "--tag", BASE_IMAGE], check=True, timeout=900)
     base_id = _docker("image", "inspect", "-f", "{{.Id}}", BASE_IMAGE).stdout.strip()
     tag = f"zenflock-fresh:{base_id.split(':')[-1][:12]}"

@@ -22,18 +22,11 @@ import pytest
 
 from ground_station.cli import main
 from tests.fake_swarm import queries, running_fake_swarm
-from tests.helpers_procs import REPO_ROOT, Proc, free_port, loopback_endpoint, router
+from tests.helpers_procs import REPO_ROOT, Proc, free_port
 
 pytestmark = pytest.mark.timeout(60)
 
 REJECT_REASON = "leader busy: test says no"
-
-
-@pytest.fixture(scope="module")
-def router_ep() -> Iterator[str]:
-    ep = loopback_endpoint()
-    with router(ep):
-        yield ep
 
 
 @pytest.fixture(scope="module")

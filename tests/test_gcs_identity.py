@@ -21,8 +21,14 @@ from pathlib import Path
 import pytest
 
 from ground_station.recorder import McapSink
-from tests.helpers_procs import REPO_ROOT, router, secure_endpoint, security, swarm_keys
-from tests.test_cli_pipes import run_into_closed_pipe
+from tests.helpers_procs import (
+    REPO_ROOT,
+    router,
+    run_into_closed_pipe,
+    secure_endpoint,
+    security,
+    swarm_keys,
+)
 from zenflock import keys
 from zenflock import messages as m
 from zenflock.net import ZenohNode

@@ -8,7 +8,7 @@ import signal
 import statistics
 import threading
 import time
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator
 
 import pytest
 
@@ -30,13 +30,6 @@ from zenflock.net.node import _Counters
 pytestmark = pytest.mark.timeout(30)
 
 STEP_S = 10.0  # bound of any single await in these tests
-
-
-@pytest.fixture(scope="module")
-def router_ep() -> Iterator[str]:
-    ep = loopback_endpoint()
-    with router(ep):
-        yield ep
 
 
 async def wait_linked(a: ZenohNode, b: ZenohNode, timeout_s: float = STEP_S) -> None:

@@ -20,7 +20,7 @@ from sim_bridge.paper_vertical import (
     vertical_summary,
     write_vertical_csv,
 )
-from tests.test_graph import random_connected_graph
+from tests.helpers_graph import random_connected_graph
 
 V_REL_TOL = 1e-9  # RK4 roundoff on V, relative to max V
 

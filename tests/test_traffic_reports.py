@@ -27,16 +27,9 @@ from onboard.agent import OnboardAgent, build_parser, options_from_args
 from onboard.core.measurements import TrafficReport
 from sim_bridge.bridge import World
 from sim_bridge.harness import Harness
+from tests.helpers_bridge import bridge, read_json, swarm_id
+from tests.helpers_procs import free_port_offset, wait_exit, wait_until
 from tests.mav_agent_stub import StubAgent
-from tests.test_bridge import (
-    bridge,
-    port_offset,
-    read_json,
-    router_ep,  # noqa: F401  (the module's router fixture)
-    swarm_id,
-    wait_exit,
-    wait_until,
-)
 from zenflock import keys
 from zenflock import messages as msgs
 from zenflock.config import load_scenario
@@ -185,14 +178,14 @@ def test_realtime_agent_stamps_adsb_vehicle_on_receipt() -> None:
 # ---------------------------------------------------------------------- real bridge
 
 
-async def test_lockstep_bridge_forwards_the_others_broadcasts_at_1hz(router_ep: str, tmp_path: Path) -> None:  # noqa: F811
+async def test_lockstep_bridge_forwards_the_others_broadcasts_at_1hz(router_ep: str, tmp_path: Path) -> None:
     """GIVEN a real lockstep bridge (default scenario, 3.1 s) and stub agents 1, 2, 3
     WHEN the run goes
     THEN UAV 2's agent gets ADSB_VEHICLE of UAVs 1 and 3, never of itself, one each per
     second of sim time (ticks 0, 1, 2, 3 s), each in the batch of its tick (before the
     SYSTEM_TIME that closes it), within 5 sigma of the truth the bridge published for that
     tick; bridge.json counts them; the run stays deterministic."""
-    swarm, off = swarm_id("adsb"), port_offset()
+    swarm, off = swarm_id("adsb"), free_port_offset()
     duration_s = 3.1
     with bridge(router_ep, swarm, off, "--clock", "lockstep", "--duration", str(duration_s), "--out",
                 str(tmp_path), "--exit-at-end") as proc:
@@ -229,14 +222,14 @@ async def test_lockstep_bridge_forwards_the_others_broadcasts_at_1hz(router_ep: 
 
 
 async def test_realtime_bridge_forwards_the_broadcast_of_an_airframe_without_agent(
-        router_ep: str, tmp_path: Path) -> None:  # noqa: F811
+        router_ep: str, tmp_path: Path) -> None:
     """GIVEN a real realtime bridge started without waiting, stub agents 1 and 2 only (UAV 3
     has no agent: its autopilot holds)
     WHEN it runs a few seconds
     THEN UAV 2's agent gets the broadcasts of UAV 1 and of the agentless UAV 3, none of
     its own; bridge.json: about one broadcast per airframe per second of sim time, every
     one sent to both other vehicles' links, UAV 3 holding."""
-    swarm, off = swarm_id("adsbrt"), port_offset()
+    swarm, off = swarm_id("adsbrt"), free_port_offset()
     with bridge(router_ep, swarm, off, "--clock", "realtime", "--duration", "60", "--start-timeout", "0",
                 "--out", str(tmp_path)) as proc:
         async with ZenohNode(peer_settings(connect=[router_ep]), name="stubs") as node:
