@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import asyncio
-import os
+import functools
 import signal
 import subprocess
 import sys
@@ -15,6 +15,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from onboard.core.measurements import GpsFix, HeadingMeas
 from onboard.core.types import AccelSetpoint
+from tests.helpers_procs import free_port_offset
 from zenflock.frames import GeodeticOrigin
 from zenflock.mav import codec
 from zenflock.mav.link import (
@@ -28,19 +29,23 @@ from zenflock.mav.link import (
 from zenflock.mav.ports import COMP_AUTOPILOT, COMP_ONBOARD, PortPlan
 from zenflock.mav.tlog import TlogWriter, read_tlog
 
-# A per-process offset so parallel runs don't clash: a multiple of 10 and vehicle ids
-# 1..9 only, kept below the kernel's ephemeral range (32768+).
-PLAN = PortPlan(port_offset=1000 + (os.getpid() % 1500) * 10)
 LO = "127.0.0.1"
 KEY = signing_key_from_passphrase("zenflock-test-swarm")
 WRONG_KEY = signing_key_from_passphrase("not-the-swarm")
 ORIGIN = GeodeticOrigin(lat_deg=47.4, lon_deg=8.5, alt_m=488.0)
 
 
+@functools.cache
+def plan() -> PortPlan:
+    """The module's port plan (vehicle ids 1..9 and the GCS stream), on an offset whose
+    block was free when the first test here needed it."""
+    return PortPlan(port_offset=free_port_offset(n_uavs=9))
+
+
 def agent_end(k: int, **kw) -> MavlinkEndpoint:
     return MavlinkEndpoint(
-        local_addr=(LO, PLAN.agent_port(k)),
-        remote_addr=(LO, PLAN.vehicle_port(k)),
+        local_addr=(LO, plan().agent_port(k)),
+        remote_addr=(LO, plan().vehicle_port(k)),
         system_id=k,
         component_id=COMP_ONBOARD,
         peer_system=k,
@@ -51,8 +56,8 @@ def agent_end(k: int, **kw) -> MavlinkEndpoint:
 
 def bridge_end(k: int, **kw) -> MavlinkEndpoint:
     return MavlinkEndpoint(
-        local_addr=(LO, PLAN.vehicle_port(k)),
-        remote_addr=(LO, PLAN.agent_port(k)),
+        local_addr=(LO, plan().vehicle_port(k)),
+        remote_addr=(LO, plan().agent_port(k)),
         system_id=k,
         component_id=COMP_AUTOPILOT,
         peer_system=k,
@@ -300,10 +305,10 @@ async def test_gcs_stream_from_several_vehicles() -> None:
     WHEN heartbeats and positions of vehicles 1..3 are sent as their own systems
     THEN the listener (no system filter) sees each vehicle's component 1."""
     gcs = MavlinkEndpoint(
-        local_addr=(LO, PLAN.gcs_stream_port), remote_addr=(LO, 9), system_id=255, component_id=190
+        local_addr=(LO, plan().gcs_stream_port), remote_addr=(LO, 9), system_id=255, component_id=190
     )
     stream = MavlinkEndpoint(
-        local_addr=(LO, 0), remote_addr=(LO, PLAN.gcs_stream_port), system_id=1, component_id=1
+        local_addr=(LO, 0), remote_addr=(LO, plan().gcs_stream_port), system_id=1, component_id=1
     )
     async with gcs, stream:
         for k in (1, 2, 3):
@@ -356,5 +361,5 @@ async def test_port_in_use_is_a_typed_error() -> None:
     WHEN a second one tries the same port
     THEN open() raises MavlinkBindError (an OSError) naming the address."""
     async with bridge_end(9):
-        with pytest.raises(MavlinkBindError, match=str(PLAN.vehicle_port(9))):
+        with pytest.raises(MavlinkBindError, match=str(plan().vehicle_port(9))):
             await bridge_end(9).open()

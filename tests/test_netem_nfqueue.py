@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 
 from tests.helpers_procs import REPO_ROOT, Proc, free_port
-from zenflock.netem.fixtures import make_test_pki, nfqueue_required  # noqa: F401
+from zenflock.netem.fixtures import make_test_pki
 from zenflock.netem.nfqueue import Netns, PacketImpairment, reap_stale, veth_pair, zf_chains
 from zenflock.netem.spec import LinkParams
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from tests.helpers_procs import Proc, free_port
-from zenflock.netem.fixtures import link_shaper, make_test_pki  # noqa: F401
+from zenflock.netem.fixtures import make_test_pki
 from zenflock.netem.impair import Link
 from zenflock.netem.shaper import TcpLinkPlan, UdpLinkPlan
 from zenflock.netem.spec import LinkParams, SpecError, parse_spec
@@ -98,7 +98,7 @@ async def _ping(tr: asyncio.DatagramTransport, pinger: _Pinger, to: tuple[str, i
 N = 600
 
 
-async def test_udp_relay_delay_jitter_loss_partition_and_runtime_change_are_measured(link_shaper, tmp_path: Path) -> None:  # noqa: F811
+async def test_udp_relay_delay_jitter_loss_partition_and_runtime_change_are_measured(link_shaper, tmp_path: Path) -> None:
     """GIVEN a shaper process with a datagram relay between a pinger (side A) and a UDP
     echo (side B), link mavlink/1 at delay 25 ms, jitter 5 ms, loss 10 % each way
     WHEN 600 pings of 60 B cross it, then a partition is switched on and off, then the
@@ -154,7 +154,7 @@ async def test_udp_relay_delay_jitter_loss_partition_and_runtime_change_are_meas
 
 # ---------------------------------------------------------------------- TCP relay, raw
 
-async def test_tcp_relay_bandwidth_and_stall_model_are_measured(link_shaper) -> None:  # noqa: F811
+async def test_tcp_relay_bandwidth_and_stall_model_are_measured(link_shaper) -> None:
     """GIVEN a TCP relay at rate 800 kbit/s in front of a sink that timestamps what arrives
     WHEN 60 kB are written at once, then (stall=100 %, rto 150 ms, rate unlimited) one
     small message
@@ -217,7 +217,7 @@ def _rx(lines: list[str], after: int = 0) -> list[tuple[int, float]]:
 
 
 @pytest.mark.parametrize("proto", ["tcp", "tls"])
-async def test_zenoh_link_through_tcp_relay_delay_partition_measured(link_shaper, tmp_path: Path, proto: str) -> None:  # noqa: F811
+async def test_zenoh_link_through_tcp_relay_delay_partition_measured(link_shaper, tmp_path: Path, proto: str) -> None:
     """GIVEN two Zenoh peer processes (probes) linked only through a TCP relay, over tcp/
     or over tls/ (a throwaway CA; TLS ends in the peers, the relay sees ciphertext), link
     mesh/1-2 at delay 80 ms, jitter 8 ms
