@@ -8,7 +8,7 @@ shows on its MAVLink ones.
 - MAVLink: a standard ground station (pymavlink `udpin`) on the GCS port sees every
   vehicle; the agents' tlogs read back with pymavlink.
 
-Each run has its own router port and MAVLink port offset (see tests/test_runtime_runs.py);
+Each run has its own router port and MAVLink port offset (tests/helpers_up.py);
 every process is stopped in `finally`.
 """
 
@@ -24,15 +24,8 @@ from typing import Any
 
 import pytest
 
-from tests.test_runtime_runs import (
-    LEADER,
-    SWARM,
-    UAVS,
-    assert_clean_exit,
-    read_truth,
-    wait_until,
-    zenflock_up,
-)
+from tests.helpers_procs import free_port_offset, wait_until
+from tests.helpers_up import LEADER, SWARM, UAVS, assert_clean_exit, read_truth, zenflock_up
 from zenflock import keys
 from zenflock import messages as msgs
 from zenflock.errors import SchemaError
@@ -146,7 +139,7 @@ async def test_agents_drop_and_count_bad_input_and_fly_on(tmp_path: Path) -> Non
     reason in its status, and the swarm flies on: truth advancing, formation mode, no
     contact, every process exits 0."""
     duration_s = 18.0
-    async with zenflock_up(tmp_path / "bad", clock="realtime", duration_s=duration_s, port_offset=600,
+    async with zenflock_up(tmp_path / "bad", clock="realtime", duration_s=duration_s, port_offset=free_port_offset(),
                            insecure=True) as run:
         await run.wait_ready()
         async with ZenohNode(peer_settings(connect=[run.router]), name="intruder") as node:
@@ -335,7 +328,7 @@ async def test_gcs_stream_shows_every_vehicle_and_tlogs_read_back(tmp_path: Path
     agent's acceleration setpoints and the bridge's HIL_GPS."""
     from pymavlink.dialects.v20 import common as mav
 
-    offset = 620
+    offset = free_port_offset()
     gcs_port = 14550 + offset
     stop = threading.Event()
     seen: dict[tuple[str, int], Any] = {}

@@ -13,16 +13,11 @@ Frame: local ENU metres (x east, y north, h up); headings degrees clockwise from
 from __future__ import annotations
 
 import asyncio
-import contextlib
-import csv
 import json
 import math
-import os
-import signal
 import sys
 import time
-from collections import defaultdict
-from collections.abc import AsyncIterator, Callable, Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,170 +25,24 @@ from typing import Any
 import pytest
 
 from ground_station.client import GroundStation
-from tests.helpers_procs import REPO_ROOT, free_port
+from tests.helpers_procs import REPO_ROOT, free_port_offset, wait_until
+from tests.helpers_up import (  # UpRun, _cmdline: tests/test_runtime_lost.py still imports them from here
+    LEADER,
+    SWARM,
+    UAVS,
+    UpRun,
+    _cmdline,  # noqa: F401
+    assert_clean_exit,
+    read_truth,
+    zenflock_up,
+)
 from zenflock import keys
 from zenflock import messages as msgs
 from zenflock.errors import CommandRejectedError
 
-SWARM = "demo"  # the default scenario's swarm id
-UAVS = (1, 2, 3)
-LEADER = 1
 CONTROL_RATE_HZ = 50.0
 # Regular triangle of side 10 m, leader in front: UAV 2 on the right, UAV 3 on the left.
 SLOTS = {2: (-10.0 * math.cos(math.radians(30.0)), 5.0), 3: (-10.0 * math.cos(math.radians(30.0)), -5.0)}
-
-
-# ---------------------------------------------------------------------- running `zenflock up`
-
-
-def _children_of(pid: int) -> list[int]:
-    """Direct children of `pid` (from /proc)."""
-    out = []
-    for d in os.listdir("/proc"):
-        if not d.isdigit():
-            continue
-        try:
-            stat = Path(f"/proc/{d}/stat").read_text()
-        except OSError:
-            continue
-        ppid = int(stat.rsplit(")", 1)[1].split()[1])
-        if ppid == pid:
-            out.append(int(d))
-    return out
-
-
-def _cmdline(pid: int) -> str:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode("utf-8", "replace")
-    except OSError:
-        return ""
-
-
-@dataclass
-class UpRun:
-    """A `zenflock up` subprocess and its report folder."""
-
-    proc: asyncio.subprocess.Process
-    out: Path
-    router: str
-    port_offset: int
-    log_path: Path
-    children: set[int] = field(default_factory=set)
-
-    @property
-    def client_json(self) -> Path:
-        """The observer's config (read only)."""
-        return self.out / "zenoh-client.json5"
-
-    @property
-    def gcs_json(self) -> Path:
-        """The ground station's config (the identity that commands)."""
-        return self.out / "zenoh-gcs.json5"
-
-    def log_tail(self) -> str:
-        try:
-            return self.log_path.read_text(errors="replace")[-3000:]
-        except OSError:
-            return ""
-
-    def read_json(self, name: str) -> dict[str, Any]:
-        return json.loads((self.out / name).read_text(encoding="utf-8"))
-
-    def summary(self) -> dict[str, Any]:
-        return self.read_json("summary.json")
-
-    def agent(self, k: int) -> dict[str, Any]:
-        return self.read_json(f"agent{k}.json")
-
-    def _ours(self, pid: int) -> bool:
-        """Whether pid is still a process of this run (not a reused pid)."""
-        cmd = _cmdline(pid)
-        return bool(cmd) and (self.router in cmd or str(self.out) in cmd)
-
-    def remember_children(self) -> None:
-        # `zenflock up` starts its children in their own sessions: remember them by id,
-        # so that they can be killed even if `up` itself has to be killed
-        if self.proc.returncode is None:
-            self.children.update(_children_of(self.proc.pid))
-
-    async def wait_exit(self, timeout_s: float) -> int:
-        """The exit code of `zenflock up` (AssertionError if it runs longer than timeout_s)."""
-        try:
-            return await asyncio.wait_for(self.proc.wait(), timeout_s)
-        except TimeoutError:
-            raise AssertionError(f"zenflock up still running after {timeout_s} s:\n{self.log_tail()}") from None
-
-    async def wait_ready(self, timeout_s: float = 40.0) -> float:
-        """Until every agent printed AGENT READY (logs/agent<k>.log); the seconds it took."""
-        t0 = time.monotonic()
-        logs = self.out / "logs"
-        while True:
-            ready = 0
-            for k in UAVS:
-                p = logs / f"agent{k}.log"
-                if p.exists() and "AGENT READY" in p.read_text(errors="replace"):
-                    ready += 1
-            if ready == len(UAVS):
-                return time.monotonic() - t0
-            if self.proc.returncode is not None:
-                raise AssertionError(f"zenflock up exited ({self.proc.returncode}) before the agents were ready:\n"
-                                     f"{self.log_tail()}")
-            if time.monotonic() - t0 > timeout_s:
-                raise AssertionError(f"agents not ready within {timeout_s} s:\n{self.log_tail()}")
-            await asyncio.sleep(0.1)
-
-    async def stop(self) -> None:
-        """SIGINT to `up` (it stops its children), SIGKILL after a grace period; then
-        SIGKILL any child of the run still alive."""
-        self.remember_children()
-        if self.proc.returncode is None:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(self.proc.pid, signal.SIGINT)
-            try:
-                await asyncio.wait_for(self.proc.wait(), 20.0)
-            except TimeoutError:
-                with contextlib.suppress(ProcessLookupError):
-                    os.kill(self.proc.pid, signal.SIGKILL)
-                await asyncio.wait_for(self.proc.wait(), 5.0)
-        for pid in sorted(self.children):
-            if self._ours(pid):
-                with contextlib.suppress(ProcessLookupError):
-                    os.kill(pid, signal.SIGKILL)
-
-
-@contextlib.asynccontextmanager
-async def zenflock_up(out: Path, *, clock: str, duration_s: float, port_offset: int,
-                      seed: int | None = None, scenario: str = "default",
-                      insecure: bool = False) -> AsyncIterator[UpRun]:
-    """`python -m zenflock.cli up ... --quiet` on its own router port and port offset;
-    secure (its keys in OUT/keys) unless `insecure`."""
-    router = f"{'tcp' if insecure else 'tls'}/127.0.0.1:{free_port()}"
-    argv = [sys.executable, "-m", "zenflock.cli", "up", "--scenario", scenario, "--clock", clock,
-            "--duration", f"{duration_s:g}", "--out", str(out), "--router", router,
-            "--port-offset", str(port_offset), "--quiet", *(["--insecure"] if insecure else [])]
-    if seed is not None:
-        argv += ["--seed", str(seed)]
-    log_path = out.parent / f"{out.name}-up.log"
-    env = {**os.environ, "PYTHONUNBUFFERED": "1",
-           "PYTHONPATH": os.pathsep.join([str(REPO_ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}
-    with log_path.open("wb") as fh:
-        proc = await asyncio.create_subprocess_exec(*argv, stdin=asyncio.subprocess.DEVNULL, stdout=fh, stderr=fh,
-                                                    cwd=str(REPO_ROOT), env=env, start_new_session=True)
-    run = UpRun(proc=proc, out=out, router=router, port_offset=port_offset, log_path=log_path)
-
-    async def watch_children() -> None:
-        while proc.returncode is None:
-            run.remember_children()
-            await asyncio.sleep(0.5)
-
-    watcher = asyncio.create_task(watch_children())
-    try:
-        yield run
-    finally:
-        watcher.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await watcher
-        await run.stop()
 
 
 # ---------------------------------------------------------------------- reading a run
@@ -208,17 +57,6 @@ class Track:
     y_m: list[float] = field(default_factory=list)
     h_m: list[float] = field(default_factory=list)
     heading_deg: list[float] = field(default_factory=list)
-
-
-def read_truth(path: Path) -> dict[float, dict[int, dict[str, float]]]:
-    """truth.csv -> {run time (s): {uav_id: row}}; realtime stamps are shifted to start at 0."""
-    rows: dict[float, dict[int, dict[str, float]]] = defaultdict(dict)
-    with path.open(newline="") as f:
-        for r in csv.DictReader(f):
-            rows[float(r["t_s"])][int(r["uav_id"])] = {k: float(v) for k, v in r.items() if k != "uav_id"}
-    t_first = min(rows)
-    t0 = t_first if t_first > 1e6 else 0.0
-    return {round(t - t0, 6): per for t, per in sorted(rows.items())}
 
 
 def formation_errors(truth: dict[float, dict[int, dict[str, float]]], *, since_s: float,
@@ -252,26 +90,6 @@ def min_distance(truth: dict[float, dict[int, dict[str, float]]]) -> float:
     return best
 
 
-async def wait_until(pred: Callable[[], bool], timeout_s: float, what: str) -> float:
-    """Wait for pred (polled); the seconds it took."""
-    t0 = time.monotonic()
-    while not pred():
-        if time.monotonic() - t0 > timeout_s:
-            raise AssertionError(f"not within {timeout_s} s: {what}")
-        await asyncio.sleep(0.05)
-    return time.monotonic() - t0
-
-
-def assert_clean_exit(run: UpRun, rc: int) -> dict[str, Any]:
-    """`up` exited 0 and every process of the run exited 0; the summary."""
-    assert rc == 0, run.log_tail()
-    s = run.summary()
-    assert s["exit_codes"] == {"agent1": 0, "agent2": 0, "agent3": 0, "bridge": 0, "recorder": 0, "router": 0}
-    assert s["passed"] is True and s["safety_failures"] == []
-    assert s["interrupted"] is False
-    return s
-
-
 def assert_peers_exchanged(run: UpRun, *, at_least: Callable[[int], int]) -> None:
     """Every agent received states from every other UAV (at_least(k) of them)."""
     for k in UAVS:
@@ -299,10 +117,10 @@ async def test_lockstep_default_converges_and_reruns_bit_identical(tmp_path: Pat
     duration_s, seed = 35.0, 7
     ticks = round(duration_s * CONTROL_RATE_HZ)
     walls = []
-    for name, offset in (("a", 500), ("b", 520)):
+    for name in ("a", "b"):
         t0 = time.monotonic()
-        async with zenflock_up(tmp_path / name, clock="lockstep", duration_s=duration_s, port_offset=offset,
-                               seed=seed) as run:
+        async with zenflock_up(tmp_path / name, clock="lockstep", duration_s=duration_s,
+                               port_offset=free_port_offset(), seed=seed) as run:
             rc = await run.wait_exit(120)
             walls.append(time.monotonic() - t0)
             s = assert_clean_exit(run, rc)
@@ -360,7 +178,7 @@ async def test_realtime_default_flies_in_formation_with_fresh_neighbours(tmp_pat
     THEN it exits 0, no contact, the formation stays tight, every agent received states
     from every peer and used them fresh (p95 age < 0.2 s)."""
     duration_s = 20.0
-    async with zenflock_up(tmp_path / "rt", clock="realtime", duration_s=duration_s, port_offset=540) as run:
+    async with zenflock_up(tmp_path / "rt", clock="realtime", duration_s=duration_s, port_offset=free_port_offset()) as run:
         ready_s = await run.wait_ready()
         rc = await run.wait_exit(duration_s + 30)
         s = assert_clean_exit(run, rc)
@@ -414,7 +232,7 @@ async def test_ground_commands_reach_the_leader_and_bad_ones_are_refused(tmp_pat
     THEN the leader accepts it and climbs to 640 m, the followers with it."""
     scen = scenario_without_scripted_commands(tmp_path)
     duration_s = 30.0
-    async with zenflock_up(tmp_path / "cmd", clock="realtime", duration_s=duration_s, port_offset=560,
+    async with zenflock_up(tmp_path / "cmd", clock="realtime", duration_s=duration_s, port_offset=free_port_offset(),
                            scenario=str(scen)) as run:
         await run.wait_ready()
         async with GroundStation(swarm=SWARM, config_file=run.gcs_json, reply_timeout_s=3.0) as gs:
@@ -481,7 +299,7 @@ async def test_gcs_status_shows_every_uav_and_the_leader(tmp_path: Path) -> None
     gcs = Path(sys.executable).parent / "zenflock-gcs"
     assert gcs.exists()
     duration_s = 14.0
-    async with zenflock_up(tmp_path / "st", clock="realtime", duration_s=duration_s, port_offset=580) as run:
+    async with zenflock_up(tmp_path / "st", clock="realtime", duration_s=duration_s, port_offset=free_port_offset()) as run:
         await run.wait_ready()
         await asyncio.sleep(1.0)  # a state from everyone
 
