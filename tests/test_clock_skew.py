@@ -11,7 +11,7 @@ import json
 import time
 from pathlib import Path
 
-from tests.helpers_procs import free_port, router, running, security
+from tests.helpers_procs import free_port, free_port_offset, router, running, security
 from zenflock import keys
 from zenflock import messages as msgs
 from zenflock.net.node import ZenohNode
@@ -19,7 +19,6 @@ from zenflock.net.node import ZenohNode
 #: injected skew per process (s): agents +0.2, -0.2 and 0, the bridge -0.1
 OFFSETS_S = {1: 0.2, 2: -0.2, 3: 0.0}
 BRIDGE_OFFSET_S = -0.1
-PORT_OFFSET = 770
 TOL_S = 0.020
 RUN_S = 8.0
 
@@ -39,7 +38,7 @@ def test_reported_ages_within_20ms_under_400ms_skew(tmp_path: Path) -> None:
     ep = f"tls/127.0.0.1:{free_port()}"  # secure, the session's keys (tests/helpers_procs.py)
     swarm = "skew"
     common = ["--scenario", "default", "--swarm", swarm, "--clock", "realtime", "--router", ep,
-              "--port-offset", str(PORT_OFFSET)]
+              "--port-offset", str(free_port_offset())]
     with router(ep, swarm=swarm), running("sim_bridge", *common, "--duration", str(RUN_S + 20.0), "--clock-offset",
                                str(BRIDGE_OFFSET_S), "--out", str(tmp_path), ready="BRIDGE READY", timeout_s=30):
         agents = [running("onboard", "--uav", str(u), *common, "--clock-offset", str(off), "--out", str(tmp_path),

@@ -130,7 +130,7 @@ def test_real_process_lockstep_run_with_loop_delay_matches_the_harness(tmp_path:
     import numpy as np
 
     from sim_bridge.harness import Harness
-    from tests.helpers_procs import free_port, router, running
+    from tests.helpers_procs import free_port, free_port_offset, router, running
     from zenflock.launch import read_truth_csv
 
     sc = load_scenario("default")
@@ -138,7 +138,7 @@ def test_real_process_lockstep_run_with_loop_delay_matches_the_harness(tmp_path:
     dur = 15.0
     ep = f"tls/127.0.0.1:{free_port()}"  # secure, the session's keys (tests/helpers_procs.py)
     common = ["--scenario", "default", "--swarm", "loopdelay", "--clock", "lockstep", "--router", ep,
-              "--port-offset", "790"]
+              "--port-offset", str(free_port_offset())]
     with router(ep, swarm="loopdelay"):
         with running("sim_bridge", *common, "--duration", str(dur), "--loop-delay-ticks", str(n), "--lockstep-timeout",
                      "5", "--exit-at-end", "--out", str(tmp_path), ready="BRIDGE READY", timeout_s=30) as bridge:

@@ -18,17 +18,24 @@ from pathlib import Path
 
 import pytest
 
+from tests.helpers_procs import free_port_offset
 from tests.runtime_fixtures import TruthMonitor, _my_children, live_run, up_options, watch
 from zenflock.config import load_scenario
 from zenflock.launch import up
-from zenflock.netem.fixtures import nfqueue_required  # noqa: F401
 from zenflock.netem.nfqueue import zf_chains
+from zenflock.netem.runplan import AGENT_PORT_SHIFT
 from zenflock.netem.shaper import ShaperClient
 
 pytestmark = pytest.mark.timeout(90)
 SC = load_scenario("default")
 IDS = tuple(SC.uav_ids)
 SLOT_OK_M = 3.0
+
+
+def net_port_offset() -> int:
+    """A free MAVLink port offset for a ``--net`` run: the bridge's block and its agents'
+    (AGENT_PORT_SHIFT above it, behind the relays)."""
+    return free_port_offset(shifts=(0, AGENT_PORT_SHIFT))
 
 
 @pytest.mark.usefixtures("nfqueue_required")
@@ -42,7 +49,7 @@ async def test_triangle_converges_under_200ms_mesh_latency_20ms_jitter_10pct_los
     actually used (median >= the 200 ms delay, below neighbour_max_age_s) and the shaper's
     counters: every mesh link carried the traffic and ~10 % of its packets were dropped."""
     spec = "mesh:delay=200ms,jitter=20ms,loss=10%;mavlink:delay=5ms"
-    opts = dataclasses.replace(up_options(tmp_path, port_offset=720, duration_s=22.0), net=spec, seed=4)
+    opts = dataclasses.replace(up_options(tmp_path, port_offset=net_port_offset(), duration_s=22.0), net=spec, seed=4)
     t0 = time.monotonic()
     rc = await asyncio.wait_for(up(opts), 80.0)
     s = json.loads((tmp_path / "summary.json").read_text())
@@ -82,7 +89,7 @@ async def test_partitioned_follower_flies_the_fallback_and_rejoins_its_slot(tmp_
     exits 0 and nothing of the run (processes, NFQUEUE rules) is left."""
     before = _my_children()
     codes: dict[str, int | None] = {}
-    opts = dataclasses.replace(up_options(tmp_path, port_offset=760, duration_s=60.0),
+    opts = dataclasses.replace(up_options(tmp_path, port_offset=net_port_offset(), duration_s=60.0),
                                net="mesh:delay=20ms;mavlink:delay=5ms")
 
     async def body() -> None:

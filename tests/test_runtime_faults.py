@@ -29,6 +29,7 @@ import pytest
 
 from ground_station.client import GroundStation
 from onboard.core.types import KinematicState
+from tests.helpers_procs import free_port_offset
 from tests.runtime_fixtures import (
     TruthMonitor,
     argv_of,
@@ -139,7 +140,7 @@ async def test_follower_sigkill_is_seen_gone_within_1s_others_fly_on_and_restart
     comes within the contact radius; the restarted agent is seen alive again and flies
     back into its slot (< 3 m) within 15 s of being ready."""
     async def body() -> None:
-        opts = up_options(tmp_path, port_offset=400, duration_s=70.0)
+        opts = up_options(tmp_path, port_offset=free_port_offset(), duration_s=70.0)
         async with live_run(opts) as run, watch(run) as gs:
             with monitor(gs) as mon:
                 await settled(mon)
@@ -231,7 +232,7 @@ async def test_leader_sigkill_lowest_live_follower_leads_within_2s_and_formation
     within 15 s, with no pair (the dead leader, held by its autopilot, included) within
     the contact radius; UAV 1 stays out of the survivors' neighbour tables."""
     async def body() -> None:
-        opts = up_options(tmp_path, port_offset=420, duration_s=60.0)
+        opts = up_options(tmp_path, port_offset=free_port_offset(), duration_s=60.0)
         async with live_run(opts) as run, watch(run) as gs:
             with monitor(gs) as mon:
                 await settled(mon)
@@ -294,7 +295,7 @@ async def test_follower_sigstop_with_short_lease_is_seen_gone_within_2_leases(tm
     comes within the contact radius while it is frozen (its autopilot holds); after
     SIGCONT it stops cleanly on SIGINT (exit code 0, report written)."""
     async def body() -> None:
-        opts = up_options(tmp_path, port_offset=440, duration_s=60.0,
+        opts = up_options(tmp_path, port_offset=free_port_offset(), duration_s=60.0,
                           extra_agent_args=("--lease", str(LEASE_S)))
         async with live_run(opts) as run, watch(run) as gs:
             with monitor(gs) as mon:
@@ -372,7 +373,7 @@ async def test_router_sigkill_mesh_keeps_flying_and_ground_station_reconnects(tm
     marks: dict[str, float] = {}
 
     async def body() -> None:
-        opts = up_options(tmp_path, port_offset=460, duration_s=60.0)
+        opts = up_options(tmp_path, port_offset=free_port_offset(), duration_s=60.0)
         async with live_run(opts) as run, watch(run) as gs, \
                 ZenohNode(run.security.peer(pki.OBSERVER, listen=["tls/127.0.0.1:0"], connect=[run.o.router]),
                           name="observer") as obs:
@@ -496,7 +497,7 @@ async def test_agents_restarted_after_a_succession_follow_the_new_leader(tmp_pat
     station's view names 2."""
     async def body() -> dict[str, Any]:
         obs: dict[str, Any] = {}
-        opts = up_options(tmp_path, port_offset=480, duration_s=60.0)
+        opts = up_options(tmp_path, port_offset=free_port_offset(), duration_s=60.0)
         async with live_run(opts) as run, watch(run) as gs:
             with monitor(gs) as mon:
                 await settled(mon)
@@ -590,7 +591,7 @@ async def test_agents_publish_their_state_at_the_configured_state_rate(tmp_path:
     its state at the state rate (default 20 Hz)"); the neighbour-age and lockstep
     budgets are sized on that rate."""
     async def body() -> dict[int, float]:
-        opts = up_options(tmp_path, port_offset=500, duration_s=30.0)
+        opts = up_options(tmp_path, port_offset=free_port_offset(), duration_s=30.0)
         async with live_run(opts) as run, watch(run) as gs:
             await asyncio.sleep(1.0)
             s0 = {u: (gs.view.uavs[u].state, gs.view.uavs[u].state_rx) for u in IDS}

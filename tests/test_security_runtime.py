@@ -27,7 +27,7 @@ from ground_station.client import GroundStation, NoReplyError
 from ground_station.recorder import iter_mcap
 from ground_station.replay import replay
 from onboard.core.types import AccelSetpoint
-from tests.helpers_procs import free_port, running
+from tests.helpers_procs import free_port, free_port_offset, running
 from tests.runtime_fixtures import live_run, up_options, wait_until, watch
 from zenflock import keys
 from zenflock import messages as msgs
@@ -88,7 +88,7 @@ async def test_secure_run_refuses_outsiders_impostors_and_foreign_commands(tmp_p
     station is accepted.
     WHEN setpoints unsigned, signed with a wrong key and replayed reach the bridge's port
     for UAV 2 THEN the bridge counts each kind (bridge.json) and the run stays clean."""
-    opts = up_options(tmp_path, port_offset=840, duration_s=60.0)
+    opts = up_options(tmp_path, port_offset=free_port_offset(), duration_s=60.0)
     foreign = pki.init_keys(tmp_path / "foreign", uav_ids=IDS).out_dir
     async with live_run(opts) as run, watch(run) as gs:
         sec, router = run.security, run.o.router
@@ -190,7 +190,7 @@ async def test_secure_replay_writes_only_into_the_replay_swarm(tmp_path: Path) -
     THEN a ground station (gcs identity) sees the replayed states there; WHEN the same
     identity publishes into the live swarm THEN a live subscriber receives nothing of it
     and the router counts the refusals."""
-    opts = up_options(tmp_path, port_offset=860, duration_s=4.0)
+    opts = up_options(tmp_path, port_offset=free_port_offset(), duration_s=4.0)
     async with live_run(opts) as run:
         await asyncio.wait_for(run.children["bridge"].proc.wait(), 60.0)
     mcap = opts.out / "run.mcap"  # complete: the recorder stopped with the run

@@ -30,6 +30,7 @@ from typing import Any
 import pytest
 import zenoh
 
+from tests.helpers_procs import free_port_offset
 from tests.runtime_fixtures import live_run, up_options, wait_until
 from zenflock import keys
 from zenflock.config import load_scenario
@@ -109,7 +110,7 @@ async def _wide_run(out: Path) -> WideRun:
     loop = asyncio.get_running_loop()
     t0 = loop.time()
     wall: dict[str, float] = {}
-    opts = up_options(out, port_offset=880, duration_s=60.0)
+    opts = up_options(out, port_offset=free_port_offset(), duration_s=60.0)
     seen = {case: Seen() for case in CASES}
     sessions: list[zenoh.Session] = []
     keep: list[Any] = []
