@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from tests.helpers_procs import REPO_ROOT, free_port
+from tests.helpers_procs import REPO_ROOT, free_port, free_port_offset
 
 SWARM = "demo"  # the default scenario's swarm id
 UAVS = (1, 2, 3)
@@ -204,3 +204,43 @@ def assert_clean_exit(run: UpRun, rc: int) -> dict[str, Any]:
     assert s["passed"] is True and s["safety_failures"] == []
     assert s["interrupted"] is False
     return s
+
+
+@contextlib.asynccontextmanager
+async def zenflock_up_killing(out: Path, *, kill: str, duration_s: float, scenario: str = "default",
+                              clock: str = "lockstep", secure: bool = False,
+                              port_offset: int | None = None) -> AsyncIterator[tuple[UpRun, dict[int, str]]]:
+    """`python -m zenflock.cli up --scenario S --clock C --kill-agent KILL [--insecure] --quiet`
+    on a free router port and `port_offset`; yields the run and {pid: command line} of every
+    child seen while it ran; stops everything of the run in `finally`. port_offset: the
+    MAVLink offset (default: a free block, `free_port_offset`)."""
+    port_offset = free_port_offset() if port_offset is None else port_offset
+    router = f"{'tls' if secure else 'tcp'}/127.0.0.1:{free_port()}"
+    argv = [sys.executable, "-m", "zenflock.cli", "up", "--scenario", scenario, "--clock", clock,
+            "--duration", f"{duration_s:g}", "--kill-agent", kill, *([] if secure else ["--insecure"]),
+            "--out", str(out), "--router", router, "--port-offset", str(port_offset), "--quiet"]
+    log_path = out.parent / f"{out.name}-up.log"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1",
+           "PYTHONPATH": os.pathsep.join([str(REPO_ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}
+    with log_path.open("wb") as fh:
+        proc = await asyncio.create_subprocess_exec(*argv, stdin=asyncio.subprocess.DEVNULL, stdout=fh, stderr=fh,
+                                                    cwd=str(REPO_ROOT), env=env, start_new_session=True)
+    run = UpRun(proc=proc, out=out, router=router, port_offset=port_offset, log_path=log_path)
+    cmdlines: dict[int, str] = {}
+
+    async def watch_children() -> None:
+        while proc.returncode is None:
+            run.remember_children()
+            for pid in run.children:
+                if pid not in cmdlines and (cmd := _cmdline(pid)):
+                    cmdlines[pid] = cmd
+            await asyncio.sleep(0.2)
+
+    watcher = asyncio.create_task(watch_children())
+    try:
+        yield run, cmdlines
+    finally:
+        watcher.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await watcher
+        await run.stop()

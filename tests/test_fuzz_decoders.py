@@ -33,8 +33,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from onboard.core.measurements import AirspeedMeas, BaroAltitude, GpsFix, HeadingMeas
 from onboard.core.types import AccelSetpoint
-from tests.strategies import valid
-from tests.test_messages import SAMPLES
+from tests.strategies import SAMPLES, valid
 from zenflock import keys
 from zenflock import messages as m
 from zenflock.config import Scenario, loads_scenario, scenario_from_dict, scenario_to_dict

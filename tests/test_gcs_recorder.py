@@ -32,7 +32,7 @@ from ground_station.recorder import (
 )
 from ground_station.replay import replay, rewrite_key
 from tests.fake_swarm import running_fake_swarm
-from tests.helpers_procs import Proc, loopback_endpoint, router, running
+from tests.helpers_procs import Proc, running
 from zenflock import keys
 from zenflock import messages as m
 from zenflock.net import ZenohNode, client_settings
@@ -40,13 +40,6 @@ from zenflock.net import ZenohNode, client_settings
 pytestmark = pytest.mark.timeout(60)
 
 STEP_S = 10.0
-
-
-@pytest.fixture(scope="module")
-def router_ep() -> Iterator[str]:
-    ep = loopback_endpoint()
-    with router(ep):
-        yield ep
 
 
 @pytest.fixture(scope="module")

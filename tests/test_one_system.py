@@ -29,7 +29,7 @@ from pathlib import Path
 import pytest
 
 from sim_bridge.harness import Harness
-from tests.helpers_procs import REPO_ROOT, free_port
+from tests.helpers_procs import REPO_ROOT, free_port, free_port_offset
 from zenflock import config
 
 DURATION_S = 40.0
@@ -117,7 +117,7 @@ def test_harness_and_lockstep_processes_fly_the_same_truth(tmp_path: Path, name:
            "PYTHONPATH": os.pathsep.join([str(REPO_ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}
     r = subprocess.run([sys.executable, "-m", "zenflock.cli", "up", "--scenario", str(path), "--clock", "lockstep",
                         "--duration", f"{DURATION_S:g}", "--out", str(out), "--router", router,
-                        "--port-offset", str(2300 + (free_port() % 40) * 20), "--quiet",
+                        "--port-offset", str(free_port_offset()), "--quiet",
                         *([] if secure else ["--insecure"])],
                        capture_output=True, text=True, timeout=200, cwd=REPO_ROOT, env=env)
     assert r.returncode in (0, 1), r.stderr[-3000:]

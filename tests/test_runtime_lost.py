@@ -11,20 +11,16 @@ Frame: local ENU metres; times are the run's clock (sim seconds in lockstep).
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
 import math
-import os
 import subprocess
 import sys
-from collections.abc import AsyncIterator
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from tests.helpers_procs import REPO_ROOT, free_port
-from tests.test_runtime_runs import UpRun, _cmdline
+from tests.helpers_procs import REPO_ROOT
+from tests.helpers_up import zenflock_up_killing
 from zenflock.config import FaultSpec, load_scenario
 from zenflock.errors import ConfigError
 from zenflock.launch import (
@@ -35,7 +31,6 @@ from zenflock.launch import (
     parse_kill_agent,
 )
 
-PORT_OFFSET = 940
 CONTROL_DT_S = 0.02  # the default scenario's control period (50 Hz)
 
 # ---------------------------------------------------------------------- --kill-agent validation
@@ -107,44 +102,6 @@ def test_leader_timeline_follows_what_the_live_agents_name() -> None:
 
 
 # ---------------------------------------------------------------------- the real run
-
-
-@contextlib.asynccontextmanager
-async def zenflock_up_killing(out: Path, *, kill: str, duration_s: float, scenario: str = "default",
-                              clock: str = "lockstep", secure: bool = False,
-                              port_offset: int = PORT_OFFSET) -> AsyncIterator[tuple[UpRun, dict[int, str]]]:
-    """`python -m zenflock.cli up --scenario S --clock C --kill-agent KILL [--insecure] --quiet`
-    on a free router port and `port_offset`; yields the run and {pid: command line} of every
-    child seen while it ran; stops everything of the run in `finally`."""
-    router = f"{'tls' if secure else 'tcp'}/127.0.0.1:{free_port()}"
-    argv = [sys.executable, "-m", "zenflock.cli", "up", "--scenario", scenario, "--clock", clock,
-            "--duration", f"{duration_s:g}", "--kill-agent", kill, *([] if secure else ["--insecure"]),
-            "--out", str(out), "--router", router, "--port-offset", str(port_offset), "--quiet"]
-    log_path = out.parent / f"{out.name}-up.log"
-    env = {**os.environ, "PYTHONUNBUFFERED": "1",
-           "PYTHONPATH": os.pathsep.join([str(REPO_ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}
-    with log_path.open("wb") as fh:
-        proc = await asyncio.create_subprocess_exec(*argv, stdin=asyncio.subprocess.DEVNULL, stdout=fh, stderr=fh,
-                                                    cwd=str(REPO_ROOT), env=env, start_new_session=True)
-    run = UpRun(proc=proc, out=out, router=router, port_offset=port_offset, log_path=log_path)
-    cmdlines: dict[int, str] = {}
-
-    async def watch_children() -> None:
-        while proc.returncode is None:
-            run.remember_children()
-            for pid in run.children:
-                if pid not in cmdlines and (cmd := _cmdline(pid)):
-                    cmdlines[pid] = cmd
-            await asyncio.sleep(0.2)
-
-    watcher = asyncio.create_task(watch_children())
-    try:
-        yield run, cmdlines
-    finally:
-        watcher.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await watcher
-        await run.stop()
 
 
 @pytest.mark.timeout(240)

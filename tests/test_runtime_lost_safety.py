@@ -20,10 +20,8 @@ from pathlib import Path
 
 import pytest
 
-from tests.test_runtime_lost import zenflock_up_killing
+from tests.helpers_up import zenflock_up_killing
 from zenflock import config
-
-PORT_OFFSET = 1960
 
 
 def _drop_policy_scenario(tmp_path: Path) -> str:
@@ -57,7 +55,7 @@ async def test_kill_an_agent_no_overlap_formation_reformed(tmp_path: Path, scena
     # realtime costs its duration in wall time: 50 s still judges 8 s after the loss's settling
     duration_s = 50.0 if clock == "realtime" else 70.0
     async with zenflock_up_killing(out, kill=kill, duration_s=duration_s, scenario=scenario, clock=clock,
-                                   secure=secure, port_offset=PORT_OFFSET) as (run, _):
+                                   secure=secure) as (run, _):
         rc = await run.wait_exit(260)
     s = run.summary()
     uav = int(kill.split("@")[0])
@@ -81,8 +79,8 @@ async def test_the_old_policy_collides_with_the_lost_airframe(tmp_path: Path) ->
     """GIVEN the old policy WHEN follower 2's agent dies just before the turn THEN UAV 3 makes
     contact with 2's airframe, the run fails its safety verdict and exits non-zero."""
     out = tmp_path / "run"
-    async with zenflock_up_killing(out, kill="2@39", duration_s=50.0, scenario=_drop_policy_scenario(tmp_path),
-                                   port_offset=PORT_OFFSET) as (run, _):
+    async with zenflock_up_killing(out, kill="2@39", duration_s=50.0,
+                                   scenario=_drop_policy_scenario(tmp_path)) as (run, _):
         rc = await run.wait_exit(260)
     s = run.summary()
     print(f"drop policy: rc {rc}, pair 2-3 {s['pairs']['2-3']}, failures {s['safety_failures']}")

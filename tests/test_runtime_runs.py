@@ -26,12 +26,11 @@ import pytest
 
 from ground_station.client import GroundStation
 from tests.helpers_procs import REPO_ROOT, free_port_offset, wait_until
-from tests.helpers_up import (  # UpRun, _cmdline: tests/test_runtime_lost.py still imports them from here
+from tests.helpers_up import (
     LEADER,
     SWARM,
     UAVS,
     UpRun,
-    _cmdline,  # noqa: F401
     assert_clean_exit,
     read_truth,
     zenflock_up,
