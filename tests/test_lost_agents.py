@@ -216,14 +216,17 @@ def _fly(name: str, uav: int, at_s: float, *, policy: str = "avoid", duration_s:
     return s
 
 
-# steady flight (15 s), during the climb (22 s), just before the turn (39 s)
+# steady flight (15 s), during the climb (22 s), just before the turn (39 s); each flown
+# until the formation has been judged for a while after the loss (settle_time_s 20 s) and
+# through the turn at 40 s
 CASES = ([("default", u, t) for u in (1, 2, 3) for t in (15.0, 22.0, 39.0)]
          + [("v5", u, t) for u in (1, 2, 3, 4, 5) for t in (15.0, 39.0)])
+DURATION_S = {15.0: 45.0, 22.0: 50.0, 39.0: 65.0}
 
 
 @pytest.mark.parametrize("name,uav,at_s", CASES)
 def test_no_safe_region_overlap_after_an_agent_is_lost(name: str, uav: int, at_s: float) -> None:
-    s = _fly(name, uav, at_s)
+    s = _fly(name, uav, at_s, duration_s=DURATION_S[at_s])
     overlaps = {k: p["overlap_time_s"] for k, p in s["pairs"].items() if p["overlap_time_s"] > 0.0}
     assert not overlaps, overlaps
     assert s["contacts"] == 0
@@ -235,6 +238,6 @@ def test_no_safe_region_overlap_after_an_agent_is_lost(name: str, uav: int, at_s
 def test_old_behaviour_collides() -> None:
     """GIVEN the triangle WHEN follower 2's agent dies just before the turn under the old
     policy (lost peers dropped, re-slot by sorted ids) THEN UAV 3 makes contact with 2's airframe."""
-    s = _fly("default", 2, 39.0, policy="drop")
+    s = _fly("default", 2, 39.0, policy="drop", duration_s=50.0)
     assert s["pairs"]["2-3"]["contacts"] >= 1, s["pairs"]["2-3"]
     assert s["pairs"]["2-3"]["overlap_time_s"] > 0.5

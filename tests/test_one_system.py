@@ -31,59 +31,60 @@ import pytest
 from sim_bridge.harness import Harness
 from tests.helpers_procs import REPO_ROOT, free_port, free_port_offset
 from zenflock import config
+from zenflock.command_path import COMMAND_LEAD_S
 
-DURATION_S = 40.0
+DURATION_S = 26.0
 
 # appended to the shipped scenario: every command kind, while the formation flies
 SCRIPT = """
 [[command]]
-at_s = 6.0
+at_s = 2.0
 kind = "sim"
 action = "add_obstacle"
-obstacle = {{ oid = "late", x_m = 40.0, y_m = 1100.0, radius_m = 10.0, base_m = 560.0, height_m = 80.0 }}
+obstacle = {{ oid = "late", x_m = 40.0, y_m = 600.0, radius_m = 10.0, base_m = 560.0, height_m = 80.0 }}
 
 [[command]]
-at_s = 9.0
+at_s = 4.0
 kind = "sim"
 action = "set_wind"
 wind = {{ east_mps = 3.0, north_mps = -2.0, up_mps = 0.0, gust_sigma_mps = 1.5 }}
 
 [[command]]
-at_s = 11.0
+at_s = 6.0
 kind = "formation"
 shape = "{shape}"
 spacing_m = 12.0
 gains = {{ gamma0 = 0.9 }}
 
 [[command]]
-at_s = 13.0
+at_s = 8.0
 kind = "leader"
 heading_deg = 15.0
 altitude_m = 610.0
 
 [[command]]
-at_s = 22.0
+at_s = 13.0
 kind = "sim"
 action = "remove_obstacle"
 oid = "late"
 
 [[command]]
-at_s = 24.0
+at_s = 15.0
 kind = "swarm"
 action = "hold"
 
 [[command]]
-at_s = 28.0
+at_s = 18.0
 kind = "swarm"
 action = "resume"
 
 [[command]]
-at_s = 31.0
+at_s = 20.0
 kind = "swarm"
 action = "rtl"
 
 [[command]]
-at_s = 35.0
+at_s = 23.0
 kind = "swarm"
 action = "resume"
 """
@@ -109,7 +110,8 @@ def test_harness_and_lockstep_processes_fly_the_same_truth(tmp_path: Path, name:
     res = h.run(DURATION_S, truth_csv=tmp_path / "harness_truth.csv")
     refused = [(at, kind, r.reason) for at, kind, rs in h.replies for r in rs if not r.accepted]
     assert not refused, refused
-    assert len(h.replies) == len(config.load_scenario(str(path)).commands)
+    due = [c for c in config.load_scenario(str(path)).commands if c.at_s - COMMAND_LEAD_S <= DURATION_S]
+    assert len(h.replies) == len(due)
     # the distributed run
     out = tmp_path / "up"
     router = f"{'tls' if secure else 'tcp'}/127.0.0.1:{free_port()}"
@@ -122,8 +124,8 @@ def test_harness_and_lockstep_processes_fly_the_same_truth(tmp_path: Path, name:
                        capture_output=True, text=True, timeout=200, cwd=REPO_ROOT, env=env)
     assert r.returncode in (0, 1), r.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
-    sent = summary["commands"]
-    assert all(c.get("accepted") for c in sent), sent
+    sent = [c for c in summary["commands"] if c["sent"]]
+    assert len(sent) == len(due) and all(c.get("accepted") for c in sent), summary["commands"]
     bridge = json.loads((out / "bridge.json").read_text())
     assert bridge["deterministic"] is True, bridge.get("nondeterminism")
     # THEN: byte for byte

@@ -52,8 +52,9 @@ CASES = [
 async def test_kill_an_agent_no_overlap_formation_reformed(tmp_path: Path, scenario: str, clock: str,
                                                            kill: str, secure: bool) -> None:
     out = tmp_path / "run"
-    # realtime costs its duration in wall time: 50 s still judges 8 s after the loss's settling
-    duration_s = 50.0 if clock == "realtime" else 70.0
+    # long enough to judge the formation after the loss and, for a kill at 39 s, through the
+    # turn at 40 s; realtime costs its duration in wall time
+    duration_s = {"2@15": 45.0}.get(kill, 50.0 if clock == "realtime" else 65.0)
     async with zenflock_up_killing(out, kill=kill, duration_s=duration_s, scenario=scenario, clock=clock,
                                    secure=secure) as (run, _):
         rc = await run.wait_exit(260)
@@ -79,7 +80,7 @@ async def test_the_old_policy_collides_with_the_lost_airframe(tmp_path: Path) ->
     """GIVEN the old policy WHEN follower 2's agent dies just before the turn THEN UAV 3 makes
     contact with 2's airframe, the run fails its safety verdict and exits non-zero."""
     out = tmp_path / "run"
-    async with zenflock_up_killing(out, kill="2@39", duration_s=50.0,
+    async with zenflock_up_killing(out, kill="2@39", duration_s=46.0,
                                    scenario=_drop_policy_scenario(tmp_path)) as (run, _):
         rc = await run.wait_exit(260)
     s = run.summary()
