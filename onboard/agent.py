@@ -206,12 +206,12 @@ class OnboardAgent:
                 st = msgs.decode(sample.payload, msgs.State)
             except SchemaError as e:
                 self.dropped["state_malformed"] += 1
-                self._ratelog.warning("state-bad", "%s", f"dropped malformed state on {sample.key}: {e}")
+                self._ratelog.warning("state-bad", "dropped malformed state on %s: %s", sample.key, e)
                 continue
             assert isinstance(st, msgs.State)
             if st.uav_id != sender:
                 self.rejected["state_id_mismatch"] += 1
-                self._ratelog.warning("state-id", "%s", f"state on {sample.key} claims uav_id {st.uav_id}")
+                self._ratelog.warning("state-id", "state on %s claims uav_id %s", sample.key, st.uav_id)
                 continue
             if sender == self.uav_id:
                 continue
@@ -300,12 +300,12 @@ class OnboardAgent:
             ob = msgs.decode(sample.payload, msgs.ObstacleMsg)
         except SchemaError as e:
             self.dropped["obstacle_malformed"] += 1
-            self._ratelog.warning("obs-bad", "%s", f"dropped malformed obstacle on {sample.key}: {e}")
+            self._ratelog.warning("obs-bad", "dropped malformed obstacle on %s: %s", sample.key, e)
             return
         assert isinstance(ob, msgs.ObstacleMsg)
         if ob.oid != oid:
             self.rejected["obstacle_oid_mismatch"] += 1
-            self._ratelog.warning("obs-oid", "%s", f"obstacle on {sample.key} claims oid {ob.oid!r}")
+            self._ratelog.warning("obs-oid", "obstacle on %s claims oid %r", sample.key, ob.oid)
             return
         self.core.set_obstacle(msgs.to_obstacle(ob))
 
@@ -319,7 +319,7 @@ class OnboardAgent:
                 tick = msgs.decode(sample.payload, msgs.ClockTick)
             except SchemaError as e:
                 self.dropped["clock_tick_malformed"] += 1
-                self._ratelog.warning("tick-bad", "%s", f"dropped malformed clock tick: {e}")
+                self._ratelog.warning("tick-bad", "dropped malformed clock tick: %s", e)
                 continue
             assert isinstance(tick, msgs.ClockTick)
             obs = self._obstacle_sub
@@ -469,7 +469,7 @@ class OnboardAgent:
             self.states_sent += 1
         except SchemaError as e:  # a non-finite estimate: published invalid once, not held
             self.rejected["own_state_unencodable"] += 1
-            self._ratelog.warning("own-bad", "%s", f"own state not publishable: {e}")
+            self._ratelog.warning("own-bad", "own state not publishable: %s", e)
 
     def _send_setpoint(self, sp: Any) -> None:
         if self.mav is None:
@@ -480,7 +480,7 @@ class OnboardAgent:
                                                      target_component=COMP_AUTOPILOT))
         except SchemaError as e:
             self.rejected["setpoint_unencodable"] += 1
-            self._ratelog.warning("sp-bad", "%s", f"setpoint not sent: {e}")
+            self._ratelog.warning("sp-bad", "setpoint not sent: %s", e)
 
     def _record_ages(self, t_s: float | None = None) -> None:
         entries = self.core.neighbours.entries
@@ -554,7 +554,7 @@ class OnboardAgent:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 self.lockstep_timeouts += 1
-                self._ratelog.warning("ls-timeout", "%s", f"tick t={t:.3f}: no state from {missing} in time")
+                self._ratelog.warning("ls-timeout", "tick t=%.3f: no state from %s in time", t, missing)
                 break
             self._wake.clear()
             with contextlib.suppress(TimeoutError):

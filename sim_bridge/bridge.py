@@ -73,7 +73,14 @@ from onboard.core.delay import DelayLine, split_loop_ticks
 from onboard.core.measurements import GpsFix, HeadingMeas
 from onboard.core.types import AccelSetpoint, Obstacle
 from sim_bridge.autopilot_mav import sensor_messages, system_time, traffic_messages
-from sim_bridge.world import OBSTACLES_HEADER, OFFBOARD_LOSS_S, TRUTH_HEADER, World, obstacle_rows
+from sim_bridge.world import (
+    OBSTACLES_HEADER,
+    OFFBOARD_LOSS_S,
+    TRUTH_HEADER,
+    World,
+    encode_sim_reply,
+    obstacle_rows,
+)
 from zenflock import keys
 from zenflock import messages as msgs
 from zenflock.config import Scenario
@@ -762,11 +769,10 @@ class Bridge:
         once, or with effective_s (schema /2) on the first tick at or after it."""
         stamp = self.stamp(self.t_s)
 
-        def reply(seq: int, accepted: bool, reason: str, _duplicate: bool, extra: Any) -> bytes:
+        def reply(seq: int, accepted: bool, reason: str, duplicate: bool, extra: Any) -> bytes:
             if not accepted:
                 self._rl.warning("simcmd", "sim/cmd seq %d: refused: %s", seq, reason)
-            return msgs.encode(msgs.SimReply(seq=seq, stamp_s=stamp, accepted=accepted, reason=reason,
-                                             obstacles=extra))
+            return encode_sim_reply(stamp, seq, accepted, reason, duplicate, extra)
 
         return self.world.serve(payload, now_s=self.t_s, monotonic_s=time.monotonic(), reply=reply,
                                 on_applied=self._sim_applied)

@@ -21,6 +21,7 @@ spawned from the scenario's seed).
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -36,7 +37,7 @@ from onboard.core.graph import FormationGraph
 from onboard.core.monitors import applies, theorem1_margins, theorem2_margin
 from onboard.core.types import KinematicState, Obstacle
 from sim_bridge.autopilot_mav import sensor_messages, system_time, traffic_messages
-from sim_bridge.world import OBSTACLES_HEADER, TRUTH_HEADER, World, obstacle_rows
+from sim_bridge.world import OBSTACLES_HEADER, TRUTH_HEADER, World, encode_sim_reply, obstacle_rows
 from zenflock import messages as msgs
 from zenflock.agent_io import own_state_message, peer_input
 from zenflock.command_path import COMMAND_LEAD_S, AgentCommands
@@ -200,19 +201,11 @@ class Harness:
         while self.script and self.script[0].at_s - COMMAND_LEAD_S <= t + 1e-9:
             c = self.script.pop(0)
             self._seq += 1
-            msg = msgs.replace(c.message, seq=self._seq, stamp_s=t, sender="harness")
-            if hasattr(msg, "effective_s"):
-                msg = msgs.replace(msg, effective_s=c.at_s)
-            elif c.at_s > t + 1e-9:  # a message without effective_s: served at its time
-                self.script.insert(0, c)
-                self._seq -= 1
-                return
-            payload = msgs.encode(msg)
+            payload = msgs.encode(msgs.replace(c.message, seq=self._seq, stamp_s=t, sender="harness",
+                                               effective_s=c.at_s))
             replies: list = []
             if c.kind == "sim":
-                def reply(seq: int, accepted: bool, reason: str, _dup: bool, extra: object) -> bytes:
-                    return msgs.encode(msgs.SimReply(seq=seq, stamp_s=t, accepted=accepted, reason=reason,
-                                                     obstacles=extra))  # type: ignore[arg-type]
+                reply = functools.partial(encode_sim_reply, t)
                 replies.append(msgs.decode(self.world.serve(payload, now_s=t, monotonic_s=t, reply=reply)))
             else:
                 for uid, cmds in self.commands.items():
@@ -311,6 +304,7 @@ class Harness:
                     continue  # a non-finite estimate is not publishable (the agent counts it)
             obs_in = [msgs.to_obstacle(msgs.decode(msgs.encode(msgs.from_obstacle(ob)), msgs.ObstacleMsg))
                       for ob in live_obs]
+            live_oids = {ob.oid for ob in obs_in}
             for uid, agent in self.agents.items():
                 for j, st in states.items():
                     if j != uid:
@@ -320,7 +314,7 @@ class Harness:
                         agent.on_peer_state(ks, role=role, received_s=t, leader_id=lid)
                 for ob in obs_in:  # the bridge publishes every live obstacle each tick ...
                     agent.set_obstacle(ob)
-                for oid in set(agent.obstacles) - {ob.oid for ob in obs_in}:
+                for oid in set(agent.obstacles) - live_oids:
                     agent.remove_obstacle(oid)  # ... and deletes a removed one
             # 3. decide and command
             outs = {uid: agent.control(t) for uid, agent in self.agents.items()}
@@ -370,7 +364,7 @@ class Harness:
                 setpoints[uid] = None if m is None else codec.parse_accel_setpoint(as_received(m), own_system=uid)
             w.apply_setpoints(t, setpoints, lost=self.lost_at)
             w.step(self.dt_s)
-        for oid in [ob.oid for ob in (o.to_obstacle() for o in sc.obstacles)]:
+        for oid in (o.oid for o in sc.obstacles):
             if oid not in obs_series:  # a scenario obstacle never met: an empty series still
                 obs_series[oid] = [None] * n_samples
                 th1[oid] = np.full((n_samples, 2), np.nan)

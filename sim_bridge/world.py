@@ -43,8 +43,16 @@ from zenflock.errors import CommandRejectedError, SchemaError
 from zenflock.frames import wrap_deg_180, wrap_deg_360
 from zenflock.mav import codec
 
-__all__ = ["BRIDGE_FAULTS", "OBSTACLES_HEADER", "OFFBOARD_LOSS_S", "TRUTH_HEADER", "AutopilotState", "World",
-           "obstacle_rows"]
+__all__ = [
+    "BRIDGE_FAULTS",
+    "OBSTACLES_HEADER",
+    "OFFBOARD_LOSS_S",
+    "TRUTH_HEADER",
+    "AutopilotState",
+    "World",
+    "encode_sim_reply",
+    "obstacle_rows",
+]
 
 OFFBOARD_LOSS_S = 1.0  # no setpoint for longer than this -> hold (runtime.md)
 BRIDGE_FAULTS = ("gps_loss", "baro_bias", "autopilot_link_loss")
@@ -58,6 +66,13 @@ OBSTACLES_HEADER = "t_s,oid,x_m,y_m,radius_m,base_m,height_m"
 
 #: on_mode(uid, holding, reason): an autopilot entered (True) or left (False) its hold
 ModeHook = Callable[[int, bool, str], None]
+
+
+def encode_sim_reply(stamp_s: float, seq: int, accepted: bool, reason: str, _duplicate: bool,
+                     obstacles: tuple[msgs.ObstacleSpec, ...] | None) -> bytes:
+    """The encoded SimReply of a served sim command, stamped stamp_s (the command path's
+    reply callback with the stamp bound; a repeated seq gets its first reply again)."""
+    return msgs.encode(msgs.SimReply(seq=seq, stamp_s=stamp_s, accepted=accepted, reason=reason, obstacles=obstacles))
 
 
 def obstacle_rows(obstacles: Iterable[Obstacle], stamp_s: float) -> str:
@@ -110,7 +125,6 @@ class World:
         # sim/cmd: the one command path, scheduled on this world's ticks
         self.commands = CommandServer()
         self.tick_t = 0.0  # the tick being run (s): commands applied on receipt take effect at it
-        self.sim_log: list[dict] = []  # every sim command applied: seq, sender, action, t_s, accepted, reason
 
     # ------------------------------------------------------------------ sensing
     def truth(self, uid: int, t_s: float) -> KinematicState:
@@ -294,15 +308,9 @@ class World:
             if fs.uav_id not in self.autopilots:
                 raise CommandRejectedError(f"no UAV {fs.uav_id} in the scenario")
 
-    def execute(self, cmd: msgs.SimCommand, t_s: float) -> tuple[bool, str, tuple[msgs.ObstacleSpec, ...] | None]:
-        """Perform a sim command at t_s (s): (accepted, reason, obstacles of list_obstacles).
-        Obstacles added appear at t_s, their position given at t_s."""
-        out = self._execute(cmd, t_s)
-        self.sim_log.append({"seq": cmd.seq, "sender": cmd.sender, "action": cmd.action, "t_s": t_s,
-                             "accepted": out[0], "reason": out[1]})
-        return out
-
-    def _execute(self, cmd: msgs.SimCommand, t: float) -> tuple[bool, str, tuple[msgs.ObstacleSpec, ...] | None]:
+    def execute(self, cmd: msgs.SimCommand, t: float) -> tuple[bool, str, tuple[msgs.ObstacleSpec, ...] | None]:
+        """Perform a sim command at t (s): (accepted, reason, obstacles of list_obstacles).
+        Obstacles added appear at t, their position given at t."""
         try:
             self.check(cmd)
         except CommandRejectedError as e:

@@ -20,7 +20,7 @@ import signal
 import sys
 import time
 from collections import defaultdict
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -149,14 +149,16 @@ class UpRun:
 
 @contextlib.asynccontextmanager
 async def zenflock_up(out: Path, *, clock: str, duration_s: float, port_offset: int,
-                      seed: int | None = None, scenario: str = "default",
-                      insecure: bool = False) -> AsyncIterator[UpRun]:
+                      seed: int | None = None, scenario: str = "default", insecure: bool = False,
+                      extra_args: Sequence[str] = (), cmdlines: dict[int, str] | None = None) -> AsyncIterator[UpRun]:
     """`python -m zenflock.cli up ... --quiet` on its own router port and port offset;
-    secure (its keys in OUT/keys) unless `insecure`."""
+    secure (its keys in OUT/keys) unless `insecure`; `extra_args` go on the command line.
+    With `cmdlines`, the command line of every child seen while it ran is put there
+    ({pid: command line}). Everything of the run is stopped in `finally`."""
     router = f"{'tcp' if insecure else 'tls'}/127.0.0.1:{free_port()}"
     argv = [sys.executable, "-m", "zenflock.cli", "up", "--scenario", scenario, "--clock", clock,
             "--duration", f"{duration_s:g}", "--out", str(out), "--router", router,
-            "--port-offset", str(port_offset), "--quiet", *(["--insecure"] if insecure else [])]
+            "--port-offset", str(port_offset), "--quiet", *(["--insecure"] if insecure else []), *extra_args]
     if seed is not None:
         argv += ["--seed", str(seed)]
     log_path = out.parent / f"{out.name}-up.log"
@@ -170,7 +172,11 @@ async def zenflock_up(out: Path, *, clock: str, duration_s: float, port_offset: 
     async def watch_children() -> None:
         while proc.returncode is None:
             run.remember_children()
-            await asyncio.sleep(0.5)
+            if cmdlines is not None:
+                for pid in run.children:
+                    if pid not in cmdlines and (cmd := _cmdline(pid)):
+                        cmdlines[pid] = cmd
+            await asyncio.sleep(0.5 if cmdlines is None else 0.2)
 
     watcher = asyncio.create_task(watch_children())
     try:
@@ -210,37 +216,11 @@ def assert_clean_exit(run: UpRun, rc: int) -> dict[str, Any]:
 async def zenflock_up_killing(out: Path, *, kill: str, duration_s: float, scenario: str = "default",
                               clock: str = "lockstep", secure: bool = False,
                               port_offset: int | None = None) -> AsyncIterator[tuple[UpRun, dict[int, str]]]:
-    """`python -m zenflock.cli up --scenario S --clock C --kill-agent KILL [--insecure] --quiet`
-    on a free router port and `port_offset`; yields the run and {pid: command line} of every
-    child seen while it ran; stops everything of the run in `finally`. port_offset: the
-    MAVLink offset (default: a free block, `free_port_offset`)."""
-    port_offset = free_port_offset() if port_offset is None else port_offset
-    router = f"{'tls' if secure else 'tcp'}/127.0.0.1:{free_port()}"
-    argv = [sys.executable, "-m", "zenflock.cli", "up", "--scenario", scenario, "--clock", clock,
-            "--duration", f"{duration_s:g}", "--kill-agent", kill, *([] if secure else ["--insecure"]),
-            "--out", str(out), "--router", router, "--port-offset", str(port_offset), "--quiet"]
-    log_path = out.parent / f"{out.name}-up.log"
-    env = {**os.environ, "PYTHONUNBUFFERED": "1",
-           "PYTHONPATH": os.pathsep.join([str(REPO_ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}
-    with log_path.open("wb") as fh:
-        proc = await asyncio.create_subprocess_exec(*argv, stdin=asyncio.subprocess.DEVNULL, stdout=fh, stderr=fh,
-                                                    cwd=str(REPO_ROOT), env=env, start_new_session=True)
-    run = UpRun(proc=proc, out=out, router=router, port_offset=port_offset, log_path=log_path)
+    """`zenflock_up` with `--kill-agent KILL` (insecure unless `secure`); yields the run and
+    {pid: command line} of every child seen while it ran. port_offset: the MAVLink offset
+    (default: a free block, `free_port_offset`)."""
     cmdlines: dict[int, str] = {}
-
-    async def watch_children() -> None:
-        while proc.returncode is None:
-            run.remember_children()
-            for pid in run.children:
-                if pid not in cmdlines and (cmd := _cmdline(pid)):
-                    cmdlines[pid] = cmd
-            await asyncio.sleep(0.2)
-
-    watcher = asyncio.create_task(watch_children())
-    try:
+    async with zenflock_up(out, clock=clock, duration_s=duration_s, scenario=scenario, insecure=not secure,
+                           port_offset=free_port_offset() if port_offset is None else port_offset,
+                           extra_args=("--kill-agent", kill), cmdlines=cmdlines) as run:
         yield run, cmdlines
-    finally:
-        watcher.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await watcher
-        await run.stop()

@@ -8,8 +8,9 @@ WHEN it is flown once in the harness (`Harness.run(truth_csv=...)`, as `zenflock
 writes it) and once by `zenflock up --clock lockstep` (router, bridge, one agent process
 per UAV, recorder; Zenoh and MAVLink)
 THEN the two truth.csv files are equal byte for byte: every position, velocity, heading
-and airspeed of every UAV at every tick, to the last bit; and every scripted command was
-accepted by both.
+and airspeed of every UAV at every tick, to the last bit; every scripted command was
+accepted by both; and the script acts on its ticks (the harness without it flies the same
+truth until the first command can steer and a different one from the wind's tick on).
 
 What makes it so (issue 12): one World (sim_bridge.world) stepped by the bridge and the
 harness, one command path (zenflock.command_path: sim commands too, at effective_s),
@@ -20,16 +21,13 @@ peers and obstacles summed in ascending id.
 
 from __future__ import annotations
 
-import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
 from sim_bridge.harness import Harness
-from tests.helpers_procs import REPO_ROOT, free_port, free_port_offset
+from tests.helpers_procs import free_port_offset
+from tests.helpers_up import zenflock_up
 from zenflock import config
 from zenflock.command_path import COMMAND_LEAD_S
 
@@ -103,37 +101,35 @@ def _scenario(tmp_path: Path, name: str) -> Path:
 @pytest.mark.slow
 @pytest.mark.timeout(240)
 @pytest.mark.parametrize("name,secure", [("default", True), ("v5", False)])
-def test_harness_and_lockstep_processes_fly_the_same_truth(tmp_path: Path, name: str, secure: bool) -> None:
+async def test_harness_and_lockstep_processes_fly_the_same_truth(tmp_path: Path, name: str, secure: bool) -> None:
     path = _scenario(tmp_path, name)
     # the harness
     h = Harness(config.load_scenario(str(path)))
-    res = h.run(DURATION_S, truth_csv=tmp_path / "harness_truth.csv")
+    h.run(DURATION_S, truth_csv=tmp_path / "harness_truth.csv")
     refused = [(at, kind, r.reason) for at, kind, rs in h.replies for r in rs if not r.accepted]
     assert not refused, refused
     due = [c for c in config.load_scenario(str(path)).commands if c.at_s - COMMAND_LEAD_S <= DURATION_S]
     assert len(h.replies) == len(due)
+    # the script acts, on its ticks: without it the truth is the same until the obstacle
+    # added at 2 s can steer (2.02 s) and differs at the latest from the wind set at 4 s
+    Harness(config.load_scenario(name)).run(DURATION_S, truth_csv=tmp_path / "unscripted_truth.csv")
+    a = (tmp_path / "harness_truth.csv").read_text().splitlines()
+    u = (tmp_path / "unscripted_truth.csv").read_text().splitlines()
+    first = next(i for i, (x, y) in enumerate(zip(a, u, strict=True)) if x != y)
+    assert 2.02 - 1e-9 <= float(a[first].split(",")[0]) <= 4.0 + 1e-9, a[first]
     # the distributed run
     out = tmp_path / "up"
-    router = f"{'tls' if secure else 'tcp'}/127.0.0.1:{free_port()}"
-    env = {**os.environ, "PYTHONUNBUFFERED": "1",
-           "PYTHONPATH": os.pathsep.join([str(REPO_ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}
-    r = subprocess.run([sys.executable, "-m", "zenflock.cli", "up", "--scenario", str(path), "--clock", "lockstep",
-                        "--duration", f"{DURATION_S:g}", "--out", str(out), "--router", router,
-                        "--port-offset", str(free_port_offset()), "--quiet",
-                        *([] if secure else ["--insecure"])],
-                       capture_output=True, text=True, timeout=200, cwd=REPO_ROOT, env=env)
-    assert r.returncode in (0, 1), r.stderr[-3000:]
-    summary = json.loads((out / "summary.json").read_text())
+    async with zenflock_up(out, clock="lockstep", duration_s=DURATION_S, port_offset=free_port_offset(),
+                           scenario=str(path), insecure=not secure) as run:
+        rc = await run.wait_exit(200)
+    assert rc in (0, 1), run.log_tail()
+    summary = run.summary()
     sent = [c for c in summary["commands"] if c["sent"]]
     assert len(sent) == len(due) and all(c.get("accepted") for c in sent), summary["commands"]
-    bridge = json.loads((out / "bridge.json").read_text())
+    bridge = run.read_json("bridge.json")
     assert bridge["deterministic"] is True, bridge.get("nondeterminism")
     # THEN: byte for byte
-    a = (tmp_path / "harness_truth.csv").read_text().splitlines()
     b = (out / "truth.csv").read_text().splitlines()
     assert len(a) == len(b) == 1 + len(h.ids) * (round(DURATION_S * 50) + 1)
     first = next((i for i, (x, y) in enumerate(zip(a, b, strict=True)) if x != y), None)
     assert first is None, f"first difference at line {first + 1}:\nharness {a[first]}\nup      {b[first]}"
-    # the commands did something: the obstacle was met and the run held and returned
-    clear = res.summary()["obstacle_clearance_m"]
-    assert all("late" in per for per in clear.values()), clear

@@ -55,7 +55,7 @@ class NotLeadingError(CommandRejectedError):
 
 class CommandServer:
     """Serves commands by the module's steps; `rejected` counts every refusal by reason,
-    `late` the commands applied after their effective_s, `applied` every application."""
+    `late` the commands applied after their effective_s."""
 
     def __init__(self, *, bucket: TokenBucket | None = None, memory: int = SEQ_MEMORY,
                  duplicate_of: Callable[[bytes], bytes] | None = None) -> None:
@@ -66,7 +66,6 @@ class CommandServer:
         self.memory = memory
         self.rejected: dict[str, int] = defaultdict(int)
         self.late = 0
-        self.applied = 0
         self._seen: dict[tuple[str, str], dict[int, bytes]] = defaultdict(dict)
         self._pending: list[tuple[float, int, Callable[[], Any]]] = []
         self._order = itertools.count()
@@ -90,14 +89,13 @@ class CommandServer:
         except SchemaError as e:
             self._refuse("command_malformed", on_refused)
             return reply(0, False, f"malformed command: {e}", False, None)
-        return self.serve_message(kind, cmd, now_s=now_s, check=check, apply=apply, reply=reply,
-                                  describe=describe, on_refused=on_refused)
+        return self._serve_decoded(kind, cmd, now_s=now_s, check=check, apply=apply, reply=reply,
+                                   describe=describe, on_refused=on_refused)
 
-    def serve_message(self, kind: str, cmd: Any, *, now_s: float, check: Callable[[Any], None],
-                      apply: Callable[[Any], Any], reply: ReplyFn, describe: Callable[[Any], str] | None = None,
-                      on_refused: Callable[[str], None] | None = None) -> bytes:
-        """Steps 3-5 for a decoded command (the harness's scripted commands enter here
-        after the same encode/decode as on the wire)."""
+    def _serve_decoded(self, kind: str, cmd: Any, *, now_s: float, check: Callable[[Any], None],
+                       apply: Callable[[Any], Any], reply: ReplyFn, describe: Callable[[Any], str] | None,
+                       on_refused: Callable[[str], None] | None) -> bytes:
+        """Steps 3-5 of the module docstring for a decoded command."""
         seen = self._seen[(kind, cmd.sender)]
         old = seen.get(cmd.seq)
         if old is not None:
@@ -111,12 +109,12 @@ class CommandServer:
         effective = getattr(cmd, "effective_s", None)
         extra: Any = None
         if effective is not None and effective > now_s + _EPS_S:
-            heapq.heappush(self._pending, (effective, next(self._order), lambda: self._apply(apply, cmd)))
+            heapq.heappush(self._pending, (effective, next(self._order), lambda: apply(cmd)))
             verdict = f"accepted for t = {effective:.3f} s"
         else:
             if effective is not None:
                 self.late += 1
-            out = self._apply(apply, cmd)
+            out = apply(cmd)
             if isinstance(out, tuple) and len(out) == 3:
                 accepted, reason, extra = out
                 if not accepted:
@@ -129,25 +127,14 @@ class CommandServer:
             verdict = f"{verdict}: {describe(cmd)}"
         return self._remember(seen, cmd.seq, reply(cmd.seq, True, verdict, False, extra))
 
-    def apply_due(self, t_s: float) -> int:
+    def apply_due(self, t_s: float) -> None:
         """Apply every scheduled command due at t_s (s, run clock), in effective_s order
-        then arrival order; returns how many ran."""
-        n = 0
+        then arrival order."""
         while self._pending and self._pending[0][0] <= t_s + _EPS_S:
             _, _, run = heapq.heappop(self._pending)
             run()
-            n += 1
-        return n
-
-    @property
-    def pending(self) -> int:
-        return len(self._pending)
 
     # ------------------------------------------------------------------ internals
-    def _apply(self, apply: Callable[[Any], Any], cmd: Any) -> Any:
-        self.applied += 1
-        return apply(cmd)
-
     def _refuse(self, reason: str, on_refused: Callable[[str], None] | None) -> None:
         self.rejected[reason] += 1
         if on_refused is not None:
@@ -202,9 +189,9 @@ class AgentCommands:
                                  check=heard_then_check, apply=apply, reply=self._reply, describe=describe,
                                  on_refused=self.on_refused)
 
-    def apply_due(self, t_s: float) -> int:
+    def apply_due(self, t_s: float) -> None:
         """At the start of the tick of t_s: apply what is scheduled for it."""
-        return self.server.apply_due(t_s)
+        self.server.apply_due(t_s)
 
     # ------------------------------------------------------------------ the three kinds
     def leader(self, payload: Any, *, monotonic_s: float) -> bytes:

@@ -393,7 +393,7 @@ class Run:
             self._say(text)
 
     async def _send(self, gs: Any, c: Any, t0_stamp: float) -> None:
-        msg = msgs.replace(c.message, effective_s=t0_stamp + c.at_s) if hasattr(c.message, "effective_s") else c.message
+        msg = msgs.replace(c.message, effective_s=t0_stamp + c.at_s)  # every scripted kind carries it
         entry: dict[str, Any] = {"at_s": c.at_s, "kind": c.kind, "sent": True}
         try:
             replies = await gs.send(msg, check=True)

@@ -356,8 +356,9 @@ class AgentCore:
             else:
                 target = min(target, h.state.h_m - dh)
         if not active:
-            self._separating = set()
-            self._separation_course = None
+            if self._separating:  # the separation ends
+                self._separating = set()
+                self._separation_course = None
             return cmd
         ids = {h.state.uav_id for h in active}
         if ids - self._separating:  # a hazard new to the separation: (re)start the turn hold
