@@ -174,6 +174,23 @@ def test_separation_holds_the_turn_until_clear_even_after_an_earlier_separation(
     assert out.heading_deg == 60.0
 
 
+def test_every_leader_tick_runs_the_separation_so_a_start_up_hazard_is_forgotten() -> None:
+    """GIVEN a leader that separated from a spurious start-up hazard (cleared at once)
+    WHEN it then flies control ticks without any hazard THEN a lost airframe appearing
+    next at the formation's altitude holds the turn again (the realtime 2@39 collision:
+    the separation ran only on ticks with hazards, so the first one was never ended)."""
+    h = Harness(load_scenario("default"))
+    h.run(1.0)
+    core = h.agents[1]
+    turn = LeaderCommand(altitude_m=600.0, heading_deg=60.0, airspeed_mps=56.0)
+    own = core.own
+    core.hazard_separation(turn, own, [_hazard(2, own.stamp_s, own.x_m + 5.0, own.y_m - 8.7, 0.0)], {})  # far below
+    core.control(own.stamp_s + 0.02)  # no hazard on this tick
+    here = core.own
+    out = core.hazard_separation(turn, here, [_hazard(2, here.stamp_s, here.x_m + 5.0, here.y_m - 8.7, here.h_m)], {})
+    assert out.heading_deg == pytest.approx(here.heading_deg)
+
+
 def test_a_second_hazard_restarts_the_turn_hold() -> None:
     """GIVEN a separation from lost airframe 2 that is already clear WHEN a second lost
     airframe (3) appears at the formation's altitude THEN the course is held again."""
