@@ -7,6 +7,7 @@
     zenflock margin [--json]        theoretical delay margins of the consensus loop (zenflock.margin)
     zenflock sweep --link L ...     measured delay/loss tolerance vs the margins (zenflock.sweep)
     zenflock bench --out FILE.json  benchmarks of every layer against its floor (zenflock.bench)
+    zenflock campaign --count K ... seeded encounter campaign: avoidance success (zenflock.campaign)
 
 A bad argument or config field gets a message naming it and exit code 2; errors the
 project raises on purpose (ZenflockError) end with their message, never a traceback.
@@ -20,6 +21,7 @@ import sys
 from collections.abc import Callable, Sequence
 
 from zenflock.bench.runner import add_parser as add_bench
+from zenflock.campaign.cli import add_parser as add_campaign
 from zenflock.errors import ZenflockError
 from zenflock.launch import add_parser as add_up
 from zenflock.margin import add_parser as add_margin
@@ -69,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
     ss.set_defaults(func=_sim)
 
     # subcommands that live in their own modules register themselves
-    for add in (add_up, add_bench, add_margin, add_sweep, add_keys):
+    for add in (add_up, add_bench, add_margin, add_sweep, add_keys, add_campaign):
         add(sub)
 
     sc = sub.add_parser("check", help="validate a scenario file")
