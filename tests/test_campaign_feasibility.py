@@ -1,7 +1,7 @@
 """Feasibility of an encounter before it is flown (zenflock.campaign.feasibility, issue 13).
 
 Constructed cases, each one failing if a part of the rule were wrong: the threat test on
-the nominal path (straight, turned by a scripted command, climbed, drifted by wind), the
+the nominal path (straight, turned by a scripted command, climbed, timed by the wind), the
 detection from the sensing range and an obstacle's appear_s, the escapes' kinematic
 limits (a late wide cylinder cannot be turned around but a thin one can be climbed over),
 the monotonic effect of the reaction time, and the exact min clearance against a brute
@@ -138,15 +138,23 @@ def test_a_commanded_climb_is_flown_at_the_climb_rate_limit(y_m: float, threat: 
     assert classify(sc).threatened is threat
 
 
-@pytest.mark.parametrize("east_mps,threat", [(0.0, False), (3.5, True), (-3.5, False)])
-def test_crosswind_drifts_the_nominal_path(east_mps: float, threat: bool) -> None:
+@pytest.mark.parametrize("east_mps", [0.0, 8.0, -8.0])
+def test_a_crosswind_does_not_drift_the_course_held(east_mps: float) -> None:
     """GIVEN a cylinder 100 m east of the path, 1.5 km ahead (80 m clear without wind)
-    WHEN a 3.5 m/s wind blows toward east (heading held, the formation drifts 94 m in the
-    26.8 s to it) THEN a threat; toward west THEN further off, no threat."""
+    WHEN an 8 m/s crosswind blows either way THEN still no threat, at the same clearance:
+    the leader holds its course over ground and crabs into the wind (hz.leader_accel)."""
     f = classify(triangle([cylinder(x=100.0)], wind={"east_mps": east_mps}))
-    assert f.threatened is threat
-    if east_mps == 0.0:
-        assert_allclose(f.nominal_min_clearance_m, 100.0 - 5.0 - 15.0, atol=1e-3)
+    assert not f.threatened
+    assert_allclose(f.nominal_min_clearance_m, 100.0 - 5.0 - 15.0, atol=1e-3)
+
+
+@pytest.mark.parametrize("north_mps,threat", [(0.0, True), (6.0, False), (-6.0, False)])
+def test_a_head_or_tailwind_changes_when_the_formation_arrives(north_mps: float, threat: bool) -> None:
+    """GIVEN a cylinder (r 10 m) crossing the path westward at 30 m/s, timed to be on the
+    leader at 20 s in still air WHEN the wind along the path is 0 THEN a threat; with 6 m/s
+    of tail- or headwind the formation is there 120 m early or late THEN it misses."""
+    ob = cylinder(x=600.0, y=20.0 * V_MPS, vx=-30.0, r=10.0)
+    assert classify(triangle([ob], wind={"north_mps": north_mps})).threatened is threat
 
 
 # --- the shipped encounters ------------------------------------------------------------------

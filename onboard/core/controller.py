@@ -88,6 +88,8 @@ class FlightController:
         self.avoidance = avoidance
         self._slot_key: tuple | None = None
         self._slots: dict[int, tuple[float, float]] = {}
+        self._footprint_key: tuple | None = None
+        self._footprint_pts: tuple[tuple[float, float], ...] = ((0.0, 0.0),)
 
     # ------------------------------------------------------------------ helpers
     def offset_of(self, uav_id: int, leader_id: int) -> float:
@@ -102,6 +104,16 @@ class FlightController:
             return 0.0
         ranks = (n_followers + 1) // 2
         return ranks * self.formation.spacing_m * 0.5
+
+    def _footprint(self, followers: Sequence[int]) -> tuple[tuple[float, float], ...]:
+        """The formation's slot points (along_m, right_m) in the leader's frame, the
+        leader's (0, 0) first: the rigid body the leader's obstacle field steers."""
+        key = (tuple(followers), self.formation.shape, self.formation.spacing_m)
+        if self._footprint_key != key:
+            self._footprint_key = key
+            slots = hz.slot_offsets(followers, shape=self.formation.shape, spacing_m=self.formation.spacing_m)
+            self._footprint_pts = ((0.0, 0.0), *(slots[u] for u in sorted(slots)))
+        return self._footprint_pts
 
     # ------------------------------------------------------------------ step
     def step(
@@ -198,10 +210,14 @@ class FlightController:
             sx, sy = hz.slot_position(leader_state, off)
             slot_err = math.hypot(sx - own.x_m, sy - own.y_m)
         if is_leader or leader_state is None:
+            # the leader steers its formation's footprint (its slot points) clear; a follower
+            # without a leader flies alone (its own point)
+            footprint = self._footprint(followers) if is_leader and self.avoidance != "classic" else None
             obs = hz.obstacle_accel(
                 own, obstacles, method=self.avoidance if self.avoidance != "composite" else "improved",
                 params=g, inflate_m=max(sp.xi_m, sp.zeta_m) + half_width + g.obstacle_buffer_m, sensing_range_m=sp.sensing_range_m,
-                vertical_margin_m=self.vertical.safe_height_m,
+                vertical_margin_m=self.vertical.safe_height_m, footprint=footprint,
+                footprint_inflate_m=max(sp.xi_m, sp.zeta_m) + g.obstacle_buffer_m,
             )
         else:
             # a follower keeps its slot: the formation passes as a rigid body

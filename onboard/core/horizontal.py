@@ -30,7 +30,7 @@ fields below are zenflock's (README, "What the paper leaves open"):
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -202,6 +202,59 @@ def improved_obstacle_accel(
     return mag * nx / n, mag * ny / n
 
 
+def formation_obstacle_accel(
+    leader: KinematicState, obstacle: Obstacle, footprint: Iterable[tuple[float, float]], *,
+    params: GuidanceParams, inflate_m: float, fallback_inflate_m: float,
+) -> tuple[float, float]:
+    """The leader's improved APF on the whole formation's footprint (m/s^2, ENU): the
+    formation treated as the rigid body of Sec. V-A, every slot point (along_m, right_m)
+    of `footprint` (the leader's (0, 0) included) moving with the leader's velocity.
+
+    Theorem 1 (Eq. 15) keeps the leader off a static obstacle by more than the nearest
+    follower's offset, and Theorem 2 (Eq. 16) covers a moving obstacle on a path parallel
+    to the formation's; a leader-only field inflated by the formation's half-width (the
+    earlier zenflock field, `improved_obstacle_accel`) covers exactly those cases, but an
+    obstacle crossing at an angle meets the trailing ranks of a deep V at offsets the
+    half-width does not bound. Here, with v_r the relative velocity, n its right normal and
+    s_j the offset along n of slot point j at its closest approach (constant under constant
+    velocities), the footprint's extent [s_lo, s_hi] over the points still approaching
+    (t*_j > 0) must leave the keep-out band |s| < r0 + inflate_m. The push is along +n or
+    -n, the side needing the smaller shift (right on a tie: the rules of the air), with
+    Khatib's magnitude on rho = hypot(a, max(-shift, 0)) - max(shift, 0): shift = how far
+    the footprint must still move (negative: its clearance), a = how far beyond
+    `obstacle_lookahead_s` of travel the first approaching point still is (0 inside it).
+    This keeps Theorem 1's and 2's premise (the formation's footprint off the obstacle by
+    xi / zeta) and extends Theorem 2 to any crossing angle: zenflock's extension.
+    Once every point has passed, the radial classic term on the leader remains, inflated
+    by fallback_inflate_m (as `improved_obstacle_accel` does)."""
+    vx, vy = leader.vx_mps - obstacle.vx_mps, leader.vy_mps - obstacle.vy_mps
+    vn = math.hypot(vx, vy)
+    if vn < _EPS:
+        return classic_obstacle_accel(leader, obstacle, params=params, inflate_m=fallback_inflate_m)
+    ux, uy = vx / vn, vy / vn
+    nx, ny = uy, -ux  # right of the relative velocity
+    f, r = forward_right(leader.heading_deg)
+    px0, py0 = leader.x_m - obstacle.x_m, leader.y_m - obstacle.y_m
+    s_lo, s_hi, t_first = math.inf, -math.inf, math.inf
+    for along, right in footprint:
+        px = px0 + along * f[0] + right * r[0]
+        py = py0 + along * f[1] + right * r[1]
+        t_star = -(px * ux + py * uy) / vn
+        if t_star <= 0.0:
+            continue  # this point has passed the obstacle
+        s = px * nx + py * ny
+        s_lo, s_hi, t_first = min(s_lo, s), max(s_hi, s), min(t_first, t_star)
+    if not math.isfinite(t_first):
+        return classic_obstacle_accel(leader, obstacle, params=params, inflate_m=fallback_inflate_m)
+    keep = obstacle.radius_m + inflate_m
+    right_shift, left_shift = keep - s_lo, s_hi + keep
+    side, shift = (1.0, right_shift) if right_shift <= left_shift else (-1.0, left_shift)
+    a = max(0.0, t_first - params.obstacle_lookahead_s) * vn
+    rho = math.hypot(a, max(-shift, 0.0)) - max(shift, 0.0)
+    mag = _khatib_magnitude(rho, params.obstacle_influence_m, params.obstacle_gain)
+    return mag * side * nx, mag * side * ny
+
+
 def obstacle_accel(
     own: KinematicState,
     obstacles: Iterable[Obstacle],
@@ -212,11 +265,15 @@ def obstacle_accel(
     sensing_range_m: float,
     vertical_margin_m: float,
     influence_m: float | None = None,
+    footprint: Sequence[tuple[float, float]] | None = None,
+    footprint_inflate_m: float = 0.0,
 ) -> tuple[float, float]:
     """Sum of the obstacle fields of every sensed obstacle that overlaps in height.
 
     influence_m, when given, replaces params.obstacle_influence_m (the classic field only:
-    a follower's last-resort radial field)."""
+    a follower's last-resort radial field). footprint (the leader's: its formation's slot
+    points, `formation_obstacle_accel`) replaces the improved field's single point, with
+    footprint_inflate_m as its keep-out margin and inflate_m once every point has passed."""
     if method == "off":
         return 0.0, 0.0
     ax = ay = 0.0
@@ -227,6 +284,9 @@ def obstacle_accel(
             continue
         if method == "classic":
             fx, fy = classic_obstacle_accel(own, ob, params=params, inflate_m=inflate_m, influence_m=influence_m)
+        elif footprint is not None:
+            fx, fy = formation_obstacle_accel(own, ob, footprint, params=params, inflate_m=footprint_inflate_m,
+                                              fallback_inflate_m=inflate_m)
         else:
             fx, fy = improved_obstacle_accel(own, ob, params=params, inflate_m=inflate_m)
         ax += fx

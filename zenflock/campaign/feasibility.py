@@ -11,10 +11,15 @@ The rule (docs/campaign.md, "Feasibility: avoidable or not"):
    airspeed); follower i sits at its slot s_i = (along_i, right_i) of
    `onboard.core.horizontal.slot_offsets` in the leader's frame,
        p_i = p_L + along_i f(psi) + right_i r(psi),  f = (sin psi, cos psi), r = (cos psi, -sin psi),
-   at altitude h_i = h_L + d_i (formation.altitude_offsets_m, default 0). Ground velocity
-       v = sqrt(V^2 - vh^2) f(psi) + (wind.east_mps, wind.north_mps)
-   (airspeed V along the heading, less what the climb takes; constant wind, no gusts, no
-   vertical wind). Heading moves toward its target at the turn-rate limit
+   at altitude h_i = h_L + d_i (formation.altitude_offsets_m, default 0). psi is the
+   course over ground, which the leader's guidance holds (`hz.leader_accel`; followers
+   keep their slots in the frame of that course), crabbing into the wind: ground velocity
+       v = (sqrt(V_h^2 - w_c^2) + w_a) f(psi),  V_h = sqrt(V^2 - vh^2),
+   with w_a = w . f(psi) and w_c = w . r(psi) the along- and cross-track parts of the
+   constant wind w = (wind.east_mps, wind.north_mps) (V the airspeed, less what the climb
+   takes; no gusts, no vertical wind; the start's transient, about a second flying the
+   initial heading before the course is taken up, is left out). Heading moves toward its
+   target at the turn-rate limit
        omega = min(airframe.yaw_rate_limit_dps, deg(guidance.max_lateral_accel_mps2 / V)),
    airspeed at airframe.accel_along_limit_mps2 toward a target clipped to
    [airspeed_min_mps, airspeed_max_mps], altitude at guidance.climb_rate_limit_mps toward
@@ -67,6 +72,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -242,10 +248,18 @@ class _Model:
             vh[m] = v[m] * np.sin(gamma)
             h[m] = np.clip(_integrate(h0, vh[m], dt), self.floor_m, self.ceiling_m)
             vh[m, (h[m] <= self.floor_m) | (h[m] >= self.ceiling_m)] = 0.0
-        hs = np.sqrt(np.maximum(v * v - vh * vh, 0.0))  # horizontal airspeed
-        x = _integrate(x0, hs * sin_psi + self.wind_mps[0], dt)
-        y = _integrate(y0, hs * cos_psi + self.wind_mps[1], dt)
+        g = self.ground_speed(np.sqrt(np.maximum(v * v - vh * vh, 0.0)), sin_psi, cos_psi)
+        x = _integrate(x0, g * sin_psi, dt)
+        y = _integrate(y0, g * cos_psi, dt)
         return _Path(x, y, h, psi, v, vh, sin_psi, cos_psi)
+
+    def ground_speed(self, hs: Any, sin_psi: Any, cos_psi: Any) -> Any:
+        """Ground speed (m/s) along course psi at horizontal airspeed hs in the wind,
+        crabbing into the crosswind: sqrt(hs^2 - w_c^2) + w_a (rule 1)."""
+        we, wn = self.wind_mps
+        w_a = we * sin_psi + wn * cos_psi
+        w_c = we * cos_psi - wn * sin_psi
+        return np.sqrt(np.maximum(hs * hs - w_c * w_c, 0.0)) + w_a
 
     def fly_waypoints(self, start: tuple[float, ...], n: int, cmd: _Command) -> tuple[_Path, _Command]:
         """One nominal leg of n steps toward cmd's waypoints, stepped sample by sample (the
@@ -260,15 +274,18 @@ class _Model:
         psis = np.empty(n + 1)
         xs, ys = np.empty(n + 1), np.empty(n + 1)
         xs[0], ys[0], psis[0] = x, y, psi
-        we, wn = self.wind_mps
-        gx, gy = hs[0] * math.sin(math.radians(psi)) + we, hs[0] * math.cos(math.radians(psi)) + wn
+        def ground(k: int, psi_deg: float) -> tuple[float, float]:
+            sp, cp = math.sin(math.radians(psi_deg)), math.cos(math.radians(psi_deg))
+            g = float(self.ground_speed(hs[k], sp, cp))
+            return g * sp, g * cp
+
+        gx, gy = ground(0, psi)
         for k in range(n):
             while wps and math.hypot(wps[0][0] - x, wps[0][1] - y) <= self.wp_radius_m:
                 wps.pop(0)
             course = math.degrees(math.atan2(wps[0][0] - x, wps[0][1] - y)) if wps else cmd.heading_deg
             psi += min(max(wrap_deg_180(course - psi), -lim[k]), lim[k])
-            gx1 = hs[k + 1] * math.sin(math.radians(psi)) + we
-            gy1 = hs[k + 1] * math.cos(math.radians(psi)) + wn
+            gx1, gy1 = ground(k + 1, psi)
             x, y = x + 0.5 * (gx + gx1) * dt, y + 0.5 * (gy + gy1) * dt
             gx, gy = gx1, gy1
             xs[k + 1], ys[k + 1], psis[k + 1] = x, y, psi

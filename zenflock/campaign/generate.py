@@ -23,6 +23,9 @@ encounter:
   leader or any follower) at t_meet (10-16 s), its centre within 0.6 radii of that
   member's nominal position (so the encounter is real: without avoidance the member
   enters the cylinder, unless the wind or the altitude change takes it out);
+* 30 % of obstacles (POPUP_SHARE) pop up: they exist (are sensed) only from 1-6 s before
+  the meeting (`appear_s`), which is what makes some encounters unavoidable
+  (`zenflock.campaign.feasibility`);
 * the family fixes the obstacle's motion or the leader's manoeuvre:
 
   ===============  ===========================================================
@@ -65,6 +68,7 @@ SPACING_M = 10.0
 YAW_RATE_DPS = 12.0  # the airframe's turn-rate limit (AirframeParams default)
 CLIMB_RATE_MPS = 5.0  # the leader's commanded climb-rate limit (GuidanceParams default)
 RECOVERY_WINDOW_S = 16.0  # flown after the last meeting, for the formation to re-form
+POPUP_SHARE = 0.3  # of obstacles sensed only 1-6 s before the meeting (appear_s)
 
 
 @dataclass(frozen=True)
@@ -187,6 +191,8 @@ def _obstacle(rng: np.random.Generator, kind: str, oid: str, *, t_meet: float, t
     ob = {"oid": oid, "x_m": round(cx - vx * t_meet, 3), "y_m": round(cy - vy * t_meet, 3),
           "vx_mps": round(vx, 3), "vy_mps": round(vy, 3), "radius_m": round(radius, 2),
           "base_m": round(base, 1), "height_m": round(top - base, 1)}
+    if rng.random() < POPUP_SHARE:  # sensed late: appears 1-6 s before the meeting
+        ob["appear_s"] = round(max(0.0, t_meet - float(rng.uniform(1.0, 6.0))), 2)
     return ob, vr
 
 
