@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import time
 from pathlib import Path
@@ -40,6 +41,10 @@ def _csv_list(kind: type, name: str):
     return parse
 
 
+def _terminate(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("campaign", help="seeded encounter campaign: avoidance success, margins, failures",
                        description=__doc__.splitlines()[0])
@@ -59,7 +64,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=int, default=None, help="local worker processes (default: the cores)")
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                    help="run on this Dask scheduler instead of local processes")
-    p.add_argument("--no-maps", action="store_true", help="skip the failure maps (they fly each failure again)")
+    p.add_argument("--no-maps", action="store_true", help="skip the failure maps (failures/NNNNN.png)")
     p.set_defaults(func=campaign_main)
 
 
@@ -79,6 +84,7 @@ def campaign_main(ns: argparse.Namespace) -> int:
     print(f"[campaign] seed {ns.seed}: {ns.count} encounters ({already} already in {out}) on {where}",
           file=sys.stderr, flush=True)
     progress = ProgressLine(sys.stderr, resumed=already)
+    previous = signal.signal(signal.SIGTERM, _terminate)  # like Ctrl-C: stop the workers, keep what is written
     try:
         rows, _ = run_encounters(out, count=ns.count, seed=ns.seed, options=options, avoidance=ns.avoidance,
                                  workers=ns.workers, scheduler=ns.scheduler, progress=progress)
@@ -87,10 +93,12 @@ def campaign_main(ns: argparse.Namespace) -> int:
         print(f"[campaign] interrupted: {kept} of {ns.count} encounters are in {out}; "
               "the same command resumes", file=sys.stderr, flush=True)
         raise
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     wall = time.monotonic() - t0
     (out / "campaign.csv").write_text(table_csv(rows))
     summary = summarize(rows, seed=ns.seed, options=options, wall_s=round(wall, 1))
-    write_failures(out, rows, seed=ns.seed, options=options, avoidance=ns.avoidance, maps=not ns.no_maps)
+    write_failures(out, rows, seed=ns.seed, options=options, maps=not ns.no_maps)
     write_json(out / "summary.json", summary)
     plot_clearance(rows, out / "clearance_hist.png")
     plot_success(summary, out / "success_by_family.png")

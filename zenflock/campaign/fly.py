@@ -132,6 +132,25 @@ def failure_cause(res: HarnessResult) -> str:
     return "; ".join(causes)
 
 
+MAP_EVERY_S = 0.2  # sampling of a failure's map (s)
+
+
+def map_data(on: HarnessResult, off: HarnessResult) -> dict[str, Any]:
+    """What a failure's map draws (ENU metres, every MAP_EVERY_S): the horizontal tracks
+    of every UAV with and without avoidance, and each obstacle's centre and radius."""
+    def tracks(res: HarnessResult) -> dict[str, Any]:
+        tr = res.truth
+        step = max(1, round(MAP_EVERY_S / max(float(tr.t_s[1] - tr.t_s[0]), 1e-9))) if len(tr.t_s) > 1 else 1
+        ks = range(0, len(tr.t_s), step)
+        return {"t_s": [round(float(tr.t_s[k]), 3) for k in ks],
+                "xy_m": [[[round(float(tr.pos_m[k, n, 0]), 2), round(float(tr.pos_m[k, n, 1]), 2)] for k in ks]
+                         for n in range(len(tr.ids))],
+                "obstacles": {oid: [None if (ob := series[k]) is None else
+                                    [round(ob.x_m, 2), round(ob.y_m, 2), ob.radius_m] for k in ks]
+                              for oid, series in tr.obstacles.items()}}
+    return {"ids": list(on.truth.ids), "on": tracks(on), "off": tracks(off)}
+
+
 def fly(seed: int, index: int, options: Options | None = None, avoidance: str = "composite") -> dict[str, Any]:
     """Generate, classify and fly encounter `index` of campaign `seed`; one table row
     (plain JSON values; `wall_s` is the only field that differs between runs)."""
@@ -178,5 +197,6 @@ def fly(seed: int, index: int, options: Options | None = None, avoidance: str = 
         "off_min_obstacle_clearance_m": _finite(s_off["min_obstacle_clearance_m"]),
         "off_uav_contacts": int(s_off["contacts"]),
         "cause": "" if cleared else failure_cause(on),
+        "map": None if cleared else map_data(on, off),
         "wall_s": round(time.perf_counter() - t0, 3),
     }

@@ -20,7 +20,7 @@ encounter:
   (`zenflock.params.SensorParams`);
 * one obstacle (three for "multi"), a cylinder of radius 8-30 m whose height band spans
   the formation's altitudes, timed to meet one member of the formation (drawn: the
-  leader or any follower) at t_meet (10-16 s), its centre within 0.6 radii of that
+  leader or any follower) at t_meet (8-11 s), its centre within 0.6 radii of that
   member's nominal position (so the encounter is real: without avoidance the member
   enters the cylinder, unless the wind or the altitude change takes it out);
 * 30 % of obstacles (POPUP_SHARE) pop up: they exist (are sensed) only from 1-6 s before
@@ -67,7 +67,7 @@ AIRSPEED_MPS = 56.0
 SPACING_M = 10.0
 YAW_RATE_DPS = 12.0  # the airframe's turn-rate limit (AirframeParams default)
 CLIMB_RATE_MPS = 5.0  # the leader's commanded climb-rate limit (GuidanceParams default)
-RECOVERY_WINDOW_S = 16.0  # flown after the last meeting, for the formation to re-form
+RECOVERY_WINDOW_S = 12.0  # flown after the last meeting, for the formation to re-form
 POPUP_SHARE = 0.3  # of obstacles sensed only 1-6 s before the meeting (appear_s)
 
 
@@ -209,7 +209,7 @@ def generate(seed: int, index: int, options: Options = Options()) -> Encounter:
     w_dir = math.radians(float(rng.uniform(0.0, 360.0)))
     wind = (round(w_speed * math.sin(w_dir), 3), round(w_speed * math.cos(w_dir), 3))
     alt0 = ALT_M + round(float(rng.uniform(-15.0, 15.0)), 1)  # the altitude change before the encounter
-    t_meet = float(rng.uniform(10.0, 16.0))
+    t_meet = float(rng.uniform(8.0, 11.0))
     commands: list[dict[str, Any]] = []
     turn = None
     alt_lo, alt_hi = min(ALT_M, alt0) - 5.0, max(ALT_M, alt0) + 5.0

@@ -31,7 +31,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from zenflock.campaign.fly import encounter_scenario, scenario_toml
+from zenflock.campaign.fly import scenario_toml
 from zenflock.campaign.generate import Options, generate
 
 COLUMNS = ("index", "family", "n_uavs", "n_obstacles", "t_meet_s", "radius_m", "obstacle_speed_mps", "wind_mps",
@@ -152,41 +152,39 @@ def plot_success(summary: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
-def plot_failure_map(seed: int, index: int, options: Options, avoidance: str, path: Path) -> None:
-    """Map of one encounter flown again (deterministic): trajectories with and without
-    avoidance, the obstacles' paths and their discs when the formation was nearest."""
-    from sim_bridge.harness import Harness
-
-    enc = generate(seed, index, options)
-    sc = encounter_scenario(enc)
-    on = Harness(sc, avoidance=avoidance).run(enc.duration_s).truth
-    off = Harness(sc, avoidance="off").run(enc.off_duration_s).truth
+def plot_failure_map(row: dict[str, Any], path: Path) -> None:
+    """Map of one encounter not cleared, from its row's `map` (`fly.map_data`):
+    trajectories with and without avoidance, the obstacles' paths and their discs when the
+    formation was nearest."""
+    m = row["map"]
+    on, off = m["on"], m["off"]
     fig, ax = plt.subplots(figsize=(7, 8))
-    for n in range(len(off.ids)):
-        ax.plot(off.pos_m[:, n, 0], off.pos_m[:, n, 1], color="0.7", lw=0.8, ls="--",
-                label="without avoidance" if n == 0 else None)
-    for n, uid in enumerate(on.ids):
-        ax.plot(on.pos_m[:, n, 0], on.pos_m[:, n, 1], lw=1.1, label=f"UAV {uid}")
-    for oid, series in on.obstacles.items():
-        pts = [(ob.x_m, ob.y_m) for ob in series if ob is not None]
-        if not pts:
+    for n, xy in enumerate(off["xy_m"]):
+        a = np.array(xy)
+        ax.plot(a[:, 0], a[:, 1], color="0.7", lw=0.8, ls="--", label="without avoidance" if n == 0 else None)
+    pos = np.array(on["xy_m"])  # (N, T, 2)
+    for n, uid in enumerate(m["ids"]):
+        ax.plot(pos[n, :, 0], pos[n, :, 1], lw=1.1, label=f"UAV {uid}")
+    for oid, series in on["obstacles"].items():
+        ks = [k for k, ob in enumerate(series) if ob is not None]
+        if not ks:
             continue
-        xy = np.array(pts)
+        xy = np.array([series[k][:2] for k in ks])
         ax.plot(xy[:, 0], xy[:, 1], "k:", lw=0.8)
-        d = [min(np.hypot(on.pos_m[k, :, 0] - ob.x_m, on.pos_m[k, :, 1] - ob.y_m)) if ob is not None else np.inf
-             for k, ob in enumerate(series)]
-        k = int(np.argmin(d))
-        ob = series[k]
-        ax.add_patch(plt.Circle((ob.x_m, ob.y_m), ob.radius_m, color="tab:red", alpha=0.3))
-        ax.annotate(f"{oid} at {on.t_s[k]:.1f} s", (ob.x_m, ob.y_m), fontsize=8)
-        for n in range(len(on.ids)):
-            ax.plot(*on.pos_m[k, n, :2], "k.", ms=3)
-        ax.set_xlim(ob.x_m - 250, ob.x_m + 250)
-        ax.set_ylim(ob.y_m - 350, ob.y_m + 250)
+        d = [float(np.min(np.hypot(pos[:, k, 0] - series[k][0], pos[:, k, 1] - series[k][1]))) for k in ks]
+        k = ks[int(np.argmin(d))]
+        x, y, r = series[k]
+        ax.add_patch(plt.Circle((x, y), r, color="tab:red", alpha=0.3))
+        ax.annotate(f"{oid} at {on['t_s'][k]:.1f} s", (x, y), fontsize=8)
+        ax.plot(pos[:, k, 0], pos[:, k, 1], "k.", ms=3)
+        ax.set_xlim(x - 250, x + 250)
+        ax.set_ylim(y - 350, y + 250)
     ax.set_aspect("equal")
     ax.set_xlabel("x east (m)")
     ax.set_ylabel("y north (m)")
-    ax.set_title(f"encounter {index}: {enc.family}, {enc.n_uavs} UAVs", fontsize=10)
+    verdict = "FAILED (avoidable)" if row["failed"] else "unavoidable"
+    ax.set_title(f"encounter {row['index']}: {row['family']}, {row['n_uavs']} UAVs, {verdict}\n{row['cause']}",
+                 fontsize=8)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=6, loc="lower left", ncol=2)
     fig.tight_layout()
@@ -194,7 +192,7 @@ def plot_failure_map(seed: int, index: int, options: Options, avoidance: str, pa
     plt.close(fig)
 
 
-def write_failures(out: Path, rows: Sequence[dict[str, Any]], *, seed: int, options: Options, avoidance: str,
+def write_failures(out: Path, rows: Sequence[dict[str, Any]], *, seed: int, options: Options,
                    maps: bool = True) -> list[Path]:
     """failures/NNNNN.toml (and .png) for every encounter not cleared."""
     paths = []
@@ -206,6 +204,6 @@ def write_failures(out: Path, rows: Sequence[dict[str, Any]], *, seed: int, opti
         p = d / f"{r['index']:05d}.toml"
         p.write_text(scenario_toml(generate(seed, r["index"], options)))
         paths.append(p)
-        if maps:
-            plot_failure_map(seed, r["index"], options, avoidance, p.with_suffix(".png"))
+        if maps and r.get("map"):
+            plot_failure_map(r, p.with_suffix(".png"))
     return paths
