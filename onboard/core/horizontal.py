@@ -19,8 +19,10 @@ fields below are zenflock's (README, "What the paper leaves open"):
   obstacle. Head-on with no lateral offset, the tie is broken deterministically: pass with
   the obstacle on the left (turn right, as the rules of the air ask);
 * followers that have a leader keep their slots, so the formation moves around an
-  obstacle as the rigid body of Sec. V-A (the leader's field is inflated by the
-  formation's half-width); a follower only feels a radial last-resort field within
+  obstacle as the rigid body of Sec. V-A: the leader's improved field acts on the whole
+  formation's footprint, every slot point's closest approach (`formation_obstacle_accel`,
+  issue 13: a leader-only field inflated by the half-width missed the trailing ranks of a
+  deep V against a crossing obstacle); a follower only feels a radial last-resort field within
   `follower_obstacle_influence_m` of the obstacle's surface, so the formation never
   splits to pass on both sides;
 * neighbour repulsion: Khatib form on horizontal distance inside the safety margin, only
