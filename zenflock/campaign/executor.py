@@ -29,7 +29,7 @@ from typing import Any
 
 from zenflock.campaign.fly import fly
 from zenflock.campaign.generate import Options
-from zenflock.errors import ConfigError
+from zenflock.errors import ConfigError, ZenflockError
 from zenflock.jsonio import jsonable
 
 Progress = Callable[[dict[str, Any], int, int], None]  # (row, done, total)
@@ -89,17 +89,29 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+def _result(future: Any, index: int, seed: int) -> dict[str, Any]:
+    """A finished task's row; an encounter that raised is named (it is a bug: the same
+    seed and index reproduce it in one process with `fly(seed, index, options)`)."""
+    try:
+        return future.result()
+    except Exception as e:
+        raise ZenflockError(f"encounter {index} of seed {seed} raised {type(e).__name__}: {e} (reproduce in "
+                            f"one process: zenflock.campaign.fly.fly({seed}, {index}, options) with the "
+                            "options of campaign.json)") from e
+
+
 def _local(todo: list[int], seed: int, options: Options, avoidance: str,
            workers: int | None) -> Iterator[dict[str, Any]]:
     n = max(1, min(workers or os.cpu_count() or 1, len(todo)))
     ctx = multiprocessing.get_context("spawn")
     pool = ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_ignore_sigint)
     try:
-        pending = {pool.submit(fly, seed, i, options, avoidance) for i in todo}
+        index = {pool.submit(fly, seed, i, options, avoidance): i for i in todo}
+        pending = set(index)
         while pending:
             finished, pending = wait(pending, return_when=FIRST_COMPLETED)
             for f in finished:
-                yield f.result()
+                yield _result(f, index[f], seed)
     except BaseException:
         pool.shutdown(wait=False, cancel_futures=True)
         for child in multiprocessing.active_children():  # an encounter in flight is dropped, not waited for
@@ -120,9 +132,10 @@ def _dask(todo: list[int], seed: int, options: Options, avoidance: str, schedule
     try:
         n = len(todo)
         futures = client.map(fly, [seed] * n, todo, [options] * n, [avoidance] * n, pure=False)
+        index = dict(zip((f.key for f in futures), todo, strict=True))
         try:
             for fut in as_completed(futures):
-                yield fut.result()
+                yield _result(fut, index[fut.key], seed)
         finally:
             client.cancel(futures)
     finally:
