@@ -70,11 +70,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def campaign_main(ns: argparse.Namespace) -> int:
     if ns.count < 1:
-        raise ConfigError(f"--count: at least 1, got {ns.count}")
+        raise ConfigError("--count", f"at least 1, got {ns.count}")
     if ns.workers is not None and ns.workers < 1:
-        raise ConfigError(f"--workers: at least 1, got {ns.workers}")
+        raise ConfigError("--workers", f"at least 1, got {ns.workers}")
     if ns.scheduler is not None and "://" not in ns.scheduler:
-        raise ConfigError(f"--scheduler: an address like tcp://HOST:PORT, got {ns.scheduler!r}")
+        raise ConfigError("--scheduler", f"an address like tcp://HOST:PORT, got {ns.scheduler!r}")
     options = Options(families=tuple(ns.families), sizes=tuple(ns.sizes), wind_max_mps=ns.wind_max,
                       gust_sigma_mps=ns.gust_sigma)
     out = Path(ns.out)

@@ -51,10 +51,10 @@ def check_identity(out: Path, ident: dict[str, Any]) -> None:
         try:
             old = json.loads(path.read_text())
         except (OSError, ValueError) as e:
-            raise ConfigError(f"--out {out}: unreadable {IDENTITY_FILE} ({e}); use another folder") from None
+            raise ConfigError("--out", f"{out}: unreadable {IDENTITY_FILE} ({e}); use another folder") from None
         diff = [f"{k} {old.get(k)!r} there, {v!r} here" for k, v in ident.items() if old.get(k) != v]
         if diff:
-            raise ConfigError(f"--out {out} holds another campaign ({'; '.join(diff)}): use another folder")
+            raise ConfigError("--out", f"{out} holds another campaign ({'; '.join(diff)}): use another folder")
         return
     out.mkdir(parents=True, exist_ok=True)
     _write_json(path, ident)
@@ -124,11 +124,11 @@ def _dask(todo: list[int], seed: int, options: Options, avoidance: str, schedule
     try:
         from distributed import Client, as_completed
     except ImportError as e:  # pragma: no cover - distributed is a dependency
-        raise ConfigError(f"--scheduler needs dask.distributed ({e})") from None
+        raise ConfigError("--scheduler", f"needs dask.distributed ({e})") from None
     try:
         client = Client(scheduler, timeout=20)
     except (OSError, TimeoutError) as e:
-        raise ConfigError(f"--scheduler {scheduler}: cannot connect ({e})") from None
+        raise ConfigError("--scheduler", f"{scheduler}: cannot connect ({e})") from None
     try:
         n = len(todo)
         futures = client.map(fly, [seed] * n, todo, [options] * n, [avoidance] * n, pure=False)

@@ -83,14 +83,14 @@ class Options:
     def __post_init__(self) -> None:
         bad = [f for f in self.families if f not in FAMILIES]
         if bad or not self.families:
-            raise ConfigError(f"--families: unknown {', '.join(bad) or '(none given)'} (known: {', '.join(FAMILIES)})")
+            raise ConfigError("--families", f"unknown {', '.join(bad) or '(none given)'} (known: {', '.join(FAMILIES)})")
         wrong = [n for n in self.sizes if not 3 <= n <= 10]
         if wrong or not self.sizes:
-            raise ConfigError(f"--sizes: formations of 3 to 10 UAVs, got {wrong or '(none)'}")
+            raise ConfigError("--sizes", f"formations of 3 to 10 UAVs, got {wrong or '(none)'}")
         if not 0.0 <= self.wind_max_mps <= 20.0:
-            raise ConfigError(f"--wind-max: 0 to 20 m/s, got {self.wind_max_mps:g}")
+            raise ConfigError("--wind-max", f"0 to 20 m/s, got {self.wind_max_mps:g}")
         if not 0.0 <= self.gust_sigma_mps <= 5.0:
-            raise ConfigError(f"--gust-sigma: 0 to 5 m/s, got {self.gust_sigma_mps:g}")
+            raise ConfigError("--gust-sigma", f"0 to 5 m/s, got {self.gust_sigma_mps:g}")
 
     def as_dict(self) -> dict[str, Any]:
         return {"families": list(self.families), "sizes": list(self.sizes), "wind_max_mps": self.wind_max_mps,
