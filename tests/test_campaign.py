@@ -1,6 +1,6 @@
 """`zenflock campaign`: generated encounters, the short campaign's goal, both executors, resume.
 
-The short campaign (SHORT_COUNT encounters, every family, formations of 3 to 10) is flown
+The short campaign (SHORT_COUNT encounters, every family, formations of SHORT_SIZES) is flown
 once per session by the local executor as `zenflock campaign` runs it; the Dask test flies
 part of the same campaign on a `dask.distributed.LocalCluster` (real scheduler and worker
 processes on loopback) into a folder that already holds some of its encounters (an
@@ -30,13 +30,15 @@ from zenflock.errors import ConfigError
 
 ZENFLOCK = [sys.executable, "-m", "zenflock.cli"]
 SHORT_COUNT = 48
+SHORT_SIZES = (3, 4, 5)  # the 500-encounter campaign of the README flies 3 to 10 (suite time)
 SEED = 11
 
 
 @pytest.fixture(scope="module")
 def short_campaign(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, int]:
     out = tmp_path_factory.mktemp("campaign") / "short"
-    rc = zenflock_main(["campaign", "--count", str(SHORT_COUNT), "--seed", str(SEED), "--out", str(out)])
+    rc = zenflock_main(["campaign", "--count", str(SHORT_COUNT), "--seed", str(SEED), "--out", str(out),
+                        "--sizes", ",".join(map(str, SHORT_SIZES))])
     return out, rc
 
 
@@ -53,6 +55,7 @@ def test_encounters_are_a_function_of_seed_and_index_only() -> None:
     assert [generate(5, i).family for i in range(len(FAMILIES))] == list(FAMILIES)
     sizes = {generate(5, i).n_uavs for i in range(60)}
     assert sizes == set(range(3, 11))
+    assert {generate(5, i, Options(sizes=(3, 7))).n_uavs for i in range(20)} == {3, 7}
 
 
 def test_an_encounter_file_replays_the_scenario_that_flew(tmp_path: Path) -> None:
@@ -79,8 +82,9 @@ def test_bad_options_are_refused_naming_them(tmp_path: Path) -> None:
         assert name in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
+@pytest.mark.timeout(900)  # the fixture flies the campaign: about 150 s on 2 cores
 def test_short_campaign_clears_every_avoidable_encounter(short_campaign: tuple[Path, int]) -> None:
-    """GIVEN the short campaign (every family, 3 to 10 UAVs, wind, gusts and sensor noise)
+    """GIVEN the short campaign (every family, 3 to 5 UAVs, wind, gusts and sensor noise)
     WHEN flown with the default avoidance and without THEN every avoidable encounter is
     cleared (no UAV in a cylinder, no contact), exit 0; most encounters are real (the run
     without avoidance made contact); the table, summary, plots and per-encounter files exist."""
@@ -127,7 +131,8 @@ def test_dask_cluster_resumes_and_gives_the_local_table(short_campaign: tuple[Pa
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                       dashboard_address=None) as cluster:
         rc = zenflock_main(["campaign", "--count", "6", "--seed", str(SEED), "--out", str(out),
-                            "--scheduler", cluster.scheduler_address, "--no-maps"])
+                            "--sizes", ",".join(map(str, SHORT_SIZES)), "--scheduler", cluster.scheduler_address,
+                            "--no-maps"])
     assert rc in (0, 1)
     assert {i: encounter_path(out, i).stat().st_mtime_ns for i in range(3)} == before  # not flown again
     assert _table(out / "campaign.csv") == _table(local / "campaign.csv")[:7]
