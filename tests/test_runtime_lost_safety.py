@@ -40,7 +40,9 @@ def _drop_policy_scenario(tmp_path: Path) -> str:
 CASES = [
     # (scenario, clock, kill, secure)
     ("default", "lockstep", "2@39", True),   # follower 2 just before the turn (the reported collision)
-    ("default", "lockstep", "1@39", False),  # the leader just before the turn: 2 leads, 3 re-slots
+    # the leader just before the turn (2 leads, 3 re-slots) is flown in the harness
+    # (tests/test_lost_agents.py, the same AgentCore and World) and its succession in real
+    # processes by tests/test_runtime_faults.py: off this list for suite time
     # follower 2 just before the turn, wall clock: agents see peers (and a peer's invalid
     # start-up estimate) at different times; this case once let the turn go unheld (1.6 s overlap)
     ("default", "realtime", "2@39", False),

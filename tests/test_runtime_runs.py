@@ -223,7 +223,7 @@ def scenario_without_scripted_commands(tmp_path: Path) -> Path:
     return path
 
 
-@pytest.mark.timeout(100)
+@pytest.mark.timeout(120)
 async def test_ground_commands_reach_the_leader_and_bad_ones_are_refused(tmp_path: Path) -> None:
     """GIVEN a realtime run of the default scenario without scripted commands and a
     ground station on the run's zenoh-gcs.json5
@@ -232,7 +232,8 @@ async def test_ground_commands_reach_the_leader_and_bad_ones_are_refused(tmp_pat
     anyway (no local check), the leader's agent refuses them naming the field, counts them,
     and the leader's altitude and airspeed do not change
     WHEN it commands altitude 640 m
-    THEN the leader accepts it and climbs to 640 m, the followers with it."""
+    THEN the leader accepts it and climbs to 640 m, the followers with it.
+    AND before the commands `zenflock-gcs status` shows the swarm (`check_gcs_status`)."""
     scen = scenario_without_scripted_commands(tmp_path)
     duration_s = 30.0
     async with zenflock_up(tmp_path / "cmd", clock="realtime", duration_s=duration_s, port_offset=free_port_offset(),
@@ -241,6 +242,7 @@ async def test_ground_commands_reach_the_leader_and_bad_ones_are_refused(tmp_pat
         async with GroundStation(swarm=SWARM, config_file=run.gcs_json, reply_timeout_s=3.0) as gs:
             await wait_until(lambda: all(gs.view.uav(k).truth is not None and gs.view.uav(k).state is not None
                                          for k in UAVS), 15, "truth and states of every UAV")
+            await check_gcs_status(run)
 
             def truth(k: int) -> msgs.Truth:
                 t = gs.view.uav(k).truth
@@ -293,53 +295,46 @@ async def test_ground_commands_reach_the_leader_and_bad_ones_are_refused(tmp_pat
 # ---------------------------------------------------------------------- 4. zenflock-gcs status
 
 
-@pytest.mark.timeout(90)
-async def test_gcs_status_shows_every_uav_and_the_leader(tmp_path: Path) -> None:
-    """GIVEN a realtime run
-    WHEN `zenflock-gcs --config DIR/zenoh-client.json5 status` runs (as JSON and as a table)
-    THEN it exits 0 and shows UAVs 1, 2, 3 alive at about 600 m, UAV 1 as the leader that
-    every UAV follows."""
+async def check_gcs_status(run: Any) -> None:
+    """`zenflock-gcs --config DIR/zenoh-client.json5 status` (as JSON and as a table) on a
+    running realtime swarm at 600 m: exit 0, UAVs 1, 2, 3 alive at about 600 m, UAV 1 the
+    leader every UAV follows (run inside test_ground_commands_..., before its commands:
+    one swarm start fewer for the suite)."""
     gcs = Path(sys.executable).parent / "zenflock-gcs"
     assert gcs.exists()
-    duration_s = 14.0
-    async with zenflock_up(tmp_path / "st", clock="realtime", duration_s=duration_s, port_offset=free_port_offset()) as run:
-        await run.wait_ready()
-        await asyncio.sleep(1.0)  # a state from everyone
 
-        async def status(*extra: str) -> tuple[int, str, str]:
-            p = await asyncio.create_subprocess_exec(
-                str(gcs), "--config", str(run.client_json), "--swarm", SWARM, "status", *extra,
-                stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE, cwd=str(REPO_ROOT))
-            try:
-                out, err = await asyncio.wait_for(p.communicate(), 20.0)
-            finally:
-                if p.returncode is None:
-                    p.kill()
-                    await p.wait()
-            return int(p.returncode or 0), out.decode(), err.decode()
+    async def status(*extra: str) -> tuple[int, str, str]:
+        p = await asyncio.create_subprocess_exec(
+            str(gcs), "--config", str(run.client_json), "--swarm", SWARM, "status", *extra,
+            stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE, cwd=str(REPO_ROOT))
+        try:
+            out, err = await asyncio.wait_for(p.communicate(), 20.0)
+        finally:
+            if p.returncode is None:
+                p.kill()
+                await p.wait()
+        return int(p.returncode or 0), out.decode(), err.decode()
 
-        rc, out, err = await status("--json")
-        assert rc == 0, err
-        rows = json.loads(out)
-        assert ids_of(rows) == list(UAVS), out
-        by_id = {r["uav_id"]: r for r in rows}
-        assert by_id[LEADER]["role"] == "leader"
-        assert all(by_id[k]["role"] == "follower" for k in UAVS if k != LEADER)
-        for k in UAVS:
-            r = by_id[k]
-            assert r["alive"] is True and r["leader_id"] == LEADER and r["valid"] is True, r
-            assert abs(r["h_m"] - 600.0) < 5.0, r
-            assert r["health"] in ("ok", "degraded") and r["mode"] == "formation", r
-            assert r["state_age_s"] is not None and r["state_age_s"] < 1.0, r
-        rc, out, err = await status()
-        assert rc == 0, err
-        lines = out.splitlines()
-        assert lines[0].split()[:4] == ["id", "role", "alive", "leader"], out
-        table = {int(ln.split()[0]): ln.split() for ln in lines[1:]}
-        assert sorted(table) == list(UAVS)
-        assert table[LEADER][1] == "leader" and all(table[k][1] == "follower" for k in (2, 3))
-        assert all(table[k][2] == "yes" and table[k][3] == str(LEADER) for k in UAVS), out
-        assert "Traceback" not in err
-        print(out)
-        rc = await run.wait_exit(duration_s + 30)
-        assert_clean_exit(run, rc)
+    rc, out, err = await status("--json")
+    assert rc == 0, err
+    rows = json.loads(out)
+    assert ids_of(rows) == list(UAVS), out
+    by_id = {r["uav_id"]: r for r in rows}
+    assert by_id[LEADER]["role"] == "leader"
+    assert all(by_id[k]["role"] == "follower" for k in UAVS if k != LEADER)
+    for k in UAVS:
+        r = by_id[k]
+        assert r["alive"] is True and r["leader_id"] == LEADER and r["valid"] is True, r
+        assert abs(r["h_m"] - 600.0) < 5.0, r
+        assert r["health"] in ("ok", "degraded") and r["mode"] == "formation", r
+        assert r["state_age_s"] is not None and r["state_age_s"] < 1.0, r
+    rc, out, err = await status()
+    assert rc == 0, err
+    lines = out.splitlines()
+    assert lines[0].split()[:4] == ["id", "role", "alive", "leader"], out
+    table = {int(ln.split()[0]): ln.split() for ln in lines[1:]}
+    assert sorted(table) == list(UAVS)
+    assert table[LEADER][1] == "leader" and all(table[k][1] == "follower" for k in (2, 3))
+    assert all(table[k][2] == "yes" and table[k][3] == str(LEADER) for k in UAVS), out
+    assert "Traceback" not in err
+    print(out)
