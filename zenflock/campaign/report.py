@@ -92,6 +92,14 @@ def summarize(rows: Sequence[dict[str, Any]], *, seed: int, options: Options, wa
                                      "feasibility": r["feasibility"], "cause": r["cause"]}
                                     for r in rows if not r["avoidable"] and not r["cleared"]],
         "uav_contacts": sum(r["uav_contacts"] for r in rows),
+        "min_obstacle_clearance_avoidable_m": min((r["min_obstacle_clearance_m"] for r in rows if r["avoidable"]
+                                                   and r["min_obstacle_clearance_m"] is not None), default=None),
+        **{f"{th}_margin_avoidable": {
+            "min_m": min((r[f"{th}_margin_m"] for r in rows if r["avoidable"] and r[f"{th}_margin_m"] is not None),
+                         default=None),
+            "negative": sum(1 for r in rows if r["avoidable"] and (r[f"{th}_margin_m"] or 0.0) < 0.0),
+            "of": sum(1 for r in rows if r["avoidable"] and r[f"{th}_margin_m"] is not None)}
+           for th in ("theorem1", "theorem2")},
         "min_obstacle_clearance_m": min(clear, default=None),
         "median_obstacle_clearance_m": float(np.median(clear)) if clear else None,
         "min_uav_distance_m": min((r["min_uav_distance_m"] for r in rows if r["min_uav_distance_m"] is not None),
