@@ -87,3 +87,28 @@ def test_a_clear_footprint_feels_only_a_weak_push_and_a_passed_one_the_radial_fi
     got = hz.formation_obstacle_accel(LEADER, behind, V10, params=G, inflate_m=INFLATE,
                                       fallback_inflate_m=INFLATE + HALF_WIDTH)
     assert got == hz.classic_obstacle_accel(LEADER, behind, params=G, inflate_m=INFLATE + HALF_WIDTH)
+
+
+def test_two_obstacles_are_passed_on_one_side_not_split_between() -> None:
+    """GIVEN a head-on obstacle a little right of the path (alone: escaped to the left, the
+    shorter way) and a static one just left of the path nearer by (alone: escaped to the
+    right) WHEN the leader evaluates both (`obstacle_accel` with the footprint) THEN one
+    side for both: right (the smaller total shift), so both pushes point right of the
+    track; the single-obstacle choice is unchanged (`joint_side` None for one)."""
+    footprint = ((0.0, 0.0), *hz.slot_offsets([2, 3, 4, 5], shape="v", spacing_m=10.0).values())
+    headon = Obstacle("a", 6.0, 700.0, 19.0, 500.0, 200.0, vx_mps=0.0, vy_mps=-55.0)
+    static = Obstacle("b", -25.0, 300.0, 27.0, 500.0, 200.0)
+    alone = hz.formation_obstacle_accel(LEADER, headon, footprint, params=G, inflate_m=INFLATE,
+                                        fallback_inflate_m=INFLATE + 10.0)
+    assert alone[0] < 0.0  # left, alone
+    passes = [hz.footprint_pass(LEADER, ob, footprint, params=G, inflate_m=INFLATE) for ob in (headon, static)]
+    assert hz.joint_side(passes[:1], influence_m=G.obstacle_influence_m) is None
+    assert hz.joint_side(passes, influence_m=G.obstacle_influence_m) == 1.0
+    for ob in (headon, static):
+        ax, _ = hz.formation_obstacle_accel(LEADER, ob, footprint, params=G, inflate_m=INFLATE,
+                                            fallback_inflate_m=INFLATE + 10.0, leader_side=1.0)
+        assert ax > 0.0, ob.oid
+    ax, _ = hz.obstacle_accel(LEADER, [headon, static], method="improved", params=G, inflate_m=INFLATE + 10.0,
+                              sensing_range_m=500.0, vertical_margin_m=3.0, footprint=footprint,
+                              footprint_inflate_m=INFLATE)
+    assert ax > 5.0

@@ -204,35 +204,41 @@ def improved_obstacle_accel(
     return mag * nx / n, mag * ny / n
 
 
-def formation_obstacle_accel(
-    leader: KinematicState, obstacle: Obstacle, footprint: Iterable[tuple[float, float]], *,
-    params: GuidanceParams, inflate_m: float, fallback_inflate_m: float,
-) -> tuple[float, float]:
-    """The leader's improved APF on the whole formation's footprint (m/s^2, ENU): the
-    formation treated as the rigid body of Sec. V-A, every slot point (along_m, right_m)
-    of `footprint` (the leader's (0, 0) included) moving with the leader's velocity.
+@dataclass(frozen=True, slots=True)
+class FootprintPass:
+    """How a formation's footprint passes one obstacle (`footprint_pass`), metres.
 
-    Theorem 1 (Eq. 15) keeps the leader off a static obstacle by more than the nearest
-    follower's offset, and Theorem 2 (Eq. 16) covers a moving obstacle on a path parallel
-    to the formation's; a leader-only field inflated by the formation's half-width (the
-    earlier zenflock field, `improved_obstacle_accel`) covers exactly those cases, but an
-    obstacle crossing at an angle meets the trailing ranks of a deep V at offsets the
-    half-width does not bound. Here, with v_r the relative velocity, n its right normal and
-    s_j the offset along n of slot point j at its closest approach (constant under constant
-    velocities), the footprint's extent [s_lo, s_hi] over the points still approaching
-    (t*_j > 0) must leave the keep-out band |s| < r0 + inflate_m. The push is along +n or
-    -n, the side needing the smaller shift (right on a tie: the rules of the air), with
-    Khatib's magnitude on rho = hypot(a, max(-shift, 0)) - max(shift, 0): shift = how far
-    the footprint must still move (negative: its clearance), a = how far beyond
-    `obstacle_lookahead_s` of travel the first approaching point still is (0 inside it).
-    This keeps Theorem 1's and 2's premise (the formation's footprint off the obstacle by
-    xi / zeta) and extends Theorem 2 to any crossing angle: zenflock's extension.
-    Once every point has passed, the radial classic term on the leader remains, inflated
-    by fallback_inflate_m (as `improved_obstacle_accel` does)."""
+    (nx, ny): right normal of the relative velocity; right_shift / left_shift: how far the
+    footprint must still move along +n / -n to leave the keep-out band (<= 0: it is clear
+    by that much); along_m: how far beyond the lookahead's travel the first approaching
+    point still is (0 inside it); to_leader_right: +1 when +n points to the leader's right."""
+
+    nx: float
+    ny: float
+    right_shift: float
+    left_shift: float
+    along_m: float
+    to_leader_right: float
+
+    def shift(self, side: float) -> float:
+        """The shift still needed passing on `side` of the relative velocity (+1 right)."""
+        return self.right_shift if side > 0.0 else self.left_shift
+
+    def rho(self, side: float) -> float:
+        """Khatib's distance for passing on `side`: hypot(a, clearance) while clear, a -
+        shift while the footprint still overlaps the band."""
+        sh = self.shift(side)
+        return math.hypot(self.along_m, max(-sh, 0.0)) - max(sh, 0.0)
+
+
+def footprint_pass(leader: KinematicState, obstacle: Obstacle, footprint: Iterable[tuple[float, float]], *,
+                   params: GuidanceParams, inflate_m: float) -> FootprintPass | None:
+    """The footprint's pass of one obstacle (see `formation_obstacle_accel`); None when the
+    relative velocity vanishes or every point has passed."""
     vx, vy = leader.vx_mps - obstacle.vx_mps, leader.vy_mps - obstacle.vy_mps
     vn = math.hypot(vx, vy)
     if vn < _EPS:
-        return classic_obstacle_accel(leader, obstacle, params=params, inflate_m=fallback_inflate_m)
+        return None
     ux, uy = vx / vn, vy / vn
     nx, ny = uy, -ux  # right of the relative velocity
     f, r = forward_right(leader.heading_deg)
@@ -247,14 +253,65 @@ def formation_obstacle_accel(
         s = px * nx + py * ny
         s_lo, s_hi, t_first = min(s_lo, s), max(s_hi, s), min(t_first, t_star)
     if not math.isfinite(t_first):
-        return classic_obstacle_accel(leader, obstacle, params=params, inflate_m=fallback_inflate_m)
+        return None
     keep = obstacle.radius_m + inflate_m
-    right_shift, left_shift = keep - s_lo, s_hi + keep
-    side, shift = (1.0, right_shift) if right_shift <= left_shift else (-1.0, left_shift)
-    a = max(0.0, t_first - params.obstacle_lookahead_s) * vn
-    rho = math.hypot(a, max(-shift, 0.0)) - max(shift, 0.0)
-    mag = _khatib_magnitude(rho, params.obstacle_influence_m, params.obstacle_gain)
-    return mag * side * nx, mag * side * ny
+    return FootprintPass(nx=nx, ny=ny, right_shift=keep - s_lo, left_shift=s_hi + keep,
+                         along_m=max(0.0, t_first - params.obstacle_lookahead_s) * vn,
+                         to_leader_right=1.0 if nx * r[0] + ny * r[1] >= 0.0 else -1.0)
+
+
+def formation_obstacle_accel(
+    leader: KinematicState, obstacle: Obstacle, footprint: Iterable[tuple[float, float]], *,
+    params: GuidanceParams, inflate_m: float, fallback_inflate_m: float, leader_side: float | None = None,
+) -> tuple[float, float]:
+    """The leader's improved APF on the whole formation's footprint (m/s^2, ENU): the
+    formation treated as the rigid body of Sec. V-A, every slot point (along_m, right_m)
+    of `footprint` (the leader's (0, 0) included) moving with the leader's velocity.
+
+    Theorem 1 (Eq. 15) keeps the leader off a static obstacle by more than the nearest
+    follower's offset, and Theorem 2 (Eq. 16) covers a moving obstacle on a path parallel
+    to the formation's; a leader-only field inflated by the formation's half-width (the
+    earlier zenflock field, `improved_obstacle_accel`) covers exactly those cases, but an
+    obstacle crossing at an angle meets the trailing ranks of a deep V at offsets the
+    half-width does not bound, after the leader's own closest approach has passed. Here,
+    with v_r the relative velocity, n its right normal and s_j the offset along n of slot
+    point j at its closest approach (constant under constant velocities), the footprint's
+    extent [s_lo, s_hi] over the points still approaching (t*_j > 0) must leave the
+    keep-out band |s| < r0 + inflate_m (`footprint_pass`). The push is along +n or -n: the
+    side needing the smaller shift (right on a tie: the rules of the air), or, given
+    leader_side (+1 = the leader's right, -1 its left: `obstacle_accel`'s joint choice for
+    several obstacles), that side while the footprint still overlaps the band; Khatib's
+    magnitude on rho = hypot(a, max(-shift, 0)) - max(shift, 0), shift = how far the
+    footprint must still move (negative: its clearance), a = how far beyond
+    `obstacle_lookahead_s` of travel the first approaching point still is (0 inside it).
+    This keeps Theorem 1's and 2's premise (the formation's footprint off the obstacle by
+    xi / zeta) and extends Theorem 2 to any crossing angle: zenflock's extension.
+    Once every point has passed, the radial classic term on the leader remains, inflated
+    by fallback_inflate_m (as `improved_obstacle_accel` does)."""
+    fp = footprint_pass(leader, obstacle, footprint, params=params, inflate_m=inflate_m)
+    if fp is None:
+        return classic_obstacle_accel(leader, obstacle, params=params, inflate_m=fallback_inflate_m)
+    side = 1.0 if fp.right_shift <= fp.left_shift else -1.0
+    if leader_side is not None and min(fp.right_shift, fp.left_shift) > 0.0:
+        side = leader_side * fp.to_leader_right
+    mag = _khatib_magnitude(fp.rho(side), params.obstacle_influence_m, params.obstacle_gain)
+    return mag * side * fp.nx, mag * side * fp.ny
+
+
+def joint_side(passes: Iterable[FootprintPass], *, influence_m: float) -> float | None:
+    """One side (+1 the leader's right, -1 its left) for passing every obstacle the
+    footprint's field acts on (rho < influence_m on its better side): the side of least
+    total shift still needed, sum over those obstacles of max(0, shift) (a clear obstacle
+    costs nothing on its clear side and its crossing on the other), right on a tie; None
+    with fewer than two such obstacles (each takes its own least-shift side). Two
+    obstacles close together are so passed on one side, not split between (the first
+    campaign's one avoidable failure: a head-on obstacle escaped to the left, into a
+    static one that popped up there)."""
+    acting = [fp for fp in passes if min(fp.rho(1.0), fp.rho(-1.0)) < influence_m]
+    if len(acting) < 2:
+        return None
+    cost = {side: sum(max(0.0, fp.shift(side * fp.to_leader_right)) for fp in acting) for side in (1.0, -1.0)}
+    return 1.0 if cost[1.0] <= cost[-1.0] else -1.0
 
 
 def obstacle_accel(
@@ -278,17 +335,21 @@ def obstacle_accel(
     footprint_inflate_m as its keep-out margin and inflate_m once every point has passed."""
     if method == "off":
         return 0.0, 0.0
+    sensed = [ob for ob in obstacles
+              if math.hypot(own.x_m - ob.x_m, own.y_m - ob.y_m) - ob.radius_m <= sensing_range_m
+              and vertical_overlap(own.h_m, ob, vertical_margin_m)]
+    side = None
+    if footprint is not None and method != "classic" and len(sensed) > 1:
+        passes = [fp for ob in sensed
+                  if (fp := footprint_pass(own, ob, footprint, params=params, inflate_m=footprint_inflate_m))]
+        side = joint_side(passes, influence_m=params.obstacle_influence_m)
     ax = ay = 0.0
-    for ob in obstacles:
-        if math.hypot(own.x_m - ob.x_m, own.y_m - ob.y_m) - ob.radius_m > sensing_range_m:
-            continue
-        if not vertical_overlap(own.h_m, ob, vertical_margin_m):
-            continue
+    for ob in sensed:
         if method == "classic":
             fx, fy = classic_obstacle_accel(own, ob, params=params, inflate_m=inflate_m, influence_m=influence_m)
         elif footprint is not None:
             fx, fy = formation_obstacle_accel(own, ob, footprint, params=params, inflate_m=footprint_inflate_m,
-                                              fallback_inflate_m=inflate_m)
+                                              fallback_inflate_m=inflate_m, leader_side=side)
         else:
             fx, fy = improved_obstacle_accel(own, ob, params=params, inflate_m=inflate_m)
         ax += fx
