@@ -68,18 +68,24 @@ def test_an_encounter_file_replays_the_scenario_that_flew(tmp_path: Path) -> Non
         assert load_scenario(path) == encounter_scenario(enc), enc.family
 
 
-def test_bad_options_are_refused_naming_them(tmp_path: Path) -> None:
-    """GIVEN bad campaign arguments WHEN parsed THEN ConfigError / exit 2 names the option."""
+def test_bad_options_are_refused_naming_them(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """GIVEN bad campaign arguments WHEN parsed THEN ConfigError / exit 2 names the option,
+    nothing is flown and no folder is made."""
     with pytest.raises(ConfigError, match="--families"):
         Options(families=("headon", "sideways"))
     with pytest.raises(ConfigError, match="--sizes"):
         Options(sizes=(2, 5))
     for args, name in ((["--count", "0"], "--count"), (["--families", "bogus"], "--families"),
-                       (["--scheduler", "localhost:8786"], "--scheduler"), (["--sizes", "a,b"], "--sizes")):
-        r = subprocess.run([*ZENFLOCK, "campaign", "--out", str(tmp_path / "x"), *args], capture_output=True,
-                           text=True, timeout=60)
-        assert r.returncode == 2, (args, r.stderr)
-        assert name in r.stderr and "Traceback" not in r.stderr, r.stderr
+                       (["--scheduler", "localhost:8786"], "--scheduler"), (["--sizes", "a,b"], "--sizes"),
+                       (["--wind-max", "50"], "--wind-max")):
+        try:
+            rc = zenflock_main(["campaign", "--out", str(tmp_path / "x"), *args])
+        except SystemExit as e:  # argparse's own refusals
+            rc = e.code
+        err = capsys.readouterr().err
+        assert rc == 2, (args, err)
+        assert name in err and "Traceback" not in err, err
+    assert not (tmp_path / "x").exists()
 
 
 @pytest.mark.timeout(900)  # the fixture flies the campaign: about 150 s on 2 cores
