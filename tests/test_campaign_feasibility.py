@@ -173,7 +173,7 @@ def test_the_shipped_encounters_are_threatened_and_avoidable(name: str, detect_s
     assert f.maneuver in MANEUVER_ORDER and f.maneuver.startswith("turn")
     assert f.nominal_min_clearance_m < 0.0 <= 3.5 <= f.best_clearance_m
     assert f.detect_s is not None and f.react_s is not None and f.first_entry_s is not None
-    assert_allclose(f.react_s, f.detect_s + 1.0)
+    assert_allclose(f.react_s, f.detect_s + fz.REACTION_S)
     assert f.react_s < f.first_entry_s
     if detect_s is not None:
         assert_allclose(f.detect_s, detect_s, atol=DT_S + 1e-9)
@@ -186,7 +186,7 @@ def test_a_headon_obstacle_appearing_1_5_s_before_impact_is_unavoidable() -> Non
     """GIVEN the head-on cylinder (112 m/s closing) appearing 1.5 s before the leader meets
     its surface WHEN classified THEN detected at once (168 m < 500 m sensing), reacting
     0.5 s before impact, too late for any escape: unavoidable, the best named."""
-    f = classify(headon(appear_s=HEADON_SURFACE_S - 1.5))
+    f = classify(headon(appear_s=HEADON_SURFACE_S - 1.5), reaction_s=1.0)
     assert f.threatened and not f.avoidable and f.maneuver is None
     assert_allclose(f.detect_s, HEADON_SURFACE_S - 1.5, atol=DT_S + 1e-9)
     assert f.best_clearance_m < 3.5
@@ -208,7 +208,7 @@ def test_a_wide_cylinder_ahead_needs_an_early_detection(sensing_m: float, avoida
     than the ceiling (no vertical escape) WHEN sensed from 50 m THEN the reaction 1 s later
     comes after the entry: unavoidable; WHEN sensed from 2 km THEN a turn clears it."""
     ob = cylinder(y=3000.0, r=400.0, base=0.0, height=3000.0)
-    f = classify(triangle([ob], safety={"sensing_range_m": sensing_m}))
+    f = classify(triangle([ob], safety={"sensing_range_m": sensing_m}), reaction_s=1.0)
     assert f.threatened and f.avoidable is avoidable, f.reason
     if avoidable:
         assert f.maneuver is not None and f.maneuver.startswith("turn")
@@ -219,7 +219,7 @@ def test_a_wide_cylinder_ahead_needs_an_early_detection(sensing_m: float, avoida
 
 def test_only_a_climb_clears_a_thin_wide_cylinder_seen_late() -> None:
     """GIVEN a cylinder of radius 400 m dead ahead but only 10 m tall (595..605 m, the
-    formation at 600 m) sensed from 200 m: the reaction is 144 m before its surface
+    formation at 600 m) sensed from 200 m: the reaction (0.5 s) is 172 m before its surface
     WHEN classified THEN no turn or speed change clears its radius, but climbing 5 m (the
     flight-path angle ramping at 10 deg/s) does: avoidable by "climb". With a ceiling at
     603 m the climb stops inside the band and "descend" is the escape."""

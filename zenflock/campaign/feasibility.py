@@ -81,6 +81,11 @@ from zenflock import messages as msgs
 from zenflock.config import Scenario
 from zenflock.frames import wrap_deg_180
 
+#: Default latency (s) from detection to the escape. The law reacts within a control tick
+#: of an obstacle being sensed (the bridge publishes it every tick) and the autopilot
+#: stand-in then needs a few tenths of a second to reach its turn rate; 0.5 s covers both.
+#: 1.0 s (the first default) made encounters "unavoidable" that the law cleared by 15 m.
+REACTION_S = 0.5
 TURN_STEPS_DEG: tuple[float, ...] = (15.0, 30.0, 45.0, 60.0, 90.0)
 SIDES: tuple[tuple[str, float], ...] = (("right", 1.0), ("left", -1.0))  # sign of the heading change
 SPEEDS: tuple[str, ...] = ("hold", "max", "min")
@@ -512,7 +517,7 @@ def _t(k: int, dt_s: float) -> float:
     return round(k * dt_s, 9)
 
 
-def classify(sc: Scenario, *, reaction_s: float = 1.0, margin_m: float | None = None,
+def classify(sc: Scenario, *, reaction_s: float = REACTION_S, margin_m: float | None = None,
              dt_s: float = 0.02, horizon_s: float | None = None) -> Feasibility:
     """Classify an encounter scenario as threatened or not and avoidable or not (module
     docstring, rules 1-7).
