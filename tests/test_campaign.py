@@ -160,8 +160,11 @@ def test_ctrl_c_keeps_what_was_flown_and_the_same_command_resumes(tmp_path: Path
     out = tmp_path / "c"
     cmd = [*ZENFLOCK, "campaign", "--count", "3", "--seed", "2", "--out", str(out), "--workers", "1",
            "--families", "static", "--sizes", "3", "--no-maps"]
+    # SIGINT as a terminal delivers it: a shell without job control (CI, `cmd &`) starts its
+    # children with SIGINT ignored, and Python then never raises KeyboardInterrupt
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                         env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 120
     while not encounter_path(out, 0).exists() and time.monotonic() < deadline and p.poll() is None:
         time.sleep(0.1)
