@@ -289,6 +289,15 @@ def formation_obstacle_accel(
     Once every point has passed, the radial classic term on the leader remains, inflated
     by fallback_inflate_m (as `improved_obstacle_accel` does)."""
     fp = footprint_pass(leader, obstacle, footprint, params=params, inflate_m=inflate_m)
+    return footprint_push(leader, obstacle, fp, params=params, fallback_inflate_m=fallback_inflate_m,
+                          leader_side=leader_side)
+
+
+def footprint_push(leader: KinematicState, obstacle: Obstacle, fp: FootprintPass | None, *,
+                   params: GuidanceParams, fallback_inflate_m: float,
+                   leader_side: float | None = None) -> tuple[float, float]:
+    """`formation_obstacle_accel` from the obstacle's `footprint_pass` (computed once per
+    tick by `obstacle_accel` for the joint side and the push alike), m/s^2 ENU."""
     if fp is None:
         return classic_obstacle_accel(leader, obstacle, params=params, inflate_m=fallback_inflate_m)
     side = 1.0 if fp.right_shift <= fp.left_shift else -1.0
@@ -338,18 +347,18 @@ def obstacle_accel(
     sensed = [ob for ob in obstacles
               if math.hypot(own.x_m - ob.x_m, own.y_m - ob.y_m) - ob.radius_m <= sensing_range_m
               and vertical_overlap(own.h_m, ob, vertical_margin_m)]
+    passes: list[FootprintPass | None] = []
     side = None
-    if footprint is not None and method != "classic" and len(sensed) > 1:
-        passes = [fp for ob in sensed
-                  if (fp := footprint_pass(own, ob, footprint, params=params, inflate_m=footprint_inflate_m))]
-        side = joint_side(passes, influence_m=params.obstacle_influence_m)
+    if footprint is not None and method != "classic":
+        passes = [footprint_pass(own, ob, footprint, params=params, inflate_m=footprint_inflate_m) for ob in sensed]
+        if len(sensed) > 1:
+            side = joint_side([fp for fp in passes if fp is not None], influence_m=params.obstacle_influence_m)
     ax = ay = 0.0
-    for ob in sensed:
+    for i, ob in enumerate(sensed):
         if method == "classic":
             fx, fy = classic_obstacle_accel(own, ob, params=params, inflate_m=inflate_m, influence_m=influence_m)
         elif footprint is not None:
-            fx, fy = formation_obstacle_accel(own, ob, footprint, params=params, inflate_m=footprint_inflate_m,
-                                              fallback_inflate_m=inflate_m, leader_side=side)
+            fx, fy = footprint_push(own, ob, passes[i], params=params, fallback_inflate_m=inflate_m, leader_side=side)
         else:
             fx, fy = improved_obstacle_accel(own, ob, params=params, inflate_m=inflate_m)
         ax += fx
