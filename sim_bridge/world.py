@@ -3,8 +3,10 @@
 Frame: local ENU metres (x east, y north, h up), m/s, headings degrees clockwise from
 north; t is the run time (s). Pure: no asyncio, Zenoh or MAVLink.
 
-`World` holds one `Airframe` (with its autopilot stand-in), one `SensorSuite` and one
-`Transponder` per scenario UAV, one `WindModel` and the obstacles, and is seeded in one
+`World` holds one airframe per scenario UAV — the point mass `plant.Airframe` with its
+autopilot stand-in, or, for a UAV whose plant is "jsbsim", `jsbsim_plant.JsbsimAirframe`
+(6-DoF JSBSim behind the ArduPlane-like autopilot of `sim_bridge.arduplane`) — one
+`SensorSuite` and one `Transponder` per scenario UAV, one `WindModel` and the obstacles, and is seeded in one
 way: `SeedSequence(seed)` spawned into the wind + one child per UAV in ascending id, each
 transponder its own `transponder_rng(seed, id)`. A tick k at t_k = k dt is, in this order:
 
@@ -14,7 +16,9 @@ transponder its own `transponder_rng(seed, id)`. A tick k at t_k = k dt is, in t
    data due at t_k (ascending id); `traffic(t_k)`: every airframe's broadcast due at t_k;
 3. (the agents decide) `apply_setpoints(t_k, ...)`: each autopilot latches its UAV's
    setpoint of the tick or enters its hold (`OFFBOARD_LOSS_S` without one, a lost agent,
-   a lockstep timeout, an autopilot_link_loss fault);
+   a lockstep timeout, an autopilot_link_loss fault); an ArduPlane-like autopilot takes
+   its `AttitudeCommand` in GUIDED and keeps no such failsafe of the world's: as
+   ArduPlane, its forced attitude and throttle lapse on its own guided timeout;
 4. `step(dt)`: wind.step(dt), then every airframe with that wind.
 
 The autopilot stand-in's failsafe (docs/runtime.md; PX4's offboard loss): the last
@@ -27,6 +31,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -81,6 +86,31 @@ def obstacle_rows(obstacles: Iterable[Obstacle], stamp_s: float) -> str:
                    for ob in obstacles)
 
 
+@dataclass(frozen=True, slots=True)
+class AttitudeCommand:
+    """What an ArduPlane takes from SET_ATTITUDE_TARGET in GUIDED, decoded as ArduPlane
+    decodes it (`zenflock.mav.ardupilot`): roll and pitch (rad, None = not forced),
+    throttle (percent, None = not forced)."""
+
+    roll_rad: float | None
+    pitch_rad: float | None
+    throttle_pct: float | None
+
+
+def make_airframe(scenario: Scenario, uid: int) -> Any:
+    """The airframe of UAV uid at its initial state: the point mass, or the JSBSim
+    airframe (imported only when a scenario has one)."""
+    u = scenario.uav(uid)
+    st = AirframeState(x_m=u.x_m, y_m=u.y_m, h_m=u.h_m, airspeed_mps=u.airspeed_mps, heading_deg=u.heading_deg)
+    plant, aircraft = scenario.plant_of(uid)
+    if plant == "jsbsim":
+        from sim_bridge.jsbsim_plant import JsbsimAirframe
+
+        return JsbsimAirframe(scenario.airframe, st, origin=scenario.origin, aircraft=aircraft,
+                              physics_hz=scenario.physics_hz)
+    return Airframe(scenario.airframe, st)
+
+
 @dataclass
 class AutopilotState:
     """One UAV's autopilot stand-in: its failsafe, faults and setpoint counters."""
@@ -107,10 +137,10 @@ class World:
         self.wind = WindModel(scenario.wind, np.random.default_rng(children[0]))
         self.airframes: dict[int, Airframe] = {}
         self.sensors: dict[int, SensorSuite] = {}
+        #: the MAVLink profile of each UAV's autopilot: "stand-in" or "arduplane"
+        self.autopilot_kind: dict[int, str] = {uid: scenario.autopilot_of(uid) for uid in self.ids}
         for n, u in enumerate(sorted(scenario.uavs, key=lambda u: u.id)):
-            self.airframes[u.id] = Airframe(scenario.airframe, AirframeState(
-                x_m=u.x_m, y_m=u.y_m, h_m=u.h_m, airspeed_mps=u.airspeed_mps,
-                heading_deg=u.heading_deg))
+            self.airframes[u.id] = make_airframe(scenario, u.id)
             self.sensors[u.id] = SensorSuite(scenario.sensors, np.random.default_rng(children[n + 1]))
         # every autopilot's own broadcast (its own noise stream)
         self.transponders: dict[int, Transponder] = {
@@ -157,8 +187,13 @@ class World:
         return "".join(rows)
 
     def roll_pitch_rad(self, uid: int) -> tuple[float, float]:
-        """Bank of a coordinated turn at the last heading rate, and the flight-path angle."""
-        st = self.airframes[uid].state
+        """Roll and pitch (rad): a 6-DoF airframe's own; for the point mass, the bank of a
+        coordinated turn at the last heading rate and the flight-path angle."""
+        af = self.airframes[uid]
+        if hasattr(af, "attitude"):
+            roll, pitch = af.attitude[:2]
+            return roll, pitch
+        st = af.state
         roll = codec.fixed_wing_roll_rad(st.airspeed_mps, self.heading_rate_dps[uid])
         return roll, math.radians(st.flight_path_deg)
 
@@ -195,16 +230,28 @@ class World:
             self.on_mode(uid, False, "setpoints again")
         return True
 
-    def command(self, uid: int, sp: AccelSetpoint, t_s: float) -> bool:
+    def command(self, uid: int, sp: AccelSetpoint | AttitudeCommand, t_s: float) -> bool:
         """One setpoint reaches uid's autopilot at t_s: latched (resuming from a hold)
-        unless an autopilot_link_loss fault is active (then ignored, False)."""
+        unless an autopilot_link_loss fault is active (then ignored, False). An
+        ArduPlane-like autopilot takes an AttitudeCommand (in GUIDED; it counts an
+        acceleration setpoint as ignored); the stand-in takes an AccelSetpoint."""
         ap = self.autopilots[uid]
         if ap.link_fault:
             ap.setpoints_ignored += 1
             self.hold(uid, "autopilot_link_loss fault")
             return False
+        af = self.airframes[uid]
+        if isinstance(sp, AttitudeCommand):
+            if self.autopilot_kind[uid] != "arduplane":
+                ap.setpoints_ignored += 1  # the stand-in takes acceleration setpoints only
+                return False
+            self.resume(uid)
+            af.autopilot.attitude_target(t_s, sp.roll_rad, sp.pitch_rad, sp.throttle_pct)
+            ap.setpoints_applied += 1
+            ap.last_sp_t = t_s
+            return True
         self.resume(uid)
-        self.airframes[uid].command(sp)
+        af.command(sp)
         ap.setpoints_applied += 1
         ap.last_sp_t = t_s
         return True
@@ -224,6 +271,8 @@ class World:
                 self.hold(uid, "autopilot_link_loss fault")
             elif sp is not None:
                 self.command(uid, sp, t_s)
+            elif self.autopilot_kind[uid] == "arduplane":
+                pass  # ArduPlane: forced attitude and throttle lapse on its own guided timeout
             elif uid in timed_out:
                 self.hold(uid, "lockstep timeout" + ("" if timeout_s is None else f" ({timeout_s:g} s)"))
             elif uid in lost:

@@ -61,6 +61,9 @@ from zenflock.params import (
 from zenflock.wire_errors import find_bad_value, schema_error
 
 ClockMode = Literal["realtime", "lockstep"]
+PlantKind = Literal["point-mass", "jsbsim"]
+#: the agent's MAVLink profile each plant's autopilot speaks (`onboard.agent --autopilot`)
+AUTOPILOT_OF_PLANT = {"point-mass": "stand-in", "jsbsim": "arduplane"}
 CommandKind = Literal["leader", "formation", "swarm", "sim"]
 SCENARIO_PACKAGE = "zenflock"
 SCENARIO_DIR = "scenarios"
@@ -86,6 +89,8 @@ class UavSpec:
     role: Role = param("follower", choices=("leader", "follower"), doc="exactly one leader per scenario")  # noqa: RUF009 (param is a field specifier)
     heading_deg: float = param(0.0, unit="deg", lo=0.0, hi=360.0, doc="initial heading, clockwise from north")
     airspeed_mps: float = param(56.0, unit="m/s", lo=0.0, hi=300.0, doc="initial airspeed")
+    plant: PlantKind | None = param(None, choices=("point-mass", "jsbsim"), doc="this UAV's plant (default: the scenario's `plant`)")  # noqa: RUF009 (param is a field specifier)
+    aircraft: str | None = param(None, doc="this UAV's JSBSim aircraft (default: the scenario's `aircraft`)")
 
 
 @dataclass(frozen=True, slots=True)
@@ -183,6 +188,14 @@ class Scenario:
     clock: ClockMode = param("lockstep", choices=("realtime", "lockstep"), doc="clock mode (see the brief)")  # noqa: RUF009 (param is a field specifier)
     control_rate_hz: float = param(50.0, unit="Hz", lo=1.0, hi=1000.0, doc="control loop rate = lockstep tick rate")
     state_rate_hz: float = param(20.0, unit="Hz", lo=0.1, hi=1000.0, doc="rate of the state each agent publishes")
+    plant: PlantKind = param(  # noqa: RUF009 (param is a field specifier)
+        "point-mass", choices=("point-mass", "jsbsim"),
+        doc="every UAV's plant: 'point-mass' (the autopilot stand-in taking acceleration setpoints) or "
+            "'jsbsim' (a 6-DoF JSBSim airframe behind the ArduPlane-like autopilot)")
+    aircraft: str = param("zenflock_uav", doc="JSBSim aircraft of a 'jsbsim' plant: a name shipped with zenflock "
+                          "(sim_bridge/aircraft) or the jsbsim wheel, or a folder holding NAME/NAME.xml")
+    physics_hz: float = param(150.0, unit="Hz", lo=1.0, hi=10000.0,
+                              doc="JSBSim physics rate: an integer multiple of control_rate_hz")
     neighbour_max_age_s: float = param(0.5, unit="s", lo=0.001, hi=60.0, doc="older neighbour states leave the law")
     origin: GeodeticOrigin = field(default_factory=GeodeticOrigin, metadata={"doc": "geodetic origin of the local frame"})
     vertical: VerticalParams = field(default_factory=VerticalParams, metadata={"doc": "vertical consensus + APF"})
@@ -211,6 +224,15 @@ class Scenario:
     @property
     def uav_ids(self) -> tuple[int, ...]:
         return tuple(sorted(u.id for u in self.uavs))
+
+    def plant_of(self, uav_id: int) -> tuple[str, str]:
+        """(plant, aircraft) of UAV uav_id: its own `plant` / `aircraft`, else the scenario's."""
+        u = self.uav(uav_id)
+        return (u.plant or self.plant, u.aircraft or self.aircraft)
+
+    def autopilot_of(self, uav_id: int) -> str:
+        """The MAVLink profile of uav_id's autopilot: 'stand-in' (point mass) or 'arduplane' (jsbsim)."""
+        return AUTOPILOT_OF_PLANT[self.plant_of(uav_id)[0]]
 
     def uav(self, uav_id: int) -> UavSpec:
         """The spec of UAV uav_id (KeyError if none)."""
@@ -451,6 +473,11 @@ def _resolve(sc: Scenario, source: str | None) -> Scenario:
         raise _err("airframe.airspeed_nominal_mps", "must lie within [airspeed_min_mps, airspeed_max_mps]", source)
     if sc.safety.altitude_floor_m >= sc.safety.altitude_ceiling_m:
         raise _err("safety.altitude_floor_m", "must be below safety.altitude_ceiling_m", source)
+    if any(sc.plant_of(u)[0] == "jsbsim" for u in ids):
+        ratio = sc.physics_hz / sc.control_rate_hz
+        if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
+            raise _err("physics_hz", f"{sc.physics_hz:g} Hz is not an integer multiple of control_rate_hz "
+                       f"{sc.control_rate_hz:g} Hz (a JSBSim plant steps whole physics steps per tick)", source)
     if sc.state_rate_hz > sc.control_rate_hz:
         raise _err("state_rate_hz", f"{sc.state_rate_hz} is above control_rate_hz {sc.control_rate_hz}", source)
     seen_oid: set[str] = set()
