@@ -19,15 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-from zenflock.campaign.executor import ProgressLine, load_done, run_encounters
 from zenflock.campaign.generate import FAMILIES, SIZES, Options
-from zenflock.campaign.report import (
-    plot_clearance,
-    plot_success,
-    summarize,
-    table_csv,
-    write_failures,
-)
 from zenflock.errors import ConfigError
 from zenflock.jsonio import write_json
 
@@ -69,6 +61,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def campaign_main(ns: argparse.Namespace) -> int:
+    # the harness and matplotlib only when a campaign runs: every `zenflock` command
+    # builds this parser, and `zenflock up` starts in tests dozens of times
+    from zenflock.campaign.executor import ProgressLine, load_done, run_encounters
+    from zenflock.campaign.report import (
+        plot_clearance,
+        plot_success,
+        summarize,
+        table_csv,
+        write_failures,
+    )
+
     if ns.count < 1:
         raise ConfigError("--count", f"at least 1, got {ns.count}")
     if ns.workers is not None and ns.workers < 1:
