@@ -11,6 +11,14 @@ Noise figures that MAVLink has no field for (baro, heading and airspeed sigma, G
 accuracy, the traffic broadcast's accuracies) are the receiver's configuration
 (`zenflock.params.SensorParams`) and are passed to the parse functions, as an estimator
 takes its R from parameters.
+
+Two autopilot profiles share this module. The point-mass stand-in ("stand-in") takes
+acceleration setpoints (SET_POSITION_TARGET_LOCAL_NED) and sends HIL_GPS, ALTITUDE,
+ATTITUDE and VFR_HUD. A real ArduPlane ("arduplane") takes SET_ATTITUDE_TARGET in GUIDED
+(roll, pitch, yaw from the quaternion's Euler angles, throttle = 100 thrust: type_mask
+TYPE_MASK_ATTITUDE_THRUST) and sends what it streams on request (MAV_CMD_SET_MESSAGE_INTERVAL):
+GPS_RAW_INT, GLOBAL_POSITION_INT, ATTITUDE, VFR_HUD, with a HEARTBEAT of
+MAV_AUTOPILOT_ARDUPILOTMEGA whose custom_mode is the ArduPlane mode (`ArduPlaneMode`).
 """
 
 from __future__ import annotations
@@ -31,6 +39,7 @@ from onboard.core.measurements import (
     HeadingMeas,
     TrafficReport,
 )
+from onboard.core.output_profile import AttitudeTarget
 from onboard.core.types import AccelSetpoint, KinematicState
 from zenflock.errors import SchemaError
 from zenflock.frames import (
@@ -52,6 +61,15 @@ G_MPS2 = 9.80665
 TYPE_MASK_ACCEL_ONLY = 3135
 # ATTITUDE_TARGET_TYPEMASK: attitude (quaternion) ignored; body rates and thrust used.
 TYPE_MASK_RATES_THRUST = mavlink2.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
+# ATTITUDE_TARGET_TYPEMASK: the three body rates ignored (1|2|4 = 7); quaternion and thrust
+# used. ArduPlane inverts it: attitude_mask = ~7 & 0b10000111 = 0b10000000, "all angles".
+TYPE_MASK_ATTITUDE_THRUST = (
+    mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+    | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+    | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
+)
+#: Largest deviation of a received quaternion's norm from 1 (float32 on the wire).
+_QUAT_NORM_TOL = 1e-3
 
 # The sensors the simulated autopilot reports in SYS_STATUS: present, enabled and healthy
 # are kept the same set (MAVProxy reads an all-zero set as a fence breach).
@@ -108,6 +126,37 @@ _MODE_STATE = {
 }
 
 
+class ArduPlaneMode(IntEnum):
+    """custom_mode of an ArduPlane HEARTBEAT (MAV_AUTOPILOT_ARDUPILOTMEGA): ArduPlane's
+    `Mode::Number` (ArduPlane/mode.h). SET_ATTITUDE_TARGET is obeyed only in GUIDED."""
+
+    MANUAL = 0
+    CIRCLE = 1
+    STABILIZE = 2
+    TRAINING = 3
+    ACRO = 4
+    FLY_BY_WIRE_A = 5
+    FLY_BY_WIRE_B = 6
+    CRUISE = 7
+    AUTOTUNE = 8
+    AUTO = 10
+    RTL = 11
+    LOITER = 12
+    TAKEOFF = 13
+    AVOID_ADSB = 14
+    GUIDED = 15
+    INITIALISING = 16
+    QSTABILIZE = 17
+    QHOVER = 18
+    QLOITER = 19
+    QLAND = 20
+    QRTL = 21
+    QAUTOTUNE = 22
+    QACRO = 23
+    THERMAL = 24
+    LOITER_ALT_QLAND = 25
+
+
 @dataclass(frozen=True, slots=True)
 class HeartbeatInfo:
     """A parsed HEARTBEAT: MAV_TYPE, MAV_AUTOPILOT, base_mode flags, custom_mode,
@@ -136,6 +185,27 @@ class HeartbeatInfo:
     @property
     def is_onboard_controller(self) -> bool:
         return self.mav_type == mavlink2.MAV_TYPE_ONBOARD_CONTROLLER
+
+    @property
+    def is_arduplane(self) -> bool:
+        """An ArduPilot fixed-wing autopilot (MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_TYPE_FIXED_WING)."""
+        return (self.autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA
+                and self.mav_type == mavlink2.MAV_TYPE_FIXED_WING)
+
+    @property
+    def arduplane_mode(self) -> ArduPlaneMode | None:
+        """The ArduPlane mode of an ArduPlane heartbeat, None for any other sender or an
+        unknown mode number."""
+        if not self.is_arduplane or not self.base_mode & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return None
+        try:
+            return ArduPlaneMode(self.custom_mode)
+        except ValueError:
+            return None
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
 
 
 @dataclass(frozen=True, slots=True)
@@ -291,7 +361,26 @@ def build_vehicle_heartbeat(mode: VehicleMode) -> MAVLinkMessage:
     )
 
 
+def build_arduplane_heartbeat(mode: ArduPlaneMode, *, armed: bool = True,
+                              system_status: int = mavlink2.MAV_STATE_ACTIVE) -> MAVLinkMessage:
+    """An ArduPlane's HEARTBEAT as ArduPilot sends it: MAV_TYPE_FIXED_WING,
+    MAV_AUTOPILOT_ARDUPILOTMEGA, custom_mode = the mode number, base_mode
+    CUSTOM_MODE_ENABLED | STABILIZE_ENABLED (| GUIDED_ENABLED in the navigating modes,
+    | SAFETY_ARMED when armed); for tests and simulated autopilots."""
+    mode = ArduPlaneMode(mode)
+    base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED
+    if mode in (ArduPlaneMode.AUTO, ArduPlaneMode.RTL, ArduPlaneMode.LOITER, ArduPlaneMode.AVOID_ADSB,
+                ArduPlaneMode.GUIDED, ArduPlaneMode.CIRCLE, ArduPlaneMode.TAKEOFF, ArduPlaneMode.QRTL):
+        base |= mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
+    if armed:
+        base |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+    return mavlink2.MAVLink_heartbeat_message(
+        mavlink2.MAV_TYPE_FIXED_WING, mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, base, int(mode), system_status, 3)
+
+
 def parse_heartbeat(msg: Any) -> HeartbeatInfo:
+    """Any HEARTBEAT: the bridge's (MAV_AUTOPILOT_GENERIC, `HeartbeatInfo.vehicle_mode`), an
+    ArduPlane's (MAV_AUTOPILOT_ARDUPILOTMEGA, `HeartbeatInfo.arduplane_mode`), an agent's."""
     _expect_type(msg, "HEARTBEAT")
     return HeartbeatInfo(
         mav_type=msg.type,
@@ -345,11 +434,31 @@ def parse_accel_setpoint(
     return AccelSetpoint(stamp_s=msg.time_boot_ms / 1000.0, ax_mps2=ax, ay_mps2=ay, ah_mps2=ah)
 
 
-def build_attitude_target(
-    target: AttitudeRateTarget, *, target_system: int, target_component: int = COMP_AUTOPILOT
-) -> MAVLinkMessage:
-    """AttitudeRateTarget -> SET_ATTITUDE_TARGET (type_mask 128: quaternion ignored)."""
-    t = "SET_ATTITUDE_TARGET"
+def quaternion_from_euler(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple[float, float, float, float]:
+    """(w, x, y, z) of the Euler 3-2-1 rotation NED -> body (yaw, then pitch, then roll),
+    as ArduPilot's Quaternion::from_euler."""
+    cr, sr = math.cos(0.5 * roll_rad), math.sin(0.5 * roll_rad)
+    cp, sp = math.cos(0.5 * pitch_rad), math.sin(0.5 * pitch_rad)
+    cy, sy = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
+
+
+def euler_from_quaternion(q: Iterable[float]) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) rad of a unit quaternion (w, x, y, z), Euler 3-2-1, as ArduPilot's
+    get_euler_roll / get_euler_pitch (asin clamped) / get_euler_yaw read it."""
+    w, x, y, z = q
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def _build_rate_target(target: AttitudeRateTarget, t: str) -> tuple[int, list[float], float, float, float]:
     _finite(
         t,
         roll_rate_dps=target.roll_rate_dps,
@@ -357,31 +466,63 @@ def build_attitude_target(
         yaw_rate_dps=target.yaw_rate_dps,
         thrust=target.thrust,
     )
+    return (TYPE_MASK_RATES_THRUST, [1.0, 0.0, 0.0, 0.0], math.radians(target.roll_rate_dps),
+            math.radians(target.pitch_rate_dps), math.radians(target.yaw_rate_dps))
+
+
+def build_attitude_target(
+    target: AttitudeTarget | AttitudeRateTarget, *, target_system: int, target_component: int = COMP_AUTOPILOT
+) -> MAVLinkMessage:
+    """An attitude or body-rate target -> SET_ATTITUDE_TARGET.
+
+    AttitudeTarget (the "arduplane" profile): q = `quaternion_from_euler(roll, pitch, yaw)`
+    (yaw = the heading; ArduPlane ignores it in fixed-wing flight), body rates 0,
+    type_mask TYPE_MASK_ATTITUDE_THRUST (7: the three body rates ignored, attitude and
+    thrust used). AttitudeRateTarget (PX4-style, kept for its tests): body rates, identity
+    quaternion, type_mask 128 (quaternion ignored); NOT for ArduPlane, which reads the
+    quaternion whatever the mask says of it and would fly wings level at zero pitch.
+    Thrust must be in [0, 1]; time_boot_ms = the target's stamp."""
+    t = "SET_ATTITUDE_TARGET"
+    if isinstance(target, AttitudeRateTarget):
+        mask, q, p_rate, q_rate, r_rate = _build_rate_target(target, t)
+    else:
+        _finite(t, roll_deg=target.roll_deg, pitch_deg=target.pitch_deg, yaw_deg=target.yaw_deg,
+                thrust=target.thrust)  # fmt: skip
+        if not -90.0 < target.pitch_deg < 90.0:
+            raise _fail(t, "pitch_deg", f"{target.pitch_deg} outside (-90, 90)")
+        mask = TYPE_MASK_ATTITUDE_THRUST
+        q = list(quaternion_from_euler(math.radians(target.roll_deg), math.radians(target.pitch_deg),
+                                       heading_deg_to_yaw_rad(target.yaw_deg)))
+        p_rate = q_rate = r_rate = 0.0
     if not 0.0 <= target.thrust <= 1.0:
         raise _fail(t, "thrust", f"{target.thrust} outside [0, 1]")
     return mavlink2.MAVLink_set_attitude_target_message(
         time_boot_ms(target.stamp_s, msg_type=t),
         target_system,
         target_component,
-        TYPE_MASK_RATES_THRUST,
-        [1.0, 0.0, 0.0, 0.0],
-        math.radians(target.roll_rate_dps),
-        math.radians(target.pitch_rate_dps),
-        math.radians(target.yaw_rate_dps),
+        mask,
+        q,
+        p_rate,
+        q_rate,
+        r_rate,
         target.thrust,
     )
 
 
 def parse_attitude_target(
     msg: Any, *, own_system: int, own_component: int = COMP_AUTOPILOT
-) -> AttitudeRateTarget:
-    """SET_ATTITUDE_TARGET (type_mask 128) -> AttitudeRateTarget."""
+) -> AttitudeTarget | AttitudeRateTarget:
+    """SET_ATTITUDE_TARGET -> AttitudeTarget (type_mask 7: the quaternion's Euler angles in
+    degrees, yaw as a heading in [0, 360), as ArduPlane reads them) or AttitudeRateTarget
+    (type_mask 128). Checks the target, the mask (one of the two), finiteness, a unit
+    quaternion (within 1e-3) and thrust in [0, 1]."""
     t = "SET_ATTITUDE_TARGET"
     _expect_type(msg, t)
     _check_target(msg, t, own_system, own_component)
-    if msg.type_mask != TYPE_MASK_RATES_THRUST:
+    if msg.type_mask not in (TYPE_MASK_RATES_THRUST, TYPE_MASK_ATTITUDE_THRUST):
         raise _fail(
-            t, "type_mask", f"{msg.type_mask} is not rates + thrust ({TYPE_MASK_RATES_THRUST})"
+            t, "type_mask", f"{msg.type_mask} is neither attitude + thrust ({TYPE_MASK_ATTITUDE_THRUST}) "
+                            f"nor rates + thrust ({TYPE_MASK_RATES_THRUST})"
         )
     _finite(
         t,
@@ -392,6 +533,21 @@ def parse_attitude_target(
     )
     if not 0.0 <= msg.thrust <= 1.0:
         raise _fail(t, "thrust", f"{msg.thrust} outside [0, 1]")
+    if msg.type_mask == TYPE_MASK_ATTITUDE_THRUST:
+        q = list(msg.q)
+        if len(q) != 4 or not all(math.isfinite(c) for c in q):
+            raise _fail(t, "q", f"not a finite quaternion: {q!r}")
+        norm = math.sqrt(sum(c * c for c in q))
+        if abs(norm - 1.0) > _QUAT_NORM_TOL:
+            raise _fail(t, "q", f"norm {norm:.6g} is not 1")
+        roll, pitch, yaw = euler_from_quaternion(c / norm for c in q)
+        return AttitudeTarget(
+            stamp_s=msg.time_boot_ms / 1000.0,
+            roll_deg=math.degrees(roll),
+            pitch_deg=math.degrees(pitch),
+            yaw_deg=yaw_rad_to_heading_deg(yaw),
+            thrust=msg.thrust,
+        )
     return AttitudeRateTarget(
         stamp_s=msg.time_boot_ms / 1000.0,
         roll_rate_dps=math.degrees(msg.body_roll_rate),
@@ -399,6 +555,52 @@ def parse_attitude_target(
         yaw_rate_dps=math.degrees(msg.body_yaw_rate),
         thrust=msg.thrust,
     )
+
+
+#: What the "arduplane" profile asks its autopilot to stream (MAV_CMD_SET_MESSAGE_INTERVAL).
+ARDUPLANE_STREAM = ("GPS_RAW_INT", "GLOBAL_POSITION_INT", "ATTITUDE", "VFR_HUD")
+_MESSAGE_IDS = {
+    "GPS_RAW_INT": mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT,
+    "GLOBAL_POSITION_INT": mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    "ATTITUDE": mavlink2.MAVLINK_MSG_ID_ATTITUDE,
+    "VFR_HUD": mavlink2.MAVLINK_MSG_ID_VFR_HUD,
+}
+
+
+def build_message_interval_request(
+    msg_type: str, rate_hz: float, *, target_system: int, target_component: int = COMP_AUTOPILOT
+) -> MAVLinkMessage:
+    """COMMAND_LONG MAV_CMD_SET_MESSAGE_INTERVAL (511): param1 = the message id of
+    msg_type (one of ARDUPLANE_STREAM), param2 = the interval in us (1e6 / rate_hz,
+    rounded), param7 = 0 (to the requester's link); confirmation 0."""
+    t = "COMMAND_LONG"
+    if msg_type not in _MESSAGE_IDS:
+        raise _fail(t, "param1", f"{msg_type!r} is not one of {', '.join(ARDUPLANE_STREAM)}")
+    if not (math.isfinite(rate_hz) and rate_hz > 0.0):
+        raise _fail(t, "param2", f"rate {rate_hz!r} Hz is not > 0")
+    interval_us = _int_in(t, "param2", 1e6 / rate_hz, 1, 2**24)  # float32 holds it exactly
+    return mavlink2.MAVLink_command_long_message(
+        target_system, target_component, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+        float(_MESSAGE_IDS[msg_type]), float(interval_us), 0.0, 0.0, 0.0, 0.0, 0.0,
+    )  # fmt: skip
+
+
+def parse_message_interval_request(
+    msg: Any, *, own_system: int, own_component: int = COMP_AUTOPILOT
+) -> tuple[int, int]:
+    """COMMAND_LONG MAV_CMD_SET_MESSAGE_INTERVAL -> (message id, interval us; -1 stops
+    the stream, 0 the default rate), checking the target and the command."""
+    t = "COMMAND_LONG"
+    _expect_type(msg, t)
+    _check_target(msg, t, own_system, own_component)
+    if msg.command != mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
+        raise _fail(t, "command", f"{msg.command} is not MAV_CMD_SET_MESSAGE_INTERVAL (511)")
+    _finite(t, param1=msg.param1, param2=msg.param2)
+    if msg.param1 != int(msg.param1) or not 0 <= msg.param1 < 2**24:
+        raise _fail(t, "param1", f"{msg.param1} is not a message id")
+    if msg.param2 != int(msg.param2) or msg.param2 < -1:
+        raise _fail(t, "param2", f"{msg.param2} is not an interval (us, -1 or >= 0)")
+    return int(msg.param1), int(msg.param2)
 
 
 # ---------------------------------------------------------------- bridge -> agent
@@ -588,6 +790,96 @@ def parse_vfr_hud(msg: Any, *, stamp_s: float, sigma_mps: float) -> AirspeedMeas
     if msg.airspeed < 0.0:
         raise _fail(t, "airspeed", f"{msg.airspeed} < 0")
     return AirspeedMeas(stamp_s=stamp_s, airspeed_mps=msg.airspeed, sigma_mps=sigma_mps)
+
+
+# ---------------------------------------------------------------- ArduPlane -> agent
+
+
+@dataclass(frozen=True, slots=True)
+class GlobalPosition:
+    """A parsed GLOBAL_POSITION_INT (an ArduPlane's EKF estimate) in ENU: stamp_s (s,
+    time_boot_ms); x_m, y_m (m, from lat/lon), h_m (m, from alt MSL: alt - alt0),
+    rel_h_m (m, relative_alt: above home); vx_mps, vy_mps, vh_mps (m/s, ENU, from the
+    NED vx/vy/vz); heading_deg (deg cw from north, [0, 360); None when unknown)."""
+
+    stamp_s: float
+    x_m: float
+    y_m: float
+    h_m: float
+    rel_h_m: float
+    vx_mps: float
+    vy_mps: float
+    vh_mps: float
+    heading_deg: float | None
+
+    def baro_altitude(self, *, sigma_m: float) -> BaroAltitude:
+        """The altitude as the estimator's baro measurement (sigma_m: the receiver's
+        figure; ArduPlane's EKF altitude is baro-based)."""
+        return BaroAltitude(stamp_s=self.stamp_s, h_m=self.h_m, sigma_m=sigma_m)
+
+
+def parse_global_position_int(msg: Any, origin: GeodeticOrigin) -> GlobalPosition:
+    """GLOBAL_POSITION_INT -> GlobalPosition (ENU): lat/lon 1e-7 deg, alt and relative_alt
+    mm, vx/vy/vz cm/s NED, hdg cdeg (UINT16_MAX: unknown), time_boot_ms. Refused
+    (MavlinkError): lat/lon out of range, hdg above 35999 and not UINT16_MAX."""
+    t = "GLOBAL_POSITION_INT"
+    _expect_type(msg, t)
+    _finite(t, lat=msg.lat, lon=msg.lon, alt=msg.alt, relative_alt=msg.relative_alt,
+            vx=msg.vx, vy=msg.vy, vz=msg.vz, hdg=msg.hdg)  # fmt: skip
+    if not (-900_000_000 <= msg.lat <= 900_000_000 and -1_800_000_000 <= msg.lon <= 1_800_000_000):
+        raise _fail(t, "lat/lon", f"({msg.lat}, {msg.lon}) out of range")
+    if not (0 <= msg.hdg < 36000 or msg.hdg == _UINT16_MAX):
+        raise _fail(t, "hdg", f"{msg.hdg} outside 0..35999 cdeg (or UINT16_MAX)")
+    x, y, h = origin.geodetic_to_local(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt / 1000.0)
+    vx, vy, vh = ned_to_enu(msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0)
+    return GlobalPosition(
+        stamp_s=msg.time_boot_ms / 1000.0, x_m=x, y_m=y, h_m=h, rel_h_m=msg.relative_alt / 1000.0,
+        vx_mps=vx, vy_mps=vy, vh_mps=vh, heading_deg=None if msg.hdg == _UINT16_MAX else msg.hdg / 100.0,
+    )
+
+
+def parse_gps_raw_int(msg: Any, origin: GeodeticOrigin, *, vh_mps: float, hacc_m: float, vacc_m: float,
+                      sacc_mps: float) -> GpsFix:
+    """GPS_RAW_INT -> GpsFix (ENU), what a real ArduPlane reports of its GPS.
+
+    Position from lat/lon (1e-7 deg) and alt (mm MSL); horizontal ground velocity from
+    vel (cm/s) along cog (cdeg; UINT16_MAX, not moving, only with vel < 1 cm/s);
+    GPS_RAW_INT has no vertical velocity: vh_mps is the caller's (the vz of the latest
+    GLOBAL_POSITION_INT, the EKF's). Accuracies from h_acc / v_acc (mm) and vel_acc (mm/s);
+    a 0 there (not reported: a MAVLink 1 sender, a receiver without it) takes the
+    receiver's figure hacc_m / vacc_m / sacc_mps. eph / epv are dilutions of precision,
+    not accuracies, and are not used. fix_ok = fix_type >= 3 (3D, DGPS, RTK); a fix that
+    is not ok carries whatever was sent and no information. time_usec = stamp."""
+    t = "GPS_RAW_INT"
+    _expect_type(msg, t)
+    fix_ok = msg.fix_type in _FIX_OK_TYPES
+    _finite(t, vh_mps=vh_mps, lat=msg.lat, lon=msg.lon, alt=msg.alt, vel=msg.vel, cog=msg.cog)
+    if fix_ok:
+        if not (-900_000_000 <= msg.lat <= 900_000_000 and -1_800_000_000 <= msg.lon <= 1_800_000_000):
+            raise _fail(t, "lat/lon", f"({msg.lat}, {msg.lon}) out of range")
+        if msg.vel == _UINT16_MAX:
+            raise _fail(t, "vel", "ground speed unknown on a 3D fix")
+        if msg.cog == _UINT16_MAX and msg.vel >= 1:
+            raise _fail(t, "cog", f"course unknown at {msg.vel} cm/s")
+        if msg.cog != _UINT16_MAX and not 0 <= msg.cog < 36000:
+            raise _fail(t, "cog", f"{msg.cog} outside 0..35999 cdeg")
+    x, y, h = origin.geodetic_to_local(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt / 1000.0)
+    speed = msg.vel / 100.0 if msg.vel != _UINT16_MAX else 0.0
+    course = math.radians(msg.cog / 100.0) if msg.cog != _UINT16_MAX else 0.0
+    h_acc, v_acc, vel_acc = (getattr(msg, f, 0) or 0 for f in ("h_acc", "v_acc", "vel_acc"))
+    return GpsFix(
+        stamp_s=msg.time_usec / 1e6,
+        x_m=x,
+        y_m=y,
+        h_m=h,
+        vx_mps=speed * math.sin(course),
+        vy_mps=speed * math.cos(course),
+        vh_mps=vh_mps,
+        hacc_m=h_acc / 1000.0 if h_acc > 0 else hacc_m,
+        vacc_m=v_acc / 1000.0 if v_acc > 0 else vacc_m,
+        sacc_mps=vel_acc / 1000.0 if vel_acc > 0 else sacc_mps,
+        fix_ok=fix_ok,
+    )
 
 
 # ---------------------------------------------------------------- traffic (ADS-B style)
