@@ -6,6 +6,14 @@ liveliness, obstacles, ground commands), checks it, steps the core, and sends wh
 core returns (its state to the mesh, its setpoint to the autopilot). docs/runtime.md fixes
 the protocol; frames are local ENU metres, times are the run's clock (sim time in
 lockstep, the wall clock plus --clock-offset in realtime).
+
+Two autopilot profiles (`--autopilot`): "stand-in" (default: the bridge's point-mass
+autopilot stand-in, fed acceleration setpoints, SET_POSITION_TARGET_LOCAL_NED, sending
+HIL_GPS / ALTITUDE / ATTITUDE / VFR_HUD) and "arduplane" (a real ArduPlane in GUIDED: the
+agent asks for GPS_RAW_INT, GLOBAL_POSITION_INT, ATTITUDE and VFR_HUD with
+MAV_CMD_SET_MESSAGE_INTERVAL at the scenario's sensor rates, once a second until each has
+come, and sends each tick's setpoint through the outer loop of
+`onboard.core.output_profile` as SET_ATTITUDE_TARGET, stamped as the setpoint would be).
 """
 
 from __future__ import annotations
@@ -27,6 +35,7 @@ from typing import Any
 from onboard.core.agent_core import AgentCore
 from onboard.core.delay import ClockOffsetEstimator, TwoWayClockOffset
 from onboard.core.graph import FormationGraph
+from onboard.core.output_profile import AttitudeOuterLoop, OuterLoopGains
 from zenflock import keys
 from zenflock import messages as msgs
 from zenflock.agent_io import own_state_message, peer_input
@@ -37,8 +46,9 @@ from zenflock.frames import GeodeticOrigin
 from zenflock.mav import codec
 from zenflock.mav.link import MavlinkEndpoint
 from zenflock.mav.ports import COMP_AUTOPILOT, COMP_ONBOARD, PortPlan
-from zenflock.mav.sensor_input import SensorInput
+from zenflock.mav.sensor_input import PROFILES, SensorInput
 from zenflock.net.node import ZenohNode
+from zenflock.params import SensorParams
 from zenflock.ratelimit import RateLimitedLog, TokenBucket
 from zenflock.security import pki
 from zenflock.security.runtime import (
@@ -49,6 +59,18 @@ from zenflock.security.runtime import (
 )
 
 log = logging.getLogger("zenflock.agent")
+
+#: Wall seconds between two rounds of stream requests while an ArduPlane's stream is missing.
+STREAM_REQUEST_PERIOD_S = 1.0
+
+
+def arduplane_stream_rates(sensors: SensorParams) -> dict[str, float]:
+    """The rate (Hz) the "arduplane" profile asks for each message of `codec.ARDUPLANE_STREAM`:
+    the scenario's sensor rates (GPS_RAW_INT the GPS fix rate, GLOBAL_POSITION_INT the baro
+    rate, ATTITUDE the heading rate, VFR_HUD the airspeed's, which is sampled at the baro
+    rate)."""
+    return {"GPS_RAW_INT": sensors.gps_rate_hz, "GLOBAL_POSITION_INT": sensors.baro_rate_hz,
+            "ATTITUDE": sensors.heading_rate_hz, "VFR_HUD": sensors.baro_rate_hz}
 
 
 @dataclasses.dataclass
@@ -116,6 +138,8 @@ class AgentOptions:
     neighbour_delay_ticks: int = 0
     #: Zenoh security (mutual TLS + access control as ``uav<k>``, or insecure)
     security: NetSecurity | None = None
+    #: the autopilot's MAVLink profile: "stand-in" or "arduplane" (module doc)
+    autopilot: str = "stand-in"
 
 
 class OnboardAgent:
@@ -177,10 +201,15 @@ class OnboardAgent:
         self.node: ZenohNode | None = None
         self.mav: MavlinkEndpoint | None = None
         self._pub: Any = None
+        self.arduplane = opts.autopilot == "arduplane"
         self.mav_in = SensorInput(self.core, origin=self.origin, sensors=sc.sensors, uav_ids=sc.uav_ids,
                                   lockstep=self.lockstep, now_s=self.now_s, on_tick=self._tick_queue.put_nowait,
-                                  warn=self._mav_refused, rejected=self.rejected)
+                                  warn=self._mav_refused, rejected=self.rejected,
+                                  profile=opts.autopilot)  # type: ignore[arg-type]
         self.traffic_received = self.mav_in.traffic_received
+        # arduplane: the outer loop to attitude targets, and the stream requests sent
+        self.outer = AttitudeOuterLoop(OuterLoopGains.for_airframe(sc.airframe)) if self.arduplane else None
+        self.stream_requests = 0
 
     # ------------------------------------------------------------------ clock
     def now_s(self) -> float:
@@ -427,6 +456,8 @@ class OnboardAgent:
             notes.append(f"stale neighbours {stale}")
         if core.geofence_active:
             notes.append("geofence: turning home")
+        if self.arduplane:
+            notes.extend(self._arduplane_notes())
         health = "ok" if not notes else "degraded"
         counters = {**{f"core_{k}": v for k, v in core.counters.items()},
                     **{f"neighbours_{k}": v for k, v in core.neighbours.counters.items()}}
@@ -456,6 +487,20 @@ class OnboardAgent:
     def _last_t(self) -> float:
         return self.core.own.stamp_s if self.core.own is not None else self.now_s()
 
+    def _arduplane_notes(self) -> list[str]:
+        """What keeps an ArduPlane from flying the targets: not in GUIDED, stream missing."""
+        notes = []
+        hb = self.mav.last_heartbeat if self.mav is not None else None
+        if hb is not None:
+            mode = codec.parse_heartbeat(hb).arduplane_mode
+            if mode is not codec.ArduPlaneMode.GUIDED:
+                notes.append(f"autopilot in {mode.name if mode is not None else 'an unknown mode'}, "
+                             "not GUIDED: attitude targets ignored")
+        missing = [m for m in codec.ARDUPLANE_STREAM if not self.mav_in.received[m]]
+        if missing:
+            notes.append(f"autopilot stream missing {missing}")
+        return notes
+
     # ------------------------------------------------------------------ tick
     def _publish_state(self, t_s: float, valid: bool = True) -> None:
         own = self.core.own
@@ -472,15 +517,51 @@ class OnboardAgent:
             self._ratelog.warning("own-bad", "own state not publishable: %s", e)
 
     def _send_setpoint(self, sp: Any) -> None:
+        """The tick's setpoint to the autopilot: as an acceleration setpoint (stand-in) or,
+        through the outer loop, as an attitude target (arduplane); time_boot_ms = the
+        tick's stamp in lockstep (the bridge matches it to the tick), ms since the agent's
+        start in realtime."""
         if self.mav is None:
             return
         try:
             stamp = sp.stamp_s if self.lockstep else (time.monotonic() - self._boot)
-            self.mav.send(codec.build_accel_setpoint(dataclasses.replace(sp, stamp_s=stamp), target_system=self.uav_id,
-                                                     target_component=COMP_AUTOPILOT))
+            if self.outer is not None:
+                est = self.core.estimator
+                own = self.core.own
+                tgt = self.outer.step(sp, airspeed_mps=est.airspeed_mps, heading_deg=est.heading_deg,
+                                      vh_mps=own.vh_mps if own is not None else math.nan)
+                msg = codec.build_attitude_target(dataclasses.replace(tgt, stamp_s=stamp), target_system=self.uav_id,
+                                                  target_component=COMP_AUTOPILOT)
+            else:
+                msg = codec.build_accel_setpoint(dataclasses.replace(sp, stamp_s=stamp), target_system=self.uav_id,
+                                                 target_component=COMP_AUTOPILOT)
+            self.mav.send(msg)
         except SchemaError as e:
             self.rejected["setpoint_unencodable"] += 1
             self._ratelog.warning("sp-bad", "setpoint not sent: %s", e)
+
+    def _request_stream(self) -> list[str]:
+        """One round of MAV_CMD_SET_MESSAGE_INTERVAL for every message of the ArduPlane
+        stream not received yet; returns those asked for."""
+        missing = [m for m in codec.ARDUPLANE_STREAM if not self.mav_in.received[m]]
+        if self.mav is None:
+            return missing
+        rates = arduplane_stream_rates(self.opts.scenario.sensors)
+        for m in missing:
+            self.mav.send(codec.build_message_interval_request(m, rates[m], target_system=self.uav_id,
+                                                               target_component=COMP_AUTOPILOT))
+            self.stream_requests += 1
+        return missing
+
+    async def _stream_request_loop(self) -> None:
+        """arduplane: ask for the stream at start and again every STREAM_REQUEST_PERIOD_S
+        until each message of it has come."""
+        while not self._stop.is_set():
+            if not self._request_stream():
+                log.info("UAV %d: the autopilot's stream is in (%d requests)", self.uav_id, self.stream_requests)
+                return
+            with contextlib.suppress(asyncio.TimeoutError):
+                await asyncio.wait_for(self._stop.wait(), timeout=STREAM_REQUEST_PERIOD_S)
 
     def _record_ages(self, t_s: float | None = None) -> None:
         entries = self.core.neighbours.entries
@@ -627,13 +708,14 @@ class OnboardAgent:
                 *([] if clock_sub is None else [asyncio.create_task(self._clock_task(clock_sub), name="sim_clock")]),
                 asyncio.create_task(self._ground_task(subs[3]), name="ground_link"),
                 asyncio.create_task(self._heartbeat_loop(), name="heartbeat"),
+                *([asyncio.create_task(self._stream_request_loop(), name="stream_request")] if self.arduplane else []),
                 asyncio.create_task(self._ground_watch(), name="ground"),
                 *([] if self.lockstep else [asyncio.create_task(self._clock_probe_loop(), name="clock_probe")]),
                 asyncio.create_task(self._lockstep_loop() if self.lockstep else self._realtime_loop(), name="control"),
             ]
             for tk in tasks:
                 tk.add_done_callback(self._task_died)
-            print(f"AGENT READY uav={self.uav_id} clock={o.clock}", flush=True)
+            print(f"AGENT READY uav={self.uav_id} clock={o.clock} autopilot={o.autopilot}", flush=True)
             log.info("UAV %d up: %s clock, MAVLink %d<->%d", self.uav_id, o.clock,
                      o.port_plan.agent_port(self.uav_id), o.port_plan.vehicle_port(self.uav_id))
             await self._stop.wait()
@@ -688,6 +770,10 @@ class OnboardAgent:
                         "malformed": self.rejected.get("mavlink_adsb_vehicle", 0),
                         "lost_tracks": self.core.counters.get("lost_tracks", 0)},
             "mavlink": dict(self.mav.counters) if self.mav is not None else {},
+            "autopilot": {"profile": self.opts.autopilot,
+                          "received": dict(self.mav_in.received),
+                          "stream_requests": self.stream_requests,
+                          "outer_loop": dict(self.outer.counters) if self.outer is not None else {}},
             "loop": msgs.asdict(self.timer.stats()),
             "neighbour_age_used_s": {"p50": pct(0.5), "p95": pct(0.95), "max": ages[-1] if ages else None},
             "clock_sync": self._clock_report(),
@@ -745,6 +831,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="lockstep delay model: peers' states reach the law N ticks late (models delay; not the network)")
     p.add_argument("--mav-bind", default="127.0.0.1", help="address the MAVLink link binds (0.0.0.0 in a container)")
     p.add_argument("--bridge-host", default="127.0.0.1", help="host of the sim bridge / autopilot (MAVLink peer)")
+    p.add_argument("--autopilot", choices=PROFILES, default="stand-in",
+                   help="the autopilot's MAVLink profile: 'stand-in' (the point-mass stand-in: acceleration setpoints, "
+                        "HIL_GPS/ALTITUDE in) or 'arduplane' (a real ArduPlane in GUIDED: SET_ATTITUDE_TARGET out, "
+                        "GPS_RAW_INT/GLOBAL_POSITION_INT in)")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -774,7 +864,7 @@ def options_from_args(ns: argparse.Namespace) -> AgentOptions:
         avoidance=ns.avoidance, ground_timeout_s=ns.ground_timeout,
         mav_bind=ns.mav_bind, bridge_host=_resolve_host(ns.bridge_host),
         peers=tuple(peers), autoconnect=not ns.no_autoconnect,
-        neighbour_delay_ticks=ns.neighbour_delay_ticks, security=sec,
+        neighbour_delay_ticks=ns.neighbour_delay_ticks, security=sec, autopilot=ns.autopilot,
     )
 
 
