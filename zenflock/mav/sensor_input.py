@@ -12,8 +12,9 @@ Two input profiles, one per autopilot (`codec`'s module doc):
 - "arduplane" (what a real ArduPlane streams): GPS_RAW_INT -> GpsFix (its vertical speed
   is the vz of the latest GLOBAL_POSITION_INT: a GPS_RAW_INT is held until the next
   GLOBAL_POSITION_INT, GPS_RAW_INT or SYSTEM_TIME, so a fix gets the EKF's vz of its own
-  batch; refused, counted in ``gps_raw_int_no_vz``, when no vz within GPS_VZ_MAX_AGE_S of
-  it is known), GLOBAL_POSITION_INT -> BaroAltitude (its alt, ArduPlane's EKF altitude),
+  batch where the batch has one, else the latest before it (never a later batch's: the
+  fix would reach the filter late); refused, counted in ``gps_raw_int_no_vz``, when no vz
+  within GPS_VZ_MAX_AGE_S of it is known), GLOBAL_POSITION_INT -> BaroAltitude (its alt, ArduPlane's EKF altitude),
   ATTITUDE -> HeadingMeas, VFR_HUD -> AirspeedMeas. HIL_GPS and ALTITUDE are refused and
   counted (``refused_hil_gps``, ``refused_altitude``): they are inputs of an autopilot, a
   real ArduPlane never sends them.
