@@ -23,7 +23,7 @@ from sim_bridge.world import World
 from tests.helpers_procs import REPO_ROOT
 from zenflock.config import load_scenario
 from zenflock.frames import GeodeticOrigin
-from zenflock.mav import codec
+from zenflock.mav import ardupilot, codec
 from zenflock.mav.codec import ArduPlaneMode, as_received
 from zenflock.mav.sensor_input import SensorInput
 
@@ -318,11 +318,11 @@ def test_status_notes_an_arduplane_outside_guided() -> None:
     not come WHEN its status is asked THEN both are noted; in GUIDED with the stream in,
     neither."""
     a, link = agent("arduplane")
-    link.last_heartbeat = codec.build_arduplane_heartbeat(ArduPlaneMode.FLY_BY_WIRE_A)
+    link.last_heartbeat = ardupilot.build_plane_heartbeat(ArduPlaneMode.FLY_BY_WIRE_A, armed=True)
     notes = a._arduplane_notes()
     assert any("FLY_BY_WIRE_A" in n and "not GUIDED" in n for n in notes)
     assert any("stream missing" in n for n in notes)
-    link.last_heartbeat = codec.build_arduplane_heartbeat(ArduPlaneMode.GUIDED)
+    link.last_heartbeat = ardupilot.build_plane_heartbeat(ArduPlaneMode.GUIDED, armed=True)
     for m in codec.ARDUPLANE_STREAM:
         a.mav_in.received[m] += 1
     assert a._arduplane_notes() == []

@@ -15,7 +15,7 @@ from onboard.core.measurements import GpsFix
 from onboard.core.output_profile import AttitudeTarget
 from onboard.core.types import KinematicState
 from zenflock.frames import GeodeticOrigin
-from zenflock.mav import codec
+from zenflock.mav import ardupilot, codec
 from zenflock.mav.codec import ArduPlaneMode, AttitudeRateTarget, MavlinkError, VehicleMode
 from zenflock.mav.ports import COMP_AUTOPILOT, COMP_ONBOARD
 
@@ -65,6 +65,21 @@ def test_attitude_target_round_trip(roll: float, pitch: float, heading: float) -
     assert back.pitch_deg == pytest.approx(pitch, abs=1e-4)
     assert (back.yaw_deg - heading + 180.0) % 360.0 - 180.0 == pytest.approx(0.0, abs=1e-4)
     assert back.thrust == pytest.approx(0.42, rel=F32)
+
+
+def test_the_autopilot_side_decodes_what_the_agent_sends() -> None:
+    """GIVEN attitude targets built by the agent's codec WHEN decoded as ArduPlane does
+    (zenflock.mav.ardupilot.decode_set_attitude_target) THEN roll, pitch and yaw all forced,
+    to their int32 centidegrees, and throttle = 100 thrust."""
+    for roll, pitch, heading, thrust in ((-33.3, 4.56, 270.0, 0.61), (0.0, 0.64, 10.0, 0.25), (45.0, -20.0, 359.9, 1.0)):
+        tgt = AttitudeTarget(stamp_s=3.0, roll_deg=roll, pitch_deg=pitch, yaw_deg=heading, thrust=thrust)
+        cmd = ardupilot.decode_set_attitude_target(wire(codec.build_attitude_target(tgt, target_system=3),
+                                                        compid=COMP_ONBOARD))
+        assert cmd.roll_rad is not None and cmd.pitch_rad is not None and cmd.yaw_rad is not None
+        assert math.degrees(cmd.roll_rad) == pytest.approx(roll, abs=0.011)
+        assert math.degrees(cmd.pitch_rad) == pytest.approx(pitch, abs=0.011)
+        assert (math.degrees(cmd.yaw_rad) - heading + 180.0) % 360.0 - 180.0 == pytest.approx(0.0, abs=0.011)
+        assert cmd.throttle_pct == pytest.approx(100.0 * thrust, rel=1e-6)
 
 
 def test_arduplane_reads_the_mask_as_all_angles_and_throttle() -> None:
@@ -123,17 +138,18 @@ def test_attitude_target_parse_checks_mask_quaternion_and_target() -> None:
 def test_arduplane_heartbeat_beside_the_generic_one() -> None:
     """GIVEN an ArduPlane HEARTBEAT in GUIDED, armed WHEN parsed THEN it is an ArduPlane
     (MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_TYPE_FIXED_WING), mode GUIDED (15), armed, and no
-    zenflock VehicleMode; the bridge's GENERIC heartbeat has no ArduPlane mode."""
-    hb = codec.parse_heartbeat(wire(codec.build_arduplane_heartbeat(ArduPlaneMode.GUIDED)))
+    zenflock VehicleMode; the bridge's GENERIC heartbeat has no ArduPlane mode. (The
+    ArduPlane heartbeats come from the autopilot side's builder, zenflock.mav.ardupilot.)"""
+    hb = codec.parse_heartbeat(wire(ardupilot.build_plane_heartbeat(ArduPlaneMode.GUIDED, armed=True)))
     assert hb.is_arduplane and hb.arduplane_mode is ArduPlaneMode.GUIDED and hb.armed
     assert hb.custom_mode == 15 and hb.vehicle_mode is None
     assert hb.base_mode & mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
-    fbwa = codec.parse_heartbeat(wire(codec.build_arduplane_heartbeat(ArduPlaneMode.FLY_BY_WIRE_A, armed=False)))
+    fbwa = codec.parse_heartbeat(wire(ardupilot.build_plane_heartbeat(ArduPlaneMode.FLY_BY_WIRE_A, armed=False)))
     assert fbwa.arduplane_mode is ArduPlaneMode.FLY_BY_WIRE_A and not fbwa.armed
     assert not fbwa.base_mode & mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
     generic = codec.parse_heartbeat(wire(codec.build_vehicle_heartbeat(VehicleMode.OFFBOARD)))
     assert generic.vehicle_mode is VehicleMode.OFFBOARD and generic.arduplane_mode is None and not generic.is_arduplane
-    unknown = wire(codec.build_arduplane_heartbeat(ArduPlaneMode.GUIDED))
+    unknown = wire(ardupilot.build_plane_heartbeat(ArduPlaneMode.GUIDED, armed=True))
     unknown.custom_mode = 9  # no ArduPlane mode 9
     assert codec.parse_heartbeat(unknown).arduplane_mode is None
     assert [m.value for m in (ArduPlaneMode.MANUAL, ArduPlaneMode.AUTO, ArduPlaneMode.RTL, ArduPlaneMode.LOITER,

@@ -128,7 +128,8 @@ _MODE_STATE = {
 
 class ArduPlaneMode(IntEnum):
     """custom_mode of an ArduPlane HEARTBEAT (MAV_AUTOPILOT_ARDUPILOTMEGA): ArduPlane's
-    `Mode::Number` (ArduPlane/mode.h). SET_ATTITUDE_TARGET is obeyed only in GUIDED."""
+    `Mode::Number` (ArduPlane/mode.h), every mode. SET_ATTITUDE_TARGET is obeyed only in
+    GUIDED. (The autopilot side builds its heartbeat in `zenflock.mav.ardupilot`.)"""
 
     MANUAL = 0
     CIRCLE = 1
@@ -359,23 +360,6 @@ def build_vehicle_heartbeat(mode: VehicleMode) -> MAVLinkMessage:
         _MODE_STATE[mode],
         3,
     )
-
-
-def build_arduplane_heartbeat(mode: ArduPlaneMode, *, armed: bool = True,
-                              system_status: int = mavlink2.MAV_STATE_ACTIVE) -> MAVLinkMessage:
-    """An ArduPlane's HEARTBEAT as ArduPilot sends it: MAV_TYPE_FIXED_WING,
-    MAV_AUTOPILOT_ARDUPILOTMEGA, custom_mode = the mode number, base_mode
-    CUSTOM_MODE_ENABLED | STABILIZE_ENABLED (| GUIDED_ENABLED in the navigating modes,
-    | SAFETY_ARMED when armed); for tests and simulated autopilots."""
-    mode = ArduPlaneMode(mode)
-    base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED
-    if mode in (ArduPlaneMode.AUTO, ArduPlaneMode.RTL, ArduPlaneMode.LOITER, ArduPlaneMode.AVOID_ADSB,
-                ArduPlaneMode.GUIDED, ArduPlaneMode.CIRCLE, ArduPlaneMode.TAKEOFF, ArduPlaneMode.QRTL):
-        base |= mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
-    if armed:
-        base |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
-    return mavlink2.MAVLink_heartbeat_message(
-        mavlink2.MAV_TYPE_FIXED_WING, mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, base, int(mode), system_status, 3)
 
 
 def parse_heartbeat(msg: Any) -> HeartbeatInfo:
