@@ -494,7 +494,8 @@ DISPATCH_COUNTERS = ("accepted", "malformed", "not_guided", "bad_frame", "bad_al
                      "refused", "unsupported", "ignored")
 
 
-def _cmd_name(command: int) -> str:
+def command_name(command: int) -> str:
+    """MAV_CMD name without its prefix ("GUIDED_CHANGE_ALTITUDE"), or the number."""
     e = mavlink2.enums.get("MAV_CMD", {}).get(command)
     return e.name.removeprefix("MAV_CMD_") if e is not None else str(command)
 
@@ -743,7 +744,7 @@ def dispatch(msg: Any, autopilot: ArduPlaneLike, origin: GeodeticOrigin, t_s: fl
     except (MavlinkError, AttributeError, TypeError, ValueError, OverflowError):
         _Outcome(counters, mtype).count("malformed")
         return []
-    out = _Outcome(counters, _cmd_name(c.command))
+    out = _Outcome(counters, command_name(c.command))
     return [command_ack(c.command, _command(autopilot, c, origin, t_s, out), msg)]
 
 

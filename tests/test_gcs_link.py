@@ -1,0 +1,389 @@
+"""sim_bridge.gcs_link: the two-way GCS link, over real UDP on 127.0.0.1.
+
+The first test has a REAL MAVProxy (the venv's mavproxy.py) as the ground station of a
+GcsLink serving three fake ArduPlanes in this process: it must name the mode GUIDED, then
+LOITER after the test changes the fake autopilot, send `mode LOITER` (typed on its stdin
+after `vehicle 2`) to vehicle 2's set_mode, never say "fence breach", and download the
+parameters ("Received N parameters" after its FTP attempt is NAKed). MAVProxy locks onto
+the first vehicle heartbeat it hears unless told `--target-system`; the test pins it to
+system 1 so the run does not depend on which heartbeat arrives first.
+The other tests speak MAVLink to the link from a plain socket (pymavlink for the wire).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import contextlib
+import os
+import socket
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+from pymavlink.dialects.v20 import common as m
+
+from onboard.core.measurements import GpsFix
+from onboard.core.types import KinematicState
+from sim_bridge.gcs_link import (
+    GcsLink,
+    GcsTelemetry,
+    ReadOnlyPlane,
+    check_param_table,
+    gcs_signing_key,
+)
+from tests.helpers_procs import free_udp_port
+from zenflock.errors import ConfigError
+from zenflock.frames import GeodeticOrigin
+from zenflock.mav.ardupilot import PlaneMode
+from zenflock.mav.link import SignatureVerdict, SignatureVerifier
+
+LO = "127.0.0.1"
+ORIGIN = GeodeticOrigin(lat_deg=47.397742, lon_deg=8.545594, alt_m=488.0)
+MAVPROXY = Path(sys.executable).with_name("mavproxy.py")
+EXTRA = {"ZF_GAMMA0": 1.5, "ZF_GAMMA1": 3.0, "ZF_K_H": 5.5}
+GCS_ID = (255, 190)
+
+
+class FakePlane:
+    """The ArduPlaneLike contract: GUIDED and armed, records set_mode calls."""
+
+    def __init__(self, uid: int) -> None:
+        self.uid = uid
+        self.mode = int(PlaneMode.GUIDED)
+        self.armed = True
+        self.counters: dict[str, int] = {}
+        self.calls: list[tuple[Any, ...]] = []
+
+    def set_mode(self, mode: int, t_s: float) -> tuple[bool, str]:
+        self.calls.append(("set_mode", mode))
+        self.mode = mode
+        return True, "ok"
+
+    def attitude_target(self, t_s, roll_rad, pitch_rad, throttle_pct) -> bool:
+        self.calls.append(("attitude_target", roll_rad, pitch_rad, throttle_pct))
+        return True
+
+    def change_speed(self, t_s, airspeed_mps) -> bool:
+        return True
+
+    def change_altitude(self, t_s, h_m) -> bool:
+        self.calls.append(("change_altitude", h_m))
+        return True
+
+    def change_heading(self, t_s, heading_deg) -> bool:
+        return True
+
+    def guided_point(self, t_s, x_m, y_m, h_m) -> bool:
+        return True
+
+    def params(self) -> dict[str, float]:
+        return {"ARSPD_FBW_MIN": 40.0, "ARSPD_FBW_MAX": 72.0, "SYSID_THISMAV": float(self.uid)}
+
+
+def telemetry(uid: int) -> GcsTelemetry:
+    """A level pass at 600 m and 56 m/s eastbound, UAV k 20 m north of k - 1 (fixed: no clock)."""
+    st = KinematicState(uav_id=uid, stamp_s=12.0, x_m=100.0, y_m=20.0 * uid, h_m=600.0, vx_mps=56.0, vy_mps=0.0,
+                        vh_mps=0.0)
+    fix = GpsFix(stamp_s=12.0, x_m=100.0, y_m=20.0 * uid, h_m=600.0, vx_mps=56.0, vy_mps=0.0, vh_mps=0.0,
+                 hacc_m=1.0, vacc_m=2.0, sacc_mps=0.1)
+    return GcsTelemetry(state=st, heading_deg=90.0, airspeed_mps=56.0, throttle_pct=55.0, gps=fix)
+
+
+def make_link(planes: dict[int, Any], gcs_port: int | None, **kw: Any) -> GcsLink:
+    return GcsLink(autopilots=planes, telemetry=telemetry, origin=ORIGIN, clock=lambda: 12.0,
+                   gcs_addr=(LO, gcs_port) if gcs_port else None, extra_params=EXTRA, **kw)
+
+
+# ---------------------------------------------------------------- real MAVProxy
+
+
+class MavProxy:
+    """mavproxy.py as a subprocess: stdin for commands, every stdout line kept."""
+
+    def __init__(self, proc: asyncio.subprocess.Process) -> None:
+        self.proc = proc
+        self.lines: list[str] = []
+        self._new = asyncio.Event()
+        self._reader = asyncio.create_task(self._read())
+
+    async def _read(self) -> None:
+        assert self.proc.stdout is not None
+        while raw := await self.proc.stdout.readline():
+            self.lines.append(raw.decode("utf-8", "replace").rstrip("\n"))
+            self._new.set()
+
+    @property
+    def text(self) -> str:
+        return "\n".join(self.lines)
+
+    async def wait_for(self, needle: str, timeout: float = 10.0) -> str:
+        """The first line containing needle (MAVProxy prefixes its prompt, e.g. "GUIDED> ")."""
+        deadline = time.monotonic() + timeout
+        while True:
+            for line in self.lines:
+                if needle in line:
+                    return line
+            left = deadline - time.monotonic()
+            if left <= 0 or self.proc.returncode is not None:
+                raise AssertionError(f"MAVProxy never printed {needle!r}; it printed:\n{self.text}")
+            self._new.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._new.wait(), left)
+
+    def type(self, line: str) -> None:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(line.encode() + b"\n")
+
+    async def stop(self) -> None:
+        """`exit`, then SIGTERM, then SIGKILL, each bounded; only this process."""
+        with contextlib.suppress(Exception):
+            self.type("exit")
+            assert self.proc.stdin is not None
+            self.proc.stdin.close()
+        for step in ("wait", "terminate", "kill"):
+            if step == "terminate":
+                with contextlib.suppress(ProcessLookupError):
+                    self.proc.terminate()
+            elif step == "kill":
+                with contextlib.suppress(ProcessLookupError):
+                    self.proc.kill()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self.proc.wait(), 5.0)
+                break
+        with contextlib.suppress(asyncio.CancelledError, TimeoutError):
+            await asyncio.wait_for(self._reader, 2.0)
+
+
+async def start_mavproxy(port: int, home: Path, *extra: str) -> MavProxy:
+    env = {**os.environ, "HOME": str(home), "PYTHONUNBUFFERED": "1"}  # no user mavinit.scr / signing.keys
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, str(MAVPROXY), f"--master=udpin:{LO}:{port}", "--no-state", "--target-system", "1",
+        *extra, stdin=asyncio.subprocess.PIPE, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.STDOUT,
+        cwd=home, env=env)
+    return MavProxy(proc)
+
+
+@pytest.mark.skipif(not MAVPROXY.exists(), reason="mavproxy.py not installed in this venv")
+async def test_mavproxy_sees_three_arduplanes_modes_parameters_and_no_fence_breach(tmp_path: Path) -> None:
+    """GIVEN a GcsLink serving fake ArduPlanes 1, 2, 3 (GUIDED, armed) to a MAVProxy on UDP
+    WHEN MAVProxy connects THEN it detects the three vehicles, names system 1's mode GUIDED,
+    NAKed FTP makes it fall back to PARAM_REQUEST_LIST and it prints "Received N parameters"
+    with N the size of the read-only set, and it never says "fence breach";
+    WHEN the test puts fake 1 in LOITER THEN MAVProxy says "Mode LOITER";
+    WHEN `vehicle 2` and `mode LOITER` are typed THEN fake 2's set_mode gets 12 and MAVProxy
+    prints the ACCEPTED COMMAND_ACK."""
+    planes = {k: FakePlane(k) for k in (1, 2, 3)}
+    port = free_udp_port()
+    async with make_link(planes, port) as link:
+        n_params = len(link.param_table(1))
+        assert n_params == len(EXTRA) + 3
+        mp = await start_mavproxy(port, tmp_path)
+        try:
+            await mp.wait_for("Mode GUIDED", 15.0)
+            for k in (1, 2, 3):
+                await mp.wait_for(f"Detected vehicle {k}:1")
+            line = await mp.wait_for("parameters", 15.0)
+            assert line.endswith(f"Received {n_params} parameters"), line  # not "(ftp)"
+            assert link.counters["answered:FTP_NAK"] >= 1
+            assert link.counters["answered:PARAM_REQUEST_LIST"] >= 1
+
+            planes[1].mode = int(PlaneMode.LOITER)
+            await mp.wait_for("Mode LOITER", 10.0)
+
+            mp.type("vehicle 2")
+            await mp.wait_for("Set vehicle 2")
+            mp.type("mode LOITER")
+            await mp.wait_for("Got COMMAND_ACK: DO_SET_MODE: ACCEPTED")
+            assert planes[2].calls == [("set_mode", int(PlaneMode.LOITER))]
+            assert planes[1].calls == [] and planes[3].calls == []
+            assert link.command_counters["DO_SET_MODE:accepted"] == 1
+            assert "fence present" in mp.text
+            assert "fence breach" not in mp.text
+            assert link.counters["handler_errors"] == link.counters["stream_errors"] == 0
+        finally:
+            await mp.stop()
+    print(mp.text)  # shown with -s: the exact lines MAVProxy printed
+
+
+# ---------------------------------------------------------------- a pymavlink GCS
+
+
+class Gcs:
+    """A GCS socket speaking MAVLink 2 as system 255, component 190 (optionally signed)."""
+
+    def __init__(self, key: bytes | None = None) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((LO, 0))
+        self.sock.setblocking(False)
+        self.port = self.sock.getsockname()[1]
+        self.mav = m.MAVLink(None, srcSystem=GCS_ID[0], srcComponent=GCS_ID[1])
+        if key is not None:
+            self.mav.signing.secret_key = key
+            self.mav.signing.sign_outgoing = True
+            self.mav.signing.timestamp = int((time.time() - 1420070400) * 1e5)
+        self.rx = m.MAVLink(None)
+        self.rx.robust_parsing = True
+        self.raw: list[bytes] = []
+
+    def send(self, msg: Any, to: tuple[str, int]) -> None:
+        self.sock.sendto(msg.pack(self.mav), to)
+        self.mav.seq = (self.mav.seq + 1) % 256
+
+    async def collect(self, seconds: float) -> list[Any]:
+        out: list[Any] = []
+        loop = asyncio.get_running_loop()
+        end = loop.time() + seconds
+        while (left := end - loop.time()) > 0:
+            try:
+                data = await asyncio.wait_for(loop.sock_recv(self.sock, 4096), left)
+            except TimeoutError:
+                break
+            self.raw.append(data)
+            out += [x for x in self.rx.parse_buffer(data) or [] if x.get_type() != "BAD_DATA"]
+        return out
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def of(msgs: list[Any], mtype: str, sysid: int | None = None) -> list[Any]:
+    return [x for x in msgs if x.get_type() == mtype and (sysid is None or x.get_srcSystem() == sysid)]
+
+
+async def test_answers_to_a_gcs_params_ftp_missions_commands_and_routing() -> None:
+    """GIVEN a link for systems 1-3 streaming to a configured GCS address WHEN another GCS
+    asks (PARAM_REQUEST_READ by name and index, PARAM_SET, FTP OpenFileRO, fence
+    MISSION_REQUEST_LIST, REQUEST_MESSAGE HOME_POSITION, SET_MESSAGE_INTERVAL off for
+    ATTITUDE, an unknown command, GUIDED_CHANGE_ALTITUDE, a broadcast PARAM_REQUEST_LIST
+    and a request for system 9) THEN each gets ArduPilot's answer from the addressed system,
+    replies go to the asker and telemetry also to it once it has spoken, system 9 is
+    counted, not answered."""
+    planes = {k: FakePlane(k) for k in (1, 2, 3)}
+    listener, asker = Gcs(), Gcs()
+    try:
+        async with make_link(planes, listener.port) as link:
+            to = link.bound_addr
+            first = await listener.collect(1.3)
+            assert {x.get_srcSystem() for x in of(first, "HEARTBEAT")} == {1, 2, 3}
+            assert of(first, "SYS_STATUS") and of(first, "GPS_RAW_INT") and of(first, "VFR_HUD")
+            hb = of(first, "HEARTBEAT", 1)[0]
+            assert (hb.autopilot, hb.custom_mode, hb.base_mode) == (m.MAV_AUTOPILOT_ARDUPILOTMEGA, 15, 217)
+            ss = of(first, "SYS_STATUS", 2)[0]
+            assert ss.onboard_control_sensors_health & m.MAV_SYS_STATUS_GEOFENCE
+
+            asker.send(m.MAVLink_param_request_read_message(2, 1, b"ZF_K_H", -1), to)
+            asker.send(m.MAVLink_param_request_read_message(2, 1, b"", 0), to)
+            asker.send(m.MAVLink_param_set_message(2, 1, b"ZF_GAMMA0", 9.0, m.MAV_PARAM_TYPE_REAL32), to)
+            ftp_open = bytes([7, 0, 127, 4, 5, 0, 0, 0, 0, 0, 0, 0]) + b"@PARAM" + bytes(233)
+            asker.send(m.MAVLink_file_transfer_protocol_message(0, 1, 1, list(ftp_open)), to)
+            asker.send(m.MAVLink_mission_request_list_message(3, 0, m.MAV_MISSION_TYPE_FENCE), to)
+            asker.send(m.MAVLink_command_long_message(1, 1, m.MAV_CMD_REQUEST_MESSAGE, 0,
+                                                      m.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0), to)
+            asker.send(m.MAVLink_command_long_message(3, 1, m.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                                      m.MAVLINK_MSG_ID_ATTITUDE, -1, 0, 0, 0, 0, 0), to)
+            asker.send(m.MAVLink_command_long_message(1, 1, m.MAV_CMD_DO_SET_SERVO, 0, 5, 1500, 0, 0, 0, 0, 0), to)
+            asker.send(m.MAVLink_command_int_message(1, 1, m.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                                     m.MAV_CMD_GUIDED_CHANGE_ALTITUDE, 0, 0, 0, 0, 0, 0, 0, 0, 640.0), to)
+            asker.send(m.MAVLink_param_request_list_message(0, 0), to)
+            asker.send(m.MAVLink_param_request_list_message(9, 1), to)
+            got = await asker.collect(1.5)
+            heard_by_listener = await listener.collect(0.3)
+    finally:
+        listener.close()
+        asker.close()
+
+    values = of(got, "PARAM_VALUE", 2)
+    by_name = {v.param_id: v for v in values}
+    assert by_name["ZF_K_H"].param_value == pytest.approx(5.5) and by_name["ZF_K_H"].param_count == 6
+    assert by_name["ARSPD_FBW_MAX"].param_index == 0  # sorted by name
+    assert by_name["ZF_GAMMA0"].param_value == pytest.approx(1.5)  # PARAM_SET: read-only, value unchanged
+    assert any(t.text == "Param write denied (ZF_GAMMA0)" for t in of(got, "STATUSTEXT", 2))
+    assert {v.get_srcSystem() for v in of(got, "PARAM_VALUE")} == {1, 2, 3}  # the broadcast list
+    assert len(of(got, "PARAM_VALUE", 3)) == 6
+    (nak,) = of(got, "FILE_TRANSFER_PROTOCOL", 1)
+    assert (nak.target_system, nak.target_component) == GCS_ID
+    assert list(nak.payload[:6]) == [8, 0, 127, 129, 1, 4]  # seq + 1, session, NAK, size 1, OpenFileRO
+    assert nak.payload[12] == 10  # ERR_FileNotFound
+    (count,) = of(got, "MISSION_COUNT", 3)
+    assert (count.count, count.mission_type) == (0, m.MAV_MISSION_TYPE_FENCE)
+    acks = {(a.get_srcSystem(), a.command): a.result for a in of(got, "COMMAND_ACK")}
+    assert acks[(1, m.MAV_CMD_REQUEST_MESSAGE)] == m.MAV_RESULT_ACCEPTED
+    assert acks[(3, m.MAV_CMD_SET_MESSAGE_INTERVAL)] == m.MAV_RESULT_ACCEPTED
+    assert acks[(1, m.MAV_CMD_DO_SET_SERVO)] == m.MAV_RESULT_UNSUPPORTED
+    assert acks[(1, m.MAV_CMD_GUIDED_CHANGE_ALTITUDE)] == m.MAV_RESULT_ACCEPTED
+    assert planes[1].calls == [("change_altitude", 640.0)]
+    (home,) = of(got, "HOME_POSITION", 1)
+    assert (home.latitude, home.longitude, home.altitude) == (473977420, 85455940, 488000)
+    assert of(got, "HEARTBEAT"), "the asker gets the stream once it has spoken"
+    assert not any(x.get_type() in ("PARAM_VALUE", "COMMAND_ACK") for x in heard_by_listener)
+    assert link.counters["rx_other_system"] == 1
+    assert link.counters["answered:FTP_NAK"] == 1
+    assert len(link.peers) == 1 and (LO, asker.port) in link.peers
+
+
+async def test_set_message_interval_and_mode_change_heartbeat() -> None:
+    """GIVEN a streaming link WHEN ATTITUDE of system 1 is switched off and its autopilot
+    changes mode THEN no more ATTITUDE from 1 (2 still streams) and a HEARTBEAT with the
+    new mode comes within one stream tick, not at the next 1 Hz slot."""
+    planes = {1: FakePlane(1), 2: FakePlane(2)}
+    gcs = Gcs()
+    try:
+        async with make_link(planes, gcs.port) as link:
+            await gcs.collect(0.3)
+            gcs.send(m.MAVLink_command_long_message(1, 1, m.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                                    m.MAVLINK_MSG_ID_ATTITUDE, -1, 0, 0, 0, 0, 0), link.bound_addr)
+            await gcs.collect(0.3)
+            planes[1].mode = int(PlaneMode.RTL)
+            t0 = time.monotonic()
+            later = await gcs.collect(0.25)
+            rtl = [h for h in of(later, "HEARTBEAT", 1) if h.custom_mode == PlaneMode.RTL]
+            assert rtl and time.monotonic() - t0 < 1.0
+            later += await gcs.collect(0.8)
+    finally:
+        gcs.close()
+    assert not of(later, "ATTITUDE", 1)
+    assert of(later, "ATTITUDE", 2)
+
+
+async def test_signed_link_refuses_unsigned_and_wrong_keys_and_signs_its_stream() -> None:
+    """GIVEN a link signed with gcs_signing_key("pass") WHEN a GCS asks for parameters
+    unsigned, with another key, and with the right key THEN only the last is answered, the
+    others are counted rx_unsigned / rx_bad_signature; every packet the link sends verifies
+    with the key."""
+    key = gcs_signing_key("swarm-gcs-pass")
+    planes = {1: FakePlane(1)}
+    plain, wrong, right = Gcs(), Gcs(gcs_signing_key("not-it")), Gcs(key)
+    try:
+        async with make_link(planes, None, signing_key=key) as link:
+            for g in (plain, wrong, right):
+                g.send(m.MAVLink_param_request_list_message(1, 1), link.bound_addr)
+            got = {id(g): await g.collect(0.6) for g in (plain, wrong, right)}
+    finally:
+        for g in (plain, wrong, right):
+            g.close()
+    assert not of(got[id(plain)], "PARAM_VALUE") and not of(got[id(wrong)], "PARAM_VALUE")
+    assert len(of(got[id(right)], "PARAM_VALUE")) == 6
+    assert (link.counters["rx_unsigned"], link.counters["rx_bad_signature"]) == (1, 1)
+    verifier = SignatureVerifier(key)
+    verdicts = collections.Counter(verifier.verify(x.get_msgbuf()) for x in got[id(right)])
+    assert set(verdicts) == {SignatureVerdict.OK}
+
+
+def test_param_names_are_checked_and_read_only_plane_refuses() -> None:
+    """GIVEN extra parameters with a 17-character or lower-case name, or a NaN THEN
+    ConfigError naming it; GIVEN a ReadOnlyPlane THEN its mode is what it is told and every
+    command is refused."""
+    with pytest.raises(ConfigError, match="ZF_THIS_IS_TOO_LONG"):
+        check_param_table({"ZF_THIS_IS_TOO_LONG": 1.0})
+    with pytest.raises(ConfigError, match="zf_lower"):
+        check_param_table({"zf_lower": 1.0})
+    with pytest.raises(ConfigError, match="ZF_NAN"):
+        check_param_table({"ZF_NAN": float("nan")})
+    ro = ReadOnlyPlane(lambda: PlaneMode.LOITER)
+    assert (ro.mode, ro.armed) == (12, True)
+    assert ro.set_mode(15, 0.0)[0] is False
+    assert ro.guided_point(0.0, 1.0, 2.0, 3.0) is False and ro.change_heading(0.0, None) is False
+    assert ro.counters == {"refused_set_mode": 1, "refused_command": 2}
