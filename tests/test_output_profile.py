@@ -95,8 +95,9 @@ def test_bank_limits_roll_limit_and_turn_rate() -> None:
 def test_climb_command_pitches_up_within_the_rate_limit() -> None:
     """GIVEN level trim, then ah = 9 m/s^2 WHEN the loop steps at 50 Hz THEN pitch rises by
     at most 10 deg/s * dt per step and settles at gamma_c + alpha with
-    gamma_c = T_g (ah / V) (the flight-path rate within its 10 deg/s limit)."""
-    loop = AttitudeOuterLoop()
+    gamma_c = T_g (ah / V) (the flight-path rate within its 10 deg/s limit). (Open loop: the
+    vertical speed does not follow, so the vertical integral is off.)"""
+    loop = AttitudeOuterLoop(OuterLoopGains(vertical_integral_gain_per_s=0.0))
     p0 = loop.step(accel(0.0), airspeed_mps=V0, heading_deg=0.0, vh_mps=0.0).pitch_deg
     pitches = [p0]
     for k in range(1, 40):
@@ -202,10 +203,46 @@ def test_the_acceleration_integral_makes_the_steady_state_exact() -> None:
     assert _fly_speed_loop(0.5, drag_error=0.0) == pytest.approx(V0, abs=0.01)
 
 
+def _fly_consensus_follower(k_v: float, *, lift_error: float, seconds: float = 120.0) -> float:
+    """A longitudinal plant (pitch following its command with a 0.3 s lag, alpha = theta -
+    gamma, lift (1 + lift_error) times the model's) under the consensus law of Eq. 18 for
+    one follower and a leader held at 10 m (gamma0 1.5, gamma1 3, d = 0), from 0 m; the
+    final altitude (m)."""
+    gains = OuterLoopGains(vertical_integral_gain_per_s=k_v)
+    loop = AttitudeOuterLoop(gains)
+    area = gains.mass_kg * G_MPS2 / gains.wing_loading_npm2
+    v, gamma, h, theta = V0, 0.0, 0.0, gains.trim_alpha_rad(V0)
+    for k in range(round(seconds / DT)):
+        vh = v * math.sin(gamma)
+        ah = -(1.5 * (h - 10.0) + 3.0 * vh)
+        tgt = loop.step(accel(k * DT, along=0.5 * (V0 - v), up=ah), airspeed_mps=v, heading_deg=0.0, vh_mps=vh)
+        theta += (math.radians(tgt.pitch_deg) - theta) * DT / 0.3
+        q = gains.dynamic_pressure_pa(v)
+        cl = (1.0 + lift_error) * (gains.cl0 + gains.cl_alpha_per_rad * (theta - gamma))
+        drag = q * area * (gains.cd0 + gains.induced_drag_k * cl * cl)
+        v += (tgt.thrust * gains.thrust_max_n - drag - gains.mass_kg * G_MPS2 * math.sin(gamma)) / gains.mass_kg * DT
+        gamma += (q * area * cl - gains.mass_kg * G_MPS2 * math.cos(gamma)) / (gains.mass_kg * v) * DT
+        h += v * math.sin(gamma) * DT
+    return h
+
+
+def test_the_vertical_integral_keeps_the_consensus_without_offset() -> None:
+    """GIVEN a lift model 10 % optimistic (the airframe lifts 10 % less) WHEN a follower's
+    consensus law (Eq. 18) flies through the outer loop and a lagging pitch loop THEN
+    without the vertical integral it settles below the leader by b / gamma0 (b, the
+    vertical acceleration the missing lift costs: ~0.6 m), with it on the leader's altitude
+    (within 1 cm); with an exact model both settle there."""
+    without = _fly_consensus_follower(0.0, lift_error=-0.1)
+    assert 10.0 - without > 0.3
+    assert _fly_consensus_follower(0.5, lift_error=-0.1) == pytest.approx(10.0, abs=0.01)
+    assert _fly_consensus_follower(0.5, lift_error=0.0) == pytest.approx(10.0, abs=0.01)
+    assert _fly_consensus_follower(0.0, lift_error=0.0) == pytest.approx(10.0, abs=0.01)
+
+
 def test_a_stamp_going_back_or_a_gap_restarts_the_memory() -> None:
     """GIVEN a step at t = 1 s WHEN the next comes at 0.5 s or at 3 s THEN the rate limit
     and the integral restart (counted in dt_resets): the pitch jumps to its command."""
-    loop = AttitudeOuterLoop()
+    loop = AttitudeOuterLoop(OuterLoopGains(vertical_integral_gain_per_s=0.0))
     loop.step(accel(1.0), airspeed_mps=V0, heading_deg=0.0, vh_mps=0.0)
     for t in (0.5, 3.0):
         tgt = loop.step(accel(t, up=9.0), airspeed_mps=V0, heading_deg=0.0, vh_mps=0.0)

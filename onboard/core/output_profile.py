@@ -22,7 +22,7 @@ The loop (u = (sin psi, cos psi) along the heading, n = (cos psi, -sin psi) to i
     Vdot_c = (a . u) cos gamma + ah sin gamma                   (along the air velocity, 3D)
              clamped to +-accel_along_limit; outside [V_min, V_max] at least
              k_env (V_min - V) / at most k_env (V_max - V) (back into the envelope)
-    g'_c   = (ah - Vdot_c sin gamma) / (V cos gamma)            (clamped to the pitch-rate limit)
+    g'_c   = (ah + a_v - Vdot_c sin gamma) / (V cos gamma)      (clamped to the pitch-rate limit)
 
 so that, realised, h'' = ah: the paper's double integrator of Eq. 6 (h_i'' = T_i / m),
 as the stand-in gives it. Then:
@@ -43,6 +43,9 @@ as the stand-in gives it. Then:
     integral  a_I += k_I (Vdot_c,prev dt - (V - V_prev))      (the along-track acceleration
               error integrated, with no derivative of V; frozen while the thrust saturates
               in its direction, clamped to +-a_I,max)
+    integral  a_v += k_v (ah_prev dt - (vh - vh_prev))        (the same for the vertical
+              acceleration; frozen after a step whose vertical channel saturated, clamped
+              to +-a_v,max)
 
 The horizon T_g is the one at which gamma_c - gamma is exactly the extra angle of attack
 that the lift model says produces V g'_c (T_g g'_c C_La q = V g'_c (W/S) / g): with the
@@ -51,7 +54,11 @@ The integral makes the realised along-track acceleration equal the commanded one
 steady state whatever the error of the drag and thrust model (a constant bias b in the
 realised Vdot = Vdot_c + a_I + b drives a_I to -b, and Vdot to Vdot_c), so the law sees the airframe
 the stand-in gives it; it is not an integral on an airspeed error, which would fight a
-follower's slot keeping.
+follower's slot keeping. The vertical integral a_v does the same for h'' = ah (Eq. 6): an
+error of the lift model (C_L0, C_La, W/S, rho) is a constant vertical acceleration error
+b, which the consensus law would otherwise hold against with an altitude offset of
+b / gamma0 (Eq. 18; b / altitude_kp at the leader): with 10 % too little lift that is
+0.6 m at every follower (3.6 m at the leader); with a_v, none.
 
 Assumptions: coordinated turn (no sideslip, the lift in the plane of symmetry), thrust
 along the flight path (alpha small: T cos alpha ~ T, T sin alpha left out of the lift),
@@ -129,6 +136,8 @@ class OuterLoopGains:
     thrust_max_n: float = param(450.0, unit="N", lo=1.0, hi=1e6, doc="T_max: thrust at full throttle (thrust = T / T_max)")
     accel_integral_gain_per_s: float = param(0.5, unit="1/s", lo=0.0, hi=10.0, doc="k_I of the along-track acceleration-error integral")
     accel_integral_limit_mps2: float = param(2.0, unit="m/s^2", lo=0.0, hi=30.0, doc="a_I,max: clamp of the integral's acceleration")
+    vertical_integral_gain_per_s: float = param(0.5, unit="1/s", lo=0.0, hi=10.0, doc="k_v of the vertical acceleration-error integral")
+    vertical_integral_limit_mps2: float = param(2.0, unit="m/s^2", lo=0.0, hi=30.0, doc="a_v,max: clamp of the vertical integral's acceleration")
     max_dt_s: float = param(1.0, unit="s", lo=0.001, hi=60.0, doc="a longer gap between steps restarts the rate limit and the integral")
 
     def __post_init__(self) -> None:
@@ -191,7 +200,8 @@ class OuterLoopGains:
 class OuterLoopTrace:
     """What the last step computed (for logs and tests): a_lat_mps2 and vdot_cmd_mps2
     (m/s^2), gamma_rad / gamma_cmd_rad (rad), alpha_rad (rad), load_factor (-),
-    accel_integral_mps2 (a_I, m/s^2), saturated: the limits that bound this step
+    accel_integral_mps2 (a_I, m/s^2), vertical_integral_mps2 (a_v, m/s^2), saturated: the
+    limits that bound this step
     ("roll", "flight_path_rate", "flight_path", "pitch_rate", "pitch", "along", "envelope",
     "thrust"), safe: True when the safe output was sent."""
 
@@ -202,6 +212,7 @@ class OuterLoopTrace:
     alpha_rad: float
     load_factor: float
     accel_integral_mps2: float
+    vertical_integral_mps2: float
     saturated: frozenset[str]
     safe: bool = False
 
@@ -213,8 +224,9 @@ def _clamp(v: float, lo: float, hi: float) -> float:
 class AttitudeOuterLoop:
     """The outer loop of one UAV (module doc): `step` once per control tick.
 
-    State: the pitch command's rate-limit memory, the acceleration-error integral a_I,
-    the previous airspeed and along-track command it integrates against, the last stamp.
+    State: the pitch command's rate-limit memory, the acceleration-error integrals a_I
+    and a_v, the previous airspeed, vertical speed and commands they integrate against,
+    the last stamp.
     `counters`: steps, invalid_input (non-finite or unusable input: the safe output),
     dt_resets (a gap or a stamp going back restarted the memory), and per limit
     sat_<name> (ticks it bound)."""
@@ -227,7 +239,9 @@ class AttitudeOuterLoop:
         self._pitch_rad: float | None = None
         self._thrust_sat = 0  # +1 saturated high, -1 low, 0 not, at the last step
         self._accel_i = 0.0
-        self._prev: tuple[float, float] | None = None  # (V, Vdot_c) of the last valid step
+        self._vert_i = 0.0
+        self._vert_sat = False  # the last step's vertical channel saturated
+        self._prev: tuple[float, float, float, float] | None = None  # (V, Vdot_c, vh, ah) of the last valid step
         self._yaw_deg = 0.0
 
     def reset(self) -> None:
@@ -236,6 +250,8 @@ class AttitudeOuterLoop:
         self._pitch_rad = None
         self._thrust_sat = 0
         self._accel_i = 0.0
+        self._vert_i = 0.0
+        self._vert_sat = False
         self._prev = None
 
     def _dt(self, t_s: float) -> float | None:
@@ -289,7 +305,8 @@ class AttitudeOuterLoop:
         self._prev = None  # no integration across invalid input
         self._thrust_sat = 0
         self.last = OuterLoopTrace(a_lat_mps2=0.0, vdot_cmd_mps2=0.0, gamma_rad=0.0, gamma_cmd_rad=0.0, alpha_rad=alpha,
-                                   load_factor=1.0, accel_integral_mps2=self._accel_i, saturated=frozenset(sat), safe=True)
+                                   load_factor=1.0, accel_integral_mps2=self._accel_i,
+                                   vertical_integral_mps2=self._vert_i, saturated=frozenset(sat), safe=True)
         return AttitudeTarget(stamp_s=t_s if math.isfinite(t_s) else 0.0, roll_deg=0.0, pitch_deg=math.degrees(pitch),
                               yaw_deg=self._yaw_deg, thrust=thrust)
 
@@ -328,9 +345,15 @@ class AttitudeOuterLoop:
             sat.add("envelope")
             vdot = max(-lim, k.envelope_gain_per_s * (k.airspeed_max_mps - v))
 
-        # gamma'_c = (ah - Vdot_c sin gamma) / (V cos gamma), within the pitch-rate limit
+        # a_v += k_v (ah_prev dt - (vh - vh_prev)), frozen after a vertical saturation
+        if dt is not None and dt > 0.0 and self._prev is not None and not self._vert_sat:
+            _, _, vh_prev, ah_prev = self._prev
+            av_lim = k.vertical_integral_limit_mps2
+            err_v = ah_prev * dt - (vh_mps - vh_prev)
+            self._vert_i = _clamp(self._vert_i + k.vertical_integral_gain_per_s * err_v, -av_lim, av_lim)
+        # gamma'_c = (ah + a_v - Vdot_c sin gamma) / (V cos gamma), within the pitch-rate limit
         gdot_lim = math.radians(k.pitch_rate_limit_dps)
-        gdot = (sp.ah_mps2 - vdot * sg) / max(v * cg, 1e-3)
+        gdot = (sp.ah_mps2 + self._vert_i - vdot * sg) / max(v * cg, 1e-3)
         if abs(gdot) > gdot_lim:
             sat.add("flight_path_rate")
             gdot = _clamp(gdot, -gdot_lim, gdot_lim)
@@ -356,7 +379,7 @@ class AttitudeOuterLoop:
 
         # a_I += k_I (Vdot_c,prev dt - (V - V_prev)), frozen while the thrust saturates its way
         if dt is not None and dt > 0.0 and self._prev is not None:
-            v_prev, vdot_prev = self._prev
+            v_prev, vdot_prev, _, _ = self._prev
             err = vdot_prev * dt - (v - v_prev)
             if not ((self._thrust_sat > 0 and err > 0.0) or (self._thrust_sat < 0 and err < 0.0)):
                 ai_lim = k.accel_integral_limit_mps2
@@ -368,12 +391,13 @@ class AttitudeOuterLoop:
         if self._thrust_sat:
             sat.add("thrust")
             thrust = _clamp(thrust, 0.0, 1.0)
-        self._prev = (v, vdot)
+        self._prev = (v, vdot, vh_mps, sp.ah_mps2)
+        self._vert_sat = bool(sat & {"flight_path_rate", "flight_path", "pitch_rate", "pitch"})
         self._yaw_deg = heading_deg % 360.0
         self._count(sat)
         self.last = OuterLoopTrace(a_lat_mps2=a_lat, vdot_cmd_mps2=vdot, gamma_rad=gamma, gamma_cmd_rad=gamma_cmd,
                                    alpha_rad=alpha, load_factor=n, accel_integral_mps2=self._accel_i,
-                                   saturated=frozenset(sat))
+                                   vertical_integral_mps2=self._vert_i, saturated=frozenset(sat))
         return AttitudeTarget(stamp_s=sp.stamp_s, roll_deg=math.degrees(phi), pitch_deg=math.degrees(pitch),
                               yaw_deg=self._yaw_deg, thrust=thrust)
 
