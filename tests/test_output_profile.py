@@ -31,16 +31,19 @@ def accel(t_s: float, *, lateral: float = 0.0, along: float = 0.0, up: float = 0
 
 
 def test_model_defaults_are_the_documented_trim() -> None:
-    """GIVEN the default airframe model WHEN asked for level trim at 56 m/s THEN alpha
-    0.64 deg, thrust 0.25, T_g 0.29 s (the module doc's numbers), from the formulas."""
-    q = 0.5 * 1.10 * V0**2
-    cl = 441.3 / q
-    assert_allclose(K.trim_alpha_rad(V0), (cl - 0.2) / 5.0, rtol=1e-12)
-    assert math.degrees(K.trim_alpha_rad(V0)) == pytest.approx(0.64, abs=0.005)
-    area = 90.0 * G_MPS2 / 441.3
-    assert_allclose(K.trim_thrust(V0), q * area * (0.03 + 0.04 * cl**2) / 450.0, rtol=1e-12)
-    assert K.trim_thrust(V0) == pytest.approx(0.25, abs=0.001)
-    assert K.path_time_constant_s(V0) == pytest.approx(0.292, abs=0.001)
+    """GIVEN the default airframe model (zenflock_uav's) WHEN asked for level trim at 56 m/s
+    THEN alpha -0.30 deg, thrust 0.277 (drag ~152 N of 550 N), T_g 0.43 s (the module doc's
+    numbers), from the formulas."""
+    ws = 90.0 * G_MPS2 / 1.94821
+    q = 0.5 * 1.102 * V0**2
+    cl = ws / q
+    assert K.wing_loading_npm2 == pytest.approx(ws, rel=1e-4)
+    assert_allclose(K.trim_alpha_rad(V0), (cl - 0.28) / 3.45, rtol=1e-4)
+    assert math.degrees(K.trim_alpha_rad(V0)) == pytest.approx(-0.30, abs=0.005)
+    assert K.drag_n(V0) == pytest.approx(q * 1.94821 * (0.0437 + 0.0232 * cl**2), rel=1e-4)
+    assert K.drag_n(V0) == pytest.approx(152.5, abs=0.5)
+    assert K.trim_thrust(V0) == pytest.approx(0.277, abs=0.001)
+    assert K.path_time_constant_s(V0) == pytest.approx(0.434, abs=0.001)
 
 
 @pytest.mark.parametrize("heading_deg", [0.0, 37.0, 180.0, 271.5])
@@ -113,19 +116,23 @@ def test_climb_command_pitches_up_within_the_rate_limit() -> None:
 def test_flight_path_rate_and_angle_limits() -> None:
     """GIVEN ah far beyond what 10 deg/s of flight-path rate gives WHEN the loop steps THEN
     gamma'_c = 10 deg/s (saturated); GIVEN a climb at the 20 deg flight-path limit THEN
-    gamma_c stays at 20 deg and the pitch at PTCH_LIM_MAX_DEG (20 deg)."""
+    gamma_c stays at 20 deg and the pitch at gamma_c + alpha cos(phi), or at the pitch
+    limit (PTCH_LIM_MAX_DEG) where that is lower."""
     loop = AttitudeOuterLoop()
     loop.step(accel(0.0, up=30.0), airspeed_mps=V0, heading_deg=0.0, vh_mps=0.0)
     assert loop.last is not None and "flight_path_rate" in loop.last.saturated
     gamma_c = K.path_time_constant_s(V0) * math.radians(10.0)
     assert loop.last.gamma_cmd_rad == pytest.approx(gamma_c)
-    loop = AttitudeOuterLoop()
     vh = V0 * math.sin(math.radians(20.0))
-    for k in range(300):
-        tgt = loop.step(accel(k * DT, up=2.0), airspeed_mps=V0, heading_deg=0.0, vh_mps=vh)
-    assert loop.last is not None and math.degrees(loop.last.gamma_cmd_rad) == pytest.approx(20.0)
-    assert {"flight_path", "pitch"} <= loop.last.saturated
-    assert tgt.pitch_deg == pytest.approx(20.0)
+    for pitch_max, expected in ((20.0, 20.0 + math.degrees(K.trim_alpha_rad(V0, math.cos(math.radians(20.0))))),
+                                (15.0, 15.0)):
+        loop = AttitudeOuterLoop(OuterLoopGains(pitch_max_deg=pitch_max))
+        for k in range(300):
+            tgt = loop.step(accel(k * DT, up=2.0), airspeed_mps=V0, heading_deg=0.0, vh_mps=vh)
+        assert loop.last is not None and math.degrees(loop.last.gamma_cmd_rad) == pytest.approx(20.0)
+        assert "flight_path" in loop.last.saturated
+        assert ("pitch" in loop.last.saturated) == (pitch_max == 15.0)
+        assert tgt.pitch_deg == pytest.approx(expected)
 
 
 def test_thrust_model_and_its_saturations() -> None:
@@ -134,7 +141,7 @@ def test_thrust_model_and_its_saturations() -> None:
     along-track command is clamped to 3 m/s^2."""
     loop = AttitudeOuterLoop()
     tgt = loop.step(accel(0.0, along=1.0), airspeed_mps=V0, heading_deg=0.0, vh_mps=0.0)
-    assert tgt.thrust == pytest.approx(K.trim_thrust(V0) + 90.0 * 1.0 / 450.0, abs=1e-9)
+    assert tgt.thrust == pytest.approx(K.trim_thrust(V0) + 90.0 * 1.0 / 550.0, abs=1e-9)
     vh = V0 * math.sin(math.radians(10.0))
     loop = AttitudeOuterLoop()
     assert loop.step(accel(0.0, along=5.0), airspeed_mps=V0, heading_deg=0.0, vh_mps=vh).thrust == 1.0

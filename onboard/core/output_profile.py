@@ -57,8 +57,8 @@ the stand-in gives it; it is not an integral on an airspeed error, which would f
 follower's slot keeping. The vertical integral a_v does the same for h'' = ah (Eq. 6): an
 error of the lift model (C_L0, C_La, W/S, rho) is a constant vertical acceleration error
 b, which the consensus law would otherwise hold against with an altitude offset of
-b / gamma0 (Eq. 18; b / altitude_kp at the leader): with 10 % too little lift that is
-0.6 m at every follower (3.6 m at the leader); with a_v, none.
+b / gamma0 (Eq. 18; b / altitude_kp at the leader): with 10 % too little lift, b ~ 0.1 g,
+that is ~0.65 m at every follower (~4 m at the leader); with a_v, none.
 
 Assumptions: coordinated turn (no sideslip, the lift in the plane of symmetry), thrust
 along the flight path (alpha small: T cos alpha ~ T, T sin alpha left out of the lift),
@@ -70,12 +70,14 @@ throttle = 100 thrust, each forced for 3 s; its own roll limit (ROLL_LIMIT_DEG) 
 pitch limits (PTCH_LIM_MAX_DEG / PTCH_LIM_MIN_DEG) clamp again, so the defaults here are
 those parameters' defaults.
 
-Defaults of the airframe model: the project's ~90 kg UAV (paper, Sec. VI-A) with a 2 m^2
-wing (wing loading 441 N/m^2), C_L0 = 0.2, C_La = 5.0 /rad (aspect ratio ~10), C_D0 =
-0.03, k = 0.04 (e = 0.8), T_max = 450 N, rho = 1.10 kg/m^3 (ISA at ~1100 m MSL, the
-paper's 600 m above the default origin at 488 m): trim at 56 m/s is alpha = 0.6 deg,
-thrust 0.25, T_g = 0.29 s. zenflock's choice, not the paper's; match them to the airframe
-flown (its JSBSim model) where known.
+Defaults of the airframe model: the project's 90 kg UAV (paper, Sec. VI-A) as its JSBSim
+model `zenflock_uav` has it (the Aerosonde of Beard and McLain, Appendix E, scaled to
+90 kg): wing area 1.94821 m^2 (W/S = 453.0 N/m^2), the linear part of its lift C_L0 =
+0.28, C_La = 3.45 /rad, drag C_D_p = 0.0437 with k = 1 / (pi e AR) = 0.0232 (e 0.9, AR
+15.245), T_max = 550 N, rho = 1.102 kg/m^3 (ISA at 1088 m MSL, the paper's 600 m above
+the default origin at 488 m): trim at 56 m/s is alpha = -0.30 deg, thrust 0.277,
+T_g = 0.43 s. They are not the paper's (it gives only the mass); another airframe needs
+its own, and the two integrals absorb what the model misses.
 """
 
 from __future__ import annotations
@@ -125,15 +127,15 @@ class OuterLoopGains:
     accel_along_limit_mps2: float = param(3.0, unit="m/s^2", lo=0.01, hi=30.0, doc="largest along-track acceleration commanded")
     envelope_gain_per_s: float = param(0.5, unit="1/s", lo=0.0, hi=10.0, doc="k_env: acceleration back into the airspeed envelope per m/s outside it")
     mass_kg: float = param(90.0, unit="kg", lo=0.1, hi=10000.0, doc="mass m (paper)")
-    wing_loading_npm2: float = param(441.3, unit="N/m^2", lo=1.0, hi=10000.0, doc="W/S: weight over wing area (90 kg on 2 m^2)")
-    air_density_kgpm3: float = param(1.10, unit="kg/m^3", lo=0.1, hi=1.5, doc="rho (ISA at ~1100 m MSL)")
-    cl0: float = param(0.2, unit="", lo=-1.0, hi=2.0, doc="C_L0: lift coefficient at zero angle of attack")
-    cl_alpha_per_rad: float = param(5.0, unit="1/rad", lo=0.5, hi=10.0, doc="C_La: lift-curve slope")
+    wing_loading_npm2: float = param(453.03, unit="N/m^2", lo=1.0, hi=10000.0, doc="W/S: weight over wing area (90 kg on 1.94821 m^2, zenflock_uav)")
+    air_density_kgpm3: float = param(1.102, unit="kg/m^3", lo=0.1, hi=1.5, doc="rho (ISA at 1088 m MSL: 600 m above the default origin)")
+    cl0: float = param(0.28, unit="", lo=-1.0, hi=2.0, doc="C_L0: lift coefficient at zero angle of attack (zenflock_uav)")
+    cl_alpha_per_rad: float = param(3.45, unit="1/rad", lo=0.5, hi=10.0, doc="C_La: lift-curve slope (zenflock_uav)")
     alpha_min_deg: float = param(-5.0, unit="deg", lo=-20.0, hi=0.0, doc="lowest angle of attack the model gives")
     alpha_max_deg: float = param(12.0, unit="deg", lo=0.0, hi=30.0, doc="highest angle of attack the model gives (below stall)")
-    cd0: float = param(0.03, unit="", lo=0.0, hi=1.0, doc="C_D0: zero-lift drag coefficient")
-    induced_drag_k: float = param(0.04, unit="", lo=0.0, hi=1.0, doc="k of C_D = C_D0 + k C_L^2 (1 / (pi e AR))")
-    thrust_max_n: float = param(450.0, unit="N", lo=1.0, hi=1e6, doc="T_max: thrust at full throttle (thrust = T / T_max)")
+    cd0: float = param(0.0437, unit="", lo=0.0, hi=1.0, doc="C_D0: zero-lift (parasitic) drag coefficient (zenflock_uav's C_D_p)")
+    induced_drag_k: float = param(0.0232, unit="", lo=0.0, hi=1.0, doc="k of C_D = C_D0 + k C_L^2: 1 / (pi e AR), e 0.9, AR 15.245 (zenflock_uav)")
+    thrust_max_n: float = param(550.0, unit="N", lo=1.0, hi=1e6, doc="T_max: thrust at full throttle, thrust = T / T_max (zenflock_uav)")
     accel_integral_gain_per_s: float = param(0.5, unit="1/s", lo=0.0, hi=10.0, doc="k_I of the along-track acceleration-error integral")
     accel_integral_limit_mps2: float = param(2.0, unit="m/s^2", lo=0.0, hi=30.0, doc="a_I,max: clamp of the integral's acceleration")
     vertical_integral_gain_per_s: float = param(0.5, unit="1/s", lo=0.0, hi=10.0, doc="k_v of the vertical acceleration-error integral")
