@@ -235,7 +235,7 @@ class ReadOnlyPlane:
         self.counters["refused_set_mode"] += 1
         return False, "this vehicle takes setpoints from its onboard agent only"
 
-    def _refuse(self, *_: object) -> bool:
+    def _refuse(self, *_: object, **__: object) -> bool:
         self.counters["refused_command"] += 1
         return False
 

@@ -32,6 +32,7 @@ class FakePlane:
         self.ok = ok
         self.calls: list[tuple[Any, ...]] = []
         self.counters: dict[str, int] = {}
+        self.extra: dict[str, Any] = {}  # the keyword arguments of the last command
 
     def set_mode(self, mode: int, t_s: float) -> tuple[bool, str]:
         self.calls.append(("set_mode", mode, t_s))
@@ -43,20 +44,24 @@ class FakePlane:
         self.calls.append(("attitude_target", t_s, roll_rad, pitch_rad, throttle_pct))
         return self.ok
 
-    def change_speed(self, t_s, airspeed_mps) -> bool:
+    def change_speed(self, t_s, airspeed_mps, *, accel_mps2=None) -> bool:
         self.calls.append(("change_speed", t_s, airspeed_mps))
+        self.extra = {"accel_mps2": accel_mps2}
         return self.ok
 
-    def change_altitude(self, t_s, h_m) -> bool:
+    def change_altitude(self, t_s, h_m, *, rate_mps=None) -> bool:
         self.calls.append(("change_altitude", t_s, h_m))
+        self.extra = {"rate_mps": rate_mps}
         return self.ok
 
-    def change_heading(self, t_s, heading_deg) -> bool:
+    def change_heading(self, t_s, heading_deg, *, heading_type="heading", accel_limit_mps2=None) -> bool:
         self.calls.append(("change_heading", t_s, heading_deg))
+        self.extra = {"heading_type": heading_type, "accel_limit_mps2": accel_limit_mps2}
         return self.ok
 
-    def guided_point(self, t_s, x_m, y_m, h_m) -> bool:
+    def guided_point(self, t_s, x_m, y_m, h_m=None, *, radius_m=None) -> bool:
         self.calls.append(("guided_point", t_s, x_m, y_m, h_m))
+        self.extra = {"radius_m": radius_m}
         return self.ok
 
     def params(self) -> dict[str, float]:
@@ -267,7 +272,7 @@ def test_change_altitude_as_command_long_runs_in_the_relative_frame() -> None:
     plane = FakePlane()
     replies, _ = run(cmd_long(m.MAV_CMD_GUIDED_CHANGE_ALTITUDE, 0, 0, 0, 0, 0, 0, 250.0), plane)
     assert only_ack(replies, m.MAV_CMD_GUIDED_CHANGE_ALTITUDE) == m.MAV_RESULT_ACCEPTED
-    assert plane.calls == [("change_altitude", T_S, 250.0)]
+    assert plane.calls == [("change_altitude", T_S, 250.0)] and plane.extra == {"rate_mps": 0.0}
 
 
 def test_change_speed_airspeed_only_and_the_autopilots_envelope() -> None:
@@ -276,7 +281,7 @@ def test_change_speed_airspeed_only_and_the_autopilots_envelope() -> None:
     plane = FakePlane()
     replies, _ = run(cmd_int(m.MAV_CMD_GUIDED_CHANGE_SPEED, p=(m.SPEED_TYPE_AIRSPEED, 30.0, 0, 0)), plane)
     assert only_ack(replies, m.MAV_CMD_GUIDED_CHANGE_SPEED) == m.MAV_RESULT_ACCEPTED
-    assert plane.calls == [("change_speed", T_S, 30.0)]
+    assert plane.calls == [("change_speed", T_S, 30.0)] and plane.extra == {"accel_mps2": 0.0}
     replies, counters = run(cmd_int(m.MAV_CMD_GUIDED_CHANGE_SPEED, p=(m.SPEED_TYPE_GROUNDSPEED, 30.0, 0, 0)), plane)
     assert only_ack(replies, m.MAV_CMD_GUIDED_CHANGE_SPEED) == m.MAV_RESULT_DENIED and counters["bad_param"] == 1
     plane.ok = False
@@ -287,18 +292,25 @@ def test_change_speed_airspeed_only_and_the_autopilots_envelope() -> None:
 
 
 def test_change_heading_range_and_types() -> None:
-    """GIVEN GUIDED_CHANGE_HEADING: heading type 90 deg -> change_heading(90); 360 -> DENIED
-    (outside [0, 360)); HEADING_TYPE_DEFAULT -> release (None), ACCEPTED; type 7 -> DENIED."""
+    """GIVEN GUIDED_CHANGE_HEADING: heading type, 90 deg, param3 2 m/s^2 -> change_heading(90,
+    "heading", 2); course type -> "course"; 360 -> DENIED (outside [0, 360));
+    HEADING_TYPE_DEFAULT (release) -> UNSUPPORTED (no release in the API); type 7 -> DENIED."""
     plane = FakePlane()
     replies, _ = run(cmd_int(m.MAV_CMD_GUIDED_CHANGE_HEADING, p=(m.HEADING_TYPE_HEADING, 90.0, 2.0, 0)), plane)
     assert only_ack(replies, m.MAV_CMD_GUIDED_CHANGE_HEADING) == m.MAV_RESULT_ACCEPTED
+    assert plane.extra == {"heading_type": "heading", "accel_limit_mps2": 2.0}
+    replies, _ = run(cmd_int(m.MAV_CMD_GUIDED_CHANGE_HEADING, p=(m.HEADING_TYPE_COURSE_OVER_GROUND, 270.0, 0, 0)),
+                     plane)
+    assert only_ack(replies, m.MAV_CMD_GUIDED_CHANGE_HEADING) == m.MAV_RESULT_ACCEPTED
+    assert plane.extra["heading_type"] == "course"
     replies, _ = run(cmd_int(m.MAV_CMD_GUIDED_CHANGE_HEADING, p=(m.HEADING_TYPE_HEADING, 360.0, 0, 0)), plane)
     assert only_ack(replies, m.MAV_CMD_GUIDED_CHANGE_HEADING) == m.MAV_RESULT_DENIED
-    replies, _ = run(cmd_int(m.MAV_CMD_GUIDED_CHANGE_HEADING, p=(m.HEADING_TYPE_DEFAULT, 0.0, 0, 0)), plane)
-    assert only_ack(replies, m.MAV_CMD_GUIDED_CHANGE_HEADING) == m.MAV_RESULT_ACCEPTED
+    replies, counters = run(cmd_int(m.MAV_CMD_GUIDED_CHANGE_HEADING, p=(m.HEADING_TYPE_DEFAULT, 0.0, 0, 0)), plane)
+    assert only_ack(replies, m.MAV_CMD_GUIDED_CHANGE_HEADING) == m.MAV_RESULT_UNSUPPORTED
+    assert counters["unsupported"] == 1
     replies, _ = run(cmd_int(m.MAV_CMD_GUIDED_CHANGE_HEADING, p=(7, 10.0, 0, 0)), plane)
     assert only_ack(replies, m.MAV_CMD_GUIDED_CHANGE_HEADING) == m.MAV_RESULT_DENIED
-    assert plane.calls == [("change_heading", T_S, 90.0), ("change_heading", T_S, None)]
+    assert plane.calls == [("change_heading", T_S, 90.0), ("change_heading", T_S, 270.0)]
 
 
 # ---------------------------------------------------------------- reposition, guided item
@@ -319,6 +331,10 @@ def test_do_reposition_in_guided_goes_to_the_local_point() -> None:
     ((name, t, x, y, h),) = plane.calls
     assert (name, t) == ("guided_point", T_S)
     assert (x, y, h) == pytest.approx((300.0, -200.0, 150.0), abs=0.02)
+    assert plane.extra == {"radius_m": None}
+    replies, _ = run(cmd_int(m.MAV_CMD_DO_REPOSITION, p=(-1, 0, 250.0, 1.0), x=lat, y=lon, z=150.0), plane)
+    assert only_ack(replies, m.MAV_CMD_DO_REPOSITION) == m.MAV_RESULT_ACCEPTED
+    assert plane.extra == {"radius_m": -250.0}  # param3 radius, param4 != 0: counter-clockwise
 
 
 def test_do_reposition_mode_flag_zero_point_zero_altitude_and_command_long() -> None:
@@ -432,3 +448,19 @@ def test_malformed_messages_are_counted_never_raised() -> None:
     assert counters["COMMAND_INT:malformed"] == 1 and counters["SET_ATTITUDE_TARGET:malformed"] == 1
     assert plane.calls == []
     assert ap.counted(counters)["malformed"] == 2
+
+
+def test_the_bridges_arduplane_autopilot_has_the_api_dispatch_calls() -> None:
+    """GIVEN sim_bridge.arduplane.ArduPlaneAutopilot (when it is there) THEN every method of
+    the ArduPlaneLike protocol exists with the same parameter names and kinds, so dispatch's
+    positional and keyword arguments reach it (a guard against the two drifting apart)."""
+    import inspect
+
+    arduplane = pytest.importorskip("sim_bridge.arduplane")
+    real = arduplane.ArduPlaneAutopilot
+    for name in ("set_mode", "attitude_target", "change_speed", "change_altitude", "change_heading",
+                 "guided_point", "params"):
+        want = [(p.name, p.kind) for p in inspect.signature(getattr(ap.ArduPlaneLike, name)).parameters.values()]
+        got = [(p.name, p.kind) for p in inspect.signature(getattr(real, name)).parameters.values()]
+        assert got == want, name
+    assert int(arduplane.PlaneMode.GUIDED) == int(ap.PlaneMode.GUIDED) == 15

@@ -66,17 +66,17 @@ class FakePlane:
         self.calls.append(("attitude_target", roll_rad, pitch_rad, throttle_pct))
         return True
 
-    def change_speed(self, t_s, airspeed_mps) -> bool:
+    def change_speed(self, t_s, airspeed_mps, *, accel_mps2=None) -> bool:
         return True
 
-    def change_altitude(self, t_s, h_m) -> bool:
+    def change_altitude(self, t_s, h_m, *, rate_mps=None) -> bool:
         self.calls.append(("change_altitude", h_m))
         return True
 
-    def change_heading(self, t_s, heading_deg) -> bool:
+    def change_heading(self, t_s, heading_deg, *, heading_type="heading", accel_limit_mps2=None) -> bool:
         return True
 
-    def guided_point(self, t_s, x_m, y_m, h_m) -> bool:
+    def guided_point(self, t_s, x_m, y_m, h_m=None, *, radius_m=None) -> bool:
         return True
 
     def params(self) -> dict[str, float]:
@@ -385,5 +385,5 @@ def test_param_names_are_checked_and_read_only_plane_refuses() -> None:
     ro = ReadOnlyPlane(lambda: PlaneMode.LOITER)
     assert (ro.mode, ro.armed) == (12, True)
     assert ro.set_mode(15, 0.0)[0] is False
-    assert ro.guided_point(0.0, 1.0, 2.0, 3.0) is False and ro.change_heading(0.0, None) is False
+    assert ro.guided_point(0.0, 1.0, 2.0, 3.0, radius_m=None) is False and ro.change_heading(0.0, 90.0) is False
     assert ro.counters == {"refused_set_mode": 1, "refused_command": 2}

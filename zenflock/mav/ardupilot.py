@@ -39,7 +39,9 @@ Where the stand-in differs from ArduPlane (each on purpose, each stated where it
 terrain frames are refused (zenflock has no terrain model); non-finite parameters are
 refused as DENIED instead of being passed on; a refusal by the autopilot API (which
 answers bool) becomes FAILED/DENIED/MAV_MISSION_ERROR where ArduPlane would not check;
-the guided waypoint must be MAV_CMD_NAV_WAYPOINT.
+the guided waypoint must be MAV_CMD_NAV_WAYPOINT; GUIDED_CHANGE_HEADING with
+HEADING_TYPE_DEFAULT (release the heading) is UNSUPPORTED, the autopilot API having no
+release; DO_SET_MODE's safety-switch form is UNSUPPORTED (no safety switch).
 """
 
 from __future__ import annotations
@@ -48,13 +50,19 @@ import collections
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from enum import IntEnum
 from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink2
 
 from zenflock.frames import GeodeticOrigin
-from zenflock.mav.codec import MavlinkError, MAVLinkMessage, _expect_type, _fail, _finite
+from zenflock.mav.codec import (
+    ArduPlaneMode,
+    MavlinkError,
+    MAVLinkMessage,
+    _expect_type,
+    _fail,
+    _finite,
+)
 
 _FLT_EPSILON = 1.1920929e-07  # ArduPilot is_equal(float, float) tolerance
 _UINT16_MAX = 65535
@@ -63,18 +71,10 @@ _LAT_MAX_E7 = 900_000_000
 _LON_MAX_E7 = 1_800_000_000
 
 
-class PlaneMode(IntEnum):
-    """ArduPlane flight modes (Mode::Number, ArduPlane/mode.h) that the stand-in flies;
-    the HEARTBEAT's custom_mode. Names as pymavlink's `mode_mapping_apm` (what MAVProxy
-    prints and accepts in `mode NAME`)."""
-
-    MANUAL = 0
-    CIRCLE = 1
-    AUTO = 10
-    RTL = 11
-    LOITER = 12
-    GUIDED = 15
-    INITIALISING = 16
+#: ArduPlane's flight modes (Mode::Number, ArduPlane/mode.h): the HEARTBEAT's custom_mode.
+#: Declared once, in the codec (`ArduPlaneMode`); names as pymavlink's `mode_mapping_apm`
+#: (what MAVProxy prints and accepts in `mode NAME`).
+PlaneMode = ArduPlaneMode
 
 
 # ArduPlane's base_mode() groups (GCS_MAVLink_Plane.cpp), by Mode::Number, for every
@@ -87,10 +87,11 @@ _TRAINING = 3
 
 
 class ArduPlaneLike(Protocol):
-    """The autopilot API `dispatch` drives (sim_bridge/arduplane.py `ArduPlaneAutopilot`).
-    t_s: the run's clock (s). Angles rad, heights local ENU h (m above the origin/home),
-    headings deg clockwise from north, airspeed m/s, throttle percent. Every command
-    returns whether the autopilot took it (its own checks: mode, envelope, fence)."""
+    """The autopilot API `dispatch` drives, as sim_bridge/arduplane.py `ArduPlaneAutopilot`
+    has it: t_s the run's clock (s); angles rad, heights local ENU h (m above the
+    origin/home), headings deg clockwise from north, airspeed m/s, throttle percent; the
+    keyword-only arguments carry ArduPlane's optional command parameters (param3/param4).
+    Every command returns whether the autopilot took it (its own checks: mode, envelope)."""
 
     @property
     def mode(self) -> int: ...
@@ -107,16 +108,24 @@ class ArduPlaneLike(Protocol):
         self, t_s: float, roll_rad: float | None, pitch_rad: float | None, throttle_pct: float | None
     ) -> bool: ...
 
-    def change_speed(self, t_s: float, airspeed_mps: float) -> bool: ...
-
-    def change_altitude(self, t_s: float, h_m: float) -> bool: ...
-
-    def change_heading(self, t_s: float, heading_deg: float | None) -> bool:
-        """heading_deg None: release the heading hold and go back to guided navigation
-        (ArduPlane's HEADING_TYPE_DEFAULT, GUIDED_HEADING_NONE)."""
+    def change_speed(self, t_s: float, airspeed_mps: float, *, accel_mps2: float | None = None) -> bool:
+        """accel_mps2: the slew (None = at once; ArduPlane's param3, 0 = maximum)."""
         ...
 
-    def guided_point(self, t_s: float, x_m: float, y_m: float, h_m: float | None) -> bool: ...
+    def change_altitude(self, t_s: float, h_m: float, *, rate_mps: float | None = None) -> bool:
+        """rate_mps: climb/sink rate of the demand (None = at once; param3, 0 = maximum)."""
+        ...
+
+    def change_heading(self, t_s: float, heading_deg: float, *, heading_type: str = "heading",
+                       accel_limit_mps2: float | None = None) -> bool:
+        """heading_type "heading" (nose) or "course" (ground track); accel_limit_mps2: the
+        lateral acceleration that limits the bank (param3; None = the autopilot's own)."""
+        ...
+
+    def guided_point(self, t_s: float, x_m: float, y_m: float, h_m: float | None = None, *,
+                     radius_m: float | None = None) -> bool:
+        """radius_m: loiter radius (m, < 0 counter-clockwise; None = WP_LOITER_RAD)."""
+        ...
 
     def params(self) -> dict[str, float]: ...
 
@@ -500,6 +509,11 @@ def command_name(command: int) -> str:
     return e.name.removeprefix("MAV_CMD_") if e is not None else str(command)
 
 
+def _optional(value: float) -> float | None:
+    """An optional float command parameter: NaN = not given."""
+    return None if math.isnan(value) else value
+
+
 def _is_equal(a: float, b: float) -> bool:
     return abs(a - b) < _FLT_EPSILON
 
@@ -553,8 +567,8 @@ def _reposition(ap: ArduPlaneLike, c: CommandInt, origin: GeodeticOrigin, t_s: f
     83 km, a relative altitude of 0 cm DENIED (sanitize again); frame as
     frame_alt_to_h_m, else DENIED; then only in GUIDED, or with
     MAV_DO_REPOSITION_FLAGS_CHANGE_MODE in param2 (mode set to GUIDED first), else FAILED.
-    The loiter radius (param3) and direction (param4) are not part of the stand-in's API.
-    The autopilot refusing the point -> DENIED (ArduPlane's remaining check is the fence:
+    param3 > 0 is the loiter radius (m), param4 non-zero makes it counter-clockwise
+    (radius_m < 0); without a radius the autopilot's default loiter (clockwise). The autopilot refusing the point -> DENIED (ArduPlane's remaining check is the fence:
     DENIED); refusing the mode change -> FAILED (ArduPlane would ignore it)."""
     if not (-_LAT_MAX_E7 <= c.x <= _LAT_MAX_E7 and -_LON_MAX_E7 <= c.y <= _LON_MAX_E7):
         out.count("bad_param")
@@ -582,7 +596,9 @@ def _reposition(ap: ArduPlaneLike, c: CommandInt, origin: GeodeticOrigin, t_s: f
             out.count("refused")
             return mavlink2.MAV_RESULT_FAILED
     x_m, y_m, _ = origin.geodetic_to_local(c.x * 1e-7, c.y * 1e-7, 0.0)
-    if not ap.guided_point(t_s, x_m, y_m, h):
+    ccw = math.isfinite(c.param4) and c.param4 != 0.0  # ArduPlane: NaN or 0 = clockwise
+    radius = c.param3 if math.isfinite(c.param3) and c.param3 > 0.0 else None
+    if not ap.guided_point(t_s, x_m, y_m, h, radius_m=None if radius is None else (-radius if ccw else radius)):
         out.count("refused")
         return mavlink2.MAV_RESULT_DENIED
     out.count("accepted")
@@ -592,13 +608,14 @@ def _reposition(ap: ArduPlaneLike, c: CommandInt, origin: GeodeticOrigin, t_s: f
 def _guided_slew(ap: ArduPlaneLike, c: CommandInt, origin: GeodeticOrigin, t_s: float, out: _Outcome) -> int:
     """handle_command_int_guided_slew_commands(): only in GUIDED (else FAILED).
     CHANGE_SPEED: param1 must be SPEED_TYPE_AIRSPEED (else DENIED), param2 the airspeed
-    (m/s; the envelope is the autopilot's: refused -> FAILED); param3 (acceleration) not
-    in the API. CHANGE_ALTITUDE: z (m in c.frame) must not be -1 (the default) nor 0
-    ("dangerous") -> DENIED, frame as frame_alt_to_h_m else DENIED; param3 (climb rate)
-    not in the API; refused -> FAILED. CHANGE_HEADING: param2 in [0, 360) else DENIED;
-    param1 HEADING_TYPE_COURSE_OVER_GROUND or _HEADING -> hold param2 (the point-mass
-    plant has no sideslip: heading and course are one), HEADING_TYPE_DEFAULT -> release
-    (heading None), any other type DENIED; param3 (lateral acceleration) not in the API."""
+    (m/s; the envelope is the autopilot's: refused -> FAILED), param3 the acceleration
+    (m/s^2, 0 = maximum). CHANGE_ALTITUDE: z (m in c.frame) must not be -1 (the default)
+    nor 0 ("dangerous") -> DENIED, frame as frame_alt_to_h_m else DENIED, param3 the
+    climb rate (m/s, 0 = maximum); refused -> FAILED. CHANGE_HEADING: param2 in [0, 360)
+    else DENIED; param1 HEADING_TYPE_HEADING (nose) or _COURSE_OVER_GROUND (track) -> hold
+    param2 with param3 as the lateral-acceleration limit (m/s^2); HEADING_TYPE_DEFAULT
+    (ArduPlane: release the heading, ACCEPTED) -> UNSUPPORTED, as the autopilot API has no
+    release; any other type DENIED. A NaN param3 counts as not given."""
     if not _guided(ap):
         out.count("not_guided")
         return mavlink2.MAV_RESULT_FAILED
@@ -609,7 +626,7 @@ def _guided_slew(ap: ArduPlaneLike, c: CommandInt, origin: GeodeticOrigin, t_s: 
         if not math.isfinite(c.param2):
             out.count("bad_param")
             return mavlink2.MAV_RESULT_DENIED
-        ok = ap.change_speed(t_s, c.param2)
+        ok = ap.change_speed(t_s, c.param2, accel_mps2=_optional(c.param3))
     elif c.command == mavlink2.MAV_CMD_GUIDED_CHANGE_ALTITUDE:
         if math.isnan(c.z) or _is_equal(c.z, -1.0) or _is_equal(c.z, 0.0):
             out.count("bad_altitude")
@@ -618,19 +635,23 @@ def _guided_slew(ap: ArduPlaneLike, c: CommandInt, origin: GeodeticOrigin, t_s: 
         if h is None or not math.isfinite(h):
             out.count("bad_frame" if h is None else "bad_altitude")
             return mavlink2.MAV_RESULT_DENIED
-        ok = ap.change_altitude(t_s, h)
+        ok = ap.change_altitude(t_s, h, rate_mps=_optional(c.param3))
     else:  # MAV_CMD_GUIDED_CHANGE_HEADING
         if not (math.isfinite(c.param2) and 0.0 <= c.param2 < 360.0):
             out.count("bad_param")
             return mavlink2.MAV_RESULT_DENIED
         kind = int(c.param1) if math.isfinite(c.param1) else -1
-        if kind in (mavlink2.HEADING_TYPE_COURSE_OVER_GROUND, mavlink2.HEADING_TYPE_HEADING):
-            ok = ap.change_heading(t_s, c.param2)
-        elif kind == mavlink2.HEADING_TYPE_DEFAULT:
-            ok = ap.change_heading(t_s, None)
-        else:
+        if kind == mavlink2.HEADING_TYPE_DEFAULT:
+            # ArduPlane: GUIDED_HEADING_NONE (back to guided navigation), ACCEPTED; the
+            # autopilot API has no release, so the stand-in says so instead of pretending
+            out.count("unsupported")
+            return mavlink2.MAV_RESULT_UNSUPPORTED
+        if kind not in (mavlink2.HEADING_TYPE_COURSE_OVER_GROUND, mavlink2.HEADING_TYPE_HEADING):
             out.count("bad_param")
             return mavlink2.MAV_RESULT_DENIED
+        ok = ap.change_heading(t_s, c.param2,
+                               heading_type="course" if kind == mavlink2.HEADING_TYPE_COURSE_OVER_GROUND else "heading",
+                               accel_limit_mps2=_optional(c.param3))
     out.count("accepted" if ok else "refused")
     return mavlink2.MAV_RESULT_ACCEPTED if ok else mavlink2.MAV_RESULT_FAILED
 
