@@ -149,18 +149,22 @@ def gcs_signing_key(passphrase: str) -> bytes:
 
 
 def scenario_gcs_params(scenario: Any) -> dict[str, float]:
-    """The scenario's gains and limits as read-only GCS parameters (ZF_ prefix, so they
-    never collide with the autopilot's ArduPlane names): the paper's consensus gains and
-    APF (gamma0, gamma1, k_h, safe-region height/radius, m/s^2 limit), the formation
-    spacing, the airframe envelope and rate limits, the safety altitudes, geofence and
-    contact radius. Units as the scenario's fields (m, m/s, deg/s, kg)."""
+    """The scenario's gains and limits as read-only GCS parameters: the paper's consensus
+    gains and APF (ZF_GAMMA0, ZF_GAMMA1, ZF_K_H, safe-region ZF_SAFE_H / ZF_SAFE_R, the
+    ZF_VACC_MAX acceleration limit), the formation spacing, the safety altitudes, geofence
+    radius and contact radius; the airframe envelope under the names
+    sim_bridge/arduplane.py's ArduPlaneParams gives the same values (AIRSPEED_CRUISE /
+    _MIN / _MAX, ZF_HDG_RATE_MAX, ZF_PTCH_SLEW), so an ArduPlane vehicle shows each once
+    and a stand-in shows the same names. Units as the scenario's fields (m, m/s, m/s^2,
+    deg/s, kg)."""
     v, f, a, s = scenario.vertical, scenario.formation, scenario.airframe, scenario.safety
     return {
         "ZF_GAMMA0": v.gamma0, "ZF_GAMMA1": v.gamma1, "ZF_K_H": v.k_h,
         "ZF_SAFE_H": v.safe_height_m, "ZF_SAFE_R": v.safe_radius_m, "ZF_VACC_MAX": v.max_accel_mps2,
         "ZF_SPACING": f.spacing_m,
-        "ZF_V_NOM": a.airspeed_nominal_mps, "ZF_V_MIN": a.airspeed_min_mps, "ZF_V_MAX": a.airspeed_max_mps,
-        "ZF_YAW_RATE": a.yaw_rate_limit_dps, "ZF_PITCH_RATE": a.pitch_rate_limit_dps, "ZF_MASS": a.mass_kg,
+        "AIRSPEED_CRUISE": a.airspeed_nominal_mps, "AIRSPEED_MIN": a.airspeed_min_mps,
+        "AIRSPEED_MAX": a.airspeed_max_mps, "ZF_HDG_RATE_MAX": a.yaw_rate_limit_dps,
+        "ZF_PTCH_SLEW": a.pitch_rate_limit_dps, "ZF_MASS": a.mass_kg,
         "ZF_ALT_FLOOR": s.altitude_floor_m, "ZF_ALT_CEIL": s.altitude_ceiling_m,
         "ZF_FENCE_R": s.geofence_radius_m, "ZF_CONTACT_R": s.contact_radius_m,
     }

@@ -154,6 +154,10 @@ def test_sys_status_geofence_present_enabled_and_healthy_inside_the_fence() -> N
     assert no_gps.onboard_control_sensors_health == inside.onboard_control_sensors_health & ~m.MAV_SYS_STATUS_SENSOR_GPS
     manual = received(ap.build_plane_sys_status(ap.PlaneMode.MANUAL, inside_fence=True))
     assert not manual.onboard_control_sensors_enabled & m.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    for mode in ap.PlaneMode:
+        assert sensor_bits_consistent(ap.build_plane_sys_status(mode, inside_fence=True)), mode.name
+    off = received(ap.build_plane_sys_status(ap.PlaneMode.GUIDED, inside_fence=True, fence_enabled=False))
+    assert not off.onboard_control_sensors_enabled & fence and off.onboard_control_sensors_health & fence
     assert inside.onboard_control_sensors_enabled & m.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
 
 

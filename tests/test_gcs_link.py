@@ -33,8 +33,10 @@ from sim_bridge.gcs_link import (
     ReadOnlyPlane,
     check_param_table,
     gcs_signing_key,
+    scenario_gcs_params,
 )
 from tests.helpers_procs import free_udp_port
+from zenflock.config import load_scenario
 from zenflock.errors import ConfigError
 from zenflock.frames import GeodeticOrigin
 from zenflock.mav.ardupilot import PlaneMode
@@ -387,3 +389,11 @@ def test_param_names_are_checked_and_read_only_plane_refuses() -> None:
     assert ro.set_mode(15, 0.0)[0] is False
     assert ro.guided_point(0.0, 1.0, 2.0, 3.0, radius_m=None) is False and ro.change_heading(0.0, 90.0) is False
     assert ro.counters == {"refused_set_mode": 1, "refused_command": 2}
+
+
+def test_scenario_parameters_are_valid_gcs_names() -> None:
+    """GIVEN the shipped default scenario THEN its GCS parameter table passes the name and
+    value checks and carries the paper's gains (gamma0 1.5, gamma1 3, k_h 5.5)."""
+    table = check_param_table(scenario_gcs_params(load_scenario("default")))
+    assert (table["ZF_GAMMA0"], table["ZF_GAMMA1"], table["ZF_K_H"]) == (1.5, 3.0, 5.5)
+    assert table["AIRSPEED_CRUISE"] == 56.0

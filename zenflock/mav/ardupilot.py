@@ -235,8 +235,10 @@ def build_plane_sys_status(mode: int, *, inside_fence: bool, gps_healthy: bool =
                            fence_enabled: bool = True, load_permille: int = 0) -> MAVLinkMessage:
     """ArduPlane's SYS_STATUS for the stand-in: present = PLANE_SENSORS_PRESENT; enabled =
     the sensors, the motor outputs (no safety switch), GEOFENCE when fence_enabled, and
-    the controllers of `mode`; health = present, less GPS without a 3D fix and less
-    GEOFENCE while breached (inside_fence False). A GCS (MAVProxy's fence module) reads
+    the controllers of `mode`; health = present (the controllers only while enabled), less
+    GPS without a 3D fix and less GEOFENCE while breached (inside_fence False); GEOFENCE
+    stays healthy when the fence is disabled, as in ArduPlane ("GEOFENCE always defaults
+    to healthy"), or MAVProxy would announce a breach. A GCS (MAVProxy's fence module) reads
     the GEOFENCE health bit: present-and-healthy is "fence OK", health without it is
     "fence breach". No battery (voltage UINT16_MAX, current -1, remaining -1), no
     errors_count (MAVProxy reports any as a "Critical failure")."""
@@ -244,7 +246,9 @@ def build_plane_sys_status(mode: int, *, inside_fence: bool, gps_healthy: bool =
     enabled = sensors | _mode_control_bits(int(mode))
     if fence_enabled:
         enabled |= mavlink2.MAV_SYS_STATUS_GEOFENCE
-    health = PLANE_SENSORS_PRESENT
+    # ArduPlane reports the controllers healthy even while not enabled; here they are
+    # healthy while enabled, so that health stays within enabled (codec.sensor_bits_consistent)
+    health = (PLANE_SENSORS_PRESENT & ~_CONTROL_BITS) | (enabled & _CONTROL_BITS)
     if not gps_healthy:
         health &= ~mavlink2.MAV_SYS_STATUS_SENSOR_GPS
     if not inside_fence:
