@@ -35,7 +35,6 @@ from typing import Any
 from onboard.core.agent_core import AgentCore
 from onboard.core.delay import ClockOffsetEstimator, TwoWayClockOffset
 from onboard.core.graph import FormationGraph
-from onboard.core.output_profile import AttitudeOuterLoop, OuterLoopGains
 from zenflock import keys
 from zenflock import messages as msgs
 from zenflock.agent_io import own_state_message, peer_input
@@ -47,6 +46,7 @@ from zenflock.mav import codec
 from zenflock.mav.link import MavlinkEndpoint
 from zenflock.mav.ports import COMP_AUTOPILOT, COMP_ONBOARD, PortPlan
 from zenflock.mav.sensor_input import PROFILES, SensorInput
+from zenflock.mav.setpoint_output import SetpointOutput
 from zenflock.net.node import ZenohNode
 from zenflock.params import SensorParams
 from zenflock.ratelimit import RateLimitedLog, TokenBucket
@@ -208,7 +208,8 @@ class OnboardAgent:
                                   profile=opts.autopilot)  # type: ignore[arg-type]
         self.traffic_received = self.mav_in.traffic_received
         # arduplane: the outer loop to attitude targets, and the stream requests sent
-        self.outer = AttitudeOuterLoop(OuterLoopGains.for_airframe(sc.airframe)) if self.arduplane else None
+        self.output = SetpointOutput(opts.autopilot, uav_id=self.uav_id, airframe=sc.airframe)
+        self.outer = self.output.outer
         self.stream_requests = 0
 
     # ------------------------------------------------------------------ clock
@@ -525,16 +526,7 @@ class OnboardAgent:
             return
         try:
             stamp = sp.stamp_s if self.lockstep else (time.monotonic() - self._boot)
-            if self.outer is not None:
-                est = self.core.estimator
-                own = self.core.own
-                tgt = self.outer.step(sp, airspeed_mps=est.airspeed_mps, heading_deg=est.heading_deg,
-                                      vh_mps=own.vh_mps if own is not None else math.nan)
-                msg = codec.build_attitude_target(dataclasses.replace(tgt, stamp_s=stamp), target_system=self.uav_id,
-                                                  target_component=COMP_AUTOPILOT)
-            else:
-                msg = codec.build_accel_setpoint(dataclasses.replace(sp, stamp_s=stamp), target_system=self.uav_id,
-                                                 target_component=COMP_AUTOPILOT)
+            msg = self.output.message(self.core, sp, stamp_s=stamp)
             self.mav.send(msg)
         except SchemaError as e:
             self.rejected["setpoint_unencodable"] += 1

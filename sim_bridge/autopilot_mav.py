@@ -27,9 +27,9 @@ from onboard.core.measurements import AirspeedMeas, BaroAltitude, GpsFix, Headin
 from onboard.core.types import KinematicState
 from sim_bridge.world import World
 from zenflock.frames import GeodeticOrigin
-from zenflock.mav import codec
+from zenflock.mav import ardupilot, codec
 
-__all__ = ["arduplane_sensor_messages", "sensor_messages", "system_time", "traffic_messages"]
+__all__ = ["arduplane_sensor_messages", "autopilot_input", "sensor_messages", "system_time", "traffic_messages"]
 
 
 def sensor_messages(world: World, uid: int, t_s: float, *, stamp_s: float, boot_s: float,
@@ -118,3 +118,16 @@ def system_time(t_s: float, *, unix_usec: int = 0) -> Any:
     """SYSTEM_TIME of the lockstep tick t_s: time_boot_ms = round(t_s * 1000)
     (time_unix_usec: informative only, the bridge's wall clock)."""
     return mavlink2.MAVLink_system_time_message(unix_usec, round(t_s * 1000.0))
+
+
+def autopilot_input(world: World, uid: int, msg: Any) -> Any:
+    """The tick's setpoint message of uid's agent, read as uid's autopilot reads it: an
+    acceleration setpoint (SET_POSITION_TARGET_LOCAL_NED) for the stand-in, an
+    `ardupilot.AttitudeCommand` (SET_ATTITUDE_TARGET decoded as ArduPlane does) for an
+    ArduPlane; what `World.apply_setpoints` takes. Raises SchemaError (MavlinkError) for
+    a message the autopilot refuses."""
+    if world.autopilot_kind[uid] == "arduplane":
+        if msg.get_type() != "SET_ATTITUDE_TARGET":
+            raise codec.MavlinkError("type", "an ArduPlane takes SET_ATTITUDE_TARGET as its setpoint", schema=msg.get_type())
+        return ardupilot.decode_set_attitude_target(msg)
+    return codec.parse_accel_setpoint(msg, own_system=uid)

@@ -36,7 +36,13 @@ from onboard.core.delay import DelayLine, DelayModel
 from onboard.core.graph import FormationGraph
 from onboard.core.monitors import applies, theorem1_margins, theorem2_margin
 from onboard.core.types import KinematicState, Obstacle
-from sim_bridge.autopilot_mav import sensor_messages, system_time, traffic_messages
+from sim_bridge.autopilot_mav import (
+    arduplane_sensor_messages,
+    autopilot_input,
+    sensor_messages,
+    system_time,
+    traffic_messages,
+)
 from sim_bridge.world import OBSTACLES_HEADER, TRUTH_HEADER, World, encode_sim_reply, obstacle_rows
 from zenflock import messages as msgs
 from zenflock.agent_io import own_state_message, peer_input
@@ -51,10 +57,9 @@ from zenflock.evaluation import (
     pair_separations,
 )
 from zenflock.frames import GeodeticOrigin
-from zenflock.mav import codec
 from zenflock.mav.codec import as_received
-from zenflock.mav.ports import COMP_AUTOPILOT
 from zenflock.mav.sensor_input import SensorInput
+from zenflock.mav.setpoint_output import SetpointOutput
 
 Progress = Callable[[float, float], None]
 
@@ -165,6 +170,8 @@ class Harness:
         self.agents: dict[int, AgentCore] = {}
         self.commands: dict[int, AgentCommands] = {}
         self.mav_in: dict[int, SensorInput] = {}
+        self.outputs: dict[int, SetpointOutput] = {}  # the agents' setpoint output (their autopilot's profile)
+        self._last_fix: dict[int, object] = {}  # arduplane: the latest GPS fix sent (GLOBAL_POSITION_INT's position)
         self.origin = GeodeticOrigin(lat_deg=sc.origin.lat_deg, lon_deg=sc.origin.lon_deg, alt_m=sc.origin.alt_m)
         self._state_seq = dict.fromkeys(self.ids, 0)
         self._t = 0.0
@@ -179,8 +186,10 @@ class Harness:
             )
             self.agents[u.id] = core
             self.commands[u.id] = AgentCommands(core, scenario=sc, now_s=self._now, last_t=self._now)
+            profile = self.world.autopilot_kind[u.id]
             self.mav_in[u.id] = SensorInput(core, origin=self.origin, sensors=sc.sensors, uav_ids=sc.uav_ids,
-                                            lockstep=True, now_s=self._now)
+                                            lockstep=True, now_s=self._now, profile=profile)  # type: ignore[arg-type]
+            self.outputs[u.id] = SetpointOutput(profile, uav_id=u.id, airframe=sc.airframe)
         self.script = sorted(sc.commands, key=lambda c: c.at_s)
         self.replies: list[tuple[float, str, list]] = []  # (at_s, kind, decoded replies) of every scripted command
         self._seq = 0
@@ -272,7 +281,13 @@ class Harness:
             for uid in self.ids:
                 # built for every airframe (as the bridge does), delivered to live agents
                 try:
-                    built, _ = sensor_messages(w, uid, t, stamp_s=t, boot_s=boot_s, origin=self.origin)
+                    if w.autopilot_kind[uid] == "arduplane":
+                        built, fix = arduplane_sensor_messages(w, uid, t, stamp_s=t, boot_s=boot_s, origin=self.origin,
+                                                               last_fix=self._last_fix.get(uid))
+                        if fix is not None:
+                            self._last_fix[uid] = fix
+                    else:
+                        built, _ = sensor_messages(w, uid, t, stamp_s=t, boot_s=boot_s, origin=self.origin)
                 except SchemaError:
                     built = []
                 batches[uid] = self._sensor_lines[uid].step(built) or []
@@ -354,14 +369,14 @@ class Harness:
                 out = outs.get(uid)
                 m = None
                 if out is not None:
-                    try:  # SET_POSITION_TARGET_LOCAL_NED as the agent sends it
-                        m = codec.build_accel_setpoint(out.setpoint, target_system=uid, target_component=COMP_AUTOPILOT)
+                    try:  # what the agent sends its autopilot (setpoint_output: its profile)
+                        m = self.outputs[uid].message(self.agents[uid], out.setpoint, stamp_s=t)
                     except SchemaError:
                         m = None  # not encodable: not sent (the agent counts it)
                 m = self._setpoint_lines[uid].step(m)
                 if m is not None and d.mavlink_loss > 0.0 and self._loss_rng.random() < d.mavlink_loss:
                     m = None  # lost on the link: the autopilot keeps the previous one
-                setpoints[uid] = None if m is None else codec.parse_accel_setpoint(as_received(m), own_system=uid)
+                setpoints[uid] = None if m is None else autopilot_input(w, uid, as_received(m))
             w.apply_setpoints(t, setpoints, lost=self.lost_at)
             w.step(self.dt_s)
         for oid in (o.oid for o in sc.obstacles):

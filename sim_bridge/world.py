@@ -47,6 +47,7 @@ from zenflock.config import Scenario
 from zenflock.errors import CommandRejectedError, SchemaError
 from zenflock.frames import wrap_deg_180, wrap_deg_360
 from zenflock.mav import codec
+from zenflock.mav.ardupilot import AttitudeCommand
 
 __all__ = [
     "BRIDGE_FAULTS",
@@ -56,6 +57,7 @@ __all__ = [
     "AutopilotState",
     "World",
     "encode_sim_reply",
+    "make_airframe",
     "obstacle_rows",
 ]
 
@@ -84,17 +86,6 @@ def obstacle_rows(obstacles: Iterable[Obstacle], stamp_s: float) -> str:
     """obstacles.csv rows of the given obstacles, stamped stamp_s."""
     return "".join(f"{stamp_s!r},{ob.oid},{ob.x_m!r},{ob.y_m!r},{ob.radius_m!r},{ob.base_m!r},{ob.height_m!r}\n"
                    for ob in obstacles)
-
-
-@dataclass(frozen=True, slots=True)
-class AttitudeCommand:
-    """What an ArduPlane takes from SET_ATTITUDE_TARGET in GUIDED, decoded as ArduPlane
-    decodes it (`zenflock.mav.ardupilot`): roll and pitch (rad, None = not forced),
-    throttle (percent, None = not forced)."""
-
-    roll_rad: float | None
-    pitch_rad: float | None
-    throttle_pct: float | None
 
 
 def make_airframe(scenario: Scenario, uid: int) -> Any:
