@@ -75,3 +75,35 @@ def test_as_received_equals_pack_then_decode() -> None:
     (wire,) = codec.decode(codec.pack(sp, mav))
     assert codec.parse_accel_setpoint(codec.as_received(sp), own_system=2) == codec.parse_accel_setpoint(
         wire, own_system=2)
+
+
+def test_arduplane_profile_messages_as_received_equal_pack_then_decode() -> None:
+    """The arduplane profile's messages too: GPS_RAW_INT, GLOBAL_POSITION_INT and
+    SET_ATTITUDE_TARGET, whose float array q sits at another place on the wire than in
+    the declaration (array lengths are in wire order)."""
+    from onboard.core.output_profile import AttitudeTarget
+    from sim_bridge.autopilot_mav import arduplane_sensor_messages
+
+    sc = load_scenario("default")
+    world = World(sc, seed=sc.seed)
+    origin = GeodeticOrigin(lat_deg=sc.origin.lat_deg, lon_deg=sc.origin.lon_deg, alt_m=sc.origin.alt_m)
+    mav = codec.new_mavlink(1, 1)
+    rng = np.random.default_rng(13)
+    built, fix = [], None
+    for k in range(51):
+        t = k * 0.02
+        msgs, f = arduplane_sensor_messages(world, 1, t, stamp_s=t, boot_s=round(t * 1000) / 1000, origin=origin,
+                                            last_fix=fix)
+        fix = f or fix
+        built += msgs
+        r, p, y = rng.uniform(-40.0, 40.0, 3)
+        built.append(codec.build_attitude_target(
+            AttitudeTarget(stamp_s=t, roll_deg=r, pitch_deg=p, yaw_deg=y + 180.0, thrust=rng.uniform(0.0, 1.0)),
+            target_system=1))
+        world.step(0.02)
+    assert {"GPS_RAW_INT", "GLOBAL_POSITION_INT", "SET_ATTITUDE_TARGET"} <= {m.get_type() for m in built}
+    for m in built:
+        (wire,) = codec.decode(codec.pack(m, mav))
+        fw, fg = _fields(wire), _fields(codec.as_received(m))
+        bad = {n: (fw[n], fg[n]) for n in fw if not _bits_equal(fw[n], fg[n])}
+        assert not bad, (m.get_type(), bad)

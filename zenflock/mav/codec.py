@@ -326,8 +326,10 @@ def as_received(msg: MAVLinkMessage) -> MAVLinkMessage:
     cls = type(msg)
     fields = _FLOAT_FIELDS.get(cls)
     if fields is None:
+        # fieldtypes follow fieldnames (declaration order), array_lengths the wire order
+        lengths = dict(zip(msg.ordered_fieldnames, msg.array_lengths, strict=True))
         fields = _FLOAT_FIELDS[cls] = tuple(
-            (name, n) for name, ftype, n in zip(msg.fieldnames, msg.fieldtypes, msg.array_lengths, strict=True)
+            (name, lengths[name]) for name, ftype in zip(msg.fieldnames, msg.fieldtypes, strict=True)
             if ftype == "float")
     pack, unpack = _F32.pack, _F32.unpack
     for name, n in fields:
