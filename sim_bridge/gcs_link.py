@@ -22,6 +22,8 @@ link would):
   plus the scenario's gains and limits (`extra_params`, e.g. `scenario_gcs_params`), names
   of at most 16 characters [A-Z0-9_], sorted by name (param_index), MAV_PARAM_TYPE_REAL32.
   PARAM_SET is answered with the current value and a STATUSTEXT "Param write denied (NAME)".
+  PARAM_REQUEST_LIST is rate limited (PARAM_LIST_RATE_PER_S, burst PARAM_LIST_BURST):
+  one datagram asks for dozens, so an unlimited one is a traffic amplifier.
 - FILE_TRANSFER_PROTOCOL (MAVLink FTP): every opcode NAKed (OpenFileRO, ListDirectory, ...
   with ERR_FileNotFound, others ERR_Fail), so MAVProxy's parameter download by FTP
   (`@PARAM/param.pck`) fails at once and it falls back to PARAM_REQUEST_LIST.
@@ -94,7 +96,7 @@ from zenflock.mav.link import (
     signing_timestamp_now,
 )
 from zenflock.mav.ports import COMP_AUTOPILOT
-from zenflock.ratelimit import RateLimitedLog
+from zenflock.ratelimit import RateLimitedLog, TokenBucket
 
 log = logging.getLogger(__name__)
 
@@ -103,6 +105,10 @@ STREAM_HZ = 4.0
 HEARTBEAT_HZ = 1.0
 MAX_MESSAGE_HZ = 20.0
 _TICK_S = 1.0 / MAX_MESSAGE_HZ
+#: PARAM_REQUEST_LIST is the one request that answers one packet with dozens: at most this
+#: many per second on the link (burst PARAM_LIST_BURST), the rest refused and counted
+PARAM_LIST_RATE_PER_S = 2.0
+PARAM_LIST_BURST = 8
 PARAM_NAME_MAX = 16  # PARAM_VALUE.param_id is char[16]
 _PARAM_NAME = re.compile(r"^[A-Z][A-Z0-9_]{0,15}$")
 
@@ -375,6 +381,7 @@ class GcsLink:
         self.counters: collections.Counter[str] = collections.Counter()
         self.command_counters: collections.Counter[str] = collections.Counter()
         self._rl = RateLimitedLog(log)
+        self._param_lists = TokenBucket(PARAM_LIST_RATE_PER_S, PARAM_LIST_BURST)
 
     # ------------------------------------------------------------ lifecycle
 
@@ -715,6 +722,9 @@ class GcsLink:
                                                     count, index)
 
     def _param_list(self, sysid: int, m: Any, addr: Address) -> None:
+        if not self._param_lists.allow(self._wall()):
+            self.counters["refused:param_list_rate"] += 1
+            return
         table = self.param_table(sysid)
         for i, (name, value) in enumerate(table):
             self._send(sysid, self._param_value(name, value, i, len(table)), (addr,))

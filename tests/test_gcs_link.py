@@ -210,6 +210,27 @@ async def test_mavproxy_sees_three_arduplanes_modes_parameters_and_no_fence_brea
     print(mp.text)  # shown with -s: the exact lines MAVProxy printed
 
 
+@pytest.mark.skipif(not MAVPROXY.exists(), reason="mavproxy.py not installed in this venv")
+async def test_mavproxy_with_the_passphrase_in_signing_keys_talks_to_a_signed_link(tmp_path: Path) -> None:
+    """GIVEN a GcsLink signed with gcs_signing_key("swarm-gcs-pass") and a MAVProxy whose
+    ~/.mavproxy/signing.keys holds that passphrase for its link, refusing unsigned packets
+    (`set allow_unsigned 0`) WHEN it connects THEN it downloads the parameters, and the link
+    refused nothing: every packet MAVProxy sent was signed with the key."""
+    planes = {k: FakePlane(k) for k in (1, 2)}
+    port = free_udp_port()
+    (tmp_path / ".mavproxy").mkdir()
+    (tmp_path / ".mavproxy" / "signing.keys").write_text(f"udpin:{LO}:{port} swarm-gcs-pass\n")
+    async with make_link(planes, port, signing_key=gcs_signing_key("swarm-gcs-pass")) as link:
+        mp = await start_mavproxy(port, tmp_path, "--cmd", "set allow_unsigned 0")
+        try:
+            line = await mp.wait_for("parameters", 15.0)
+            assert line.endswith(f"Received {len(link.param_table(1))} parameters"), line
+        finally:
+            await mp.stop()
+    assert link.counters["rx_ok"] > 0
+    assert link.counters["rx_unsigned"] == link.counters["rx_bad_signature"] == link.counters["rx_replay"] == 0
+
+
 # ---------------------------------------------------------------- a pymavlink GCS
 
 
