@@ -456,8 +456,9 @@ def test_malformed_messages_are_counted_never_raised() -> None:
 
 def test_the_bridges_arduplane_autopilot_has_the_api_dispatch_calls() -> None:
     """GIVEN sim_bridge.arduplane.ArduPlaneAutopilot (when it is there) THEN every method of
-    the ArduPlaneLike protocol exists with the same parameter names and kinds, so dispatch's
-    positional and keyword arguments reach it (a guard against the two drifting apart)."""
+    the ArduPlaneLike protocol exists with the protocol's parameters (same names, kinds and
+    order) and any parameter of its own has a default, so what dispatch passes reaches it
+    (a guard against the two drifting apart)."""
     import inspect
 
     arduplane = pytest.importorskip("sim_bridge.arduplane")
@@ -465,6 +466,9 @@ def test_the_bridges_arduplane_autopilot_has_the_api_dispatch_calls() -> None:
     for name in ("set_mode", "attitude_target", "change_speed", "change_altitude", "change_heading",
                  "guided_point", "params"):
         want = [(p.name, p.kind) for p in inspect.signature(getattr(ap.ArduPlaneLike, name)).parameters.values()]
-        got = [(p.name, p.kind) for p in inspect.signature(getattr(real, name)).parameters.values()]
+        params = list(inspect.signature(getattr(real, name)).parameters.values())
+        got = [(p.name, p.kind) for p in params if (p.name, p.kind) in want]
         assert got == want, name
+        extra = [p for p in params if (p.name, p.kind) not in want]
+        assert all(p.default is not inspect.Parameter.empty for p in extra), (name, extra)
     assert int(arduplane.PlaneMode.GUIDED) == int(ap.PlaneMode.GUIDED) == 15
