@@ -625,6 +625,11 @@ class ArduPlaneAutopilot:
         return self._speed_demand()
 
     @property
+    def surfaces(self) -> Surfaces:
+        """The surfaces of the last loop (the plant holds them until the next)."""
+        return self._out
+
+    @property
     def nav_demands(self) -> tuple[float, float]:
         """(roll, pitch) demands of the last loop (rad), after every limit."""
         return (self._nav_roll, self._nav_pitch)
@@ -637,8 +642,10 @@ class ArduPlaneAutopilot:
                 "throttle": self._throttle.active(now, to)}
 
     # ------------------------------------------------------------------ commands
-    def set_mode(self, mode: int, t_s: float) -> tuple[bool, str]:
-        """A mode change (MAV_CMD_DO_SET_MODE / SET_MODE): GUIDED, LOITER, RTL accepted."""
+    def set_mode(self, mode: int, t_s: float, *, st: PlaneState | None = None) -> tuple[bool, str]:
+        """A mode change (MAV_CMD_DO_SET_MODE / SET_MODE): GUIDED, LOITER, RTL accepted;
+        (accepted, reason). st: the state at the change (default: the last loop's), where
+        GUIDED and LOITER put their point."""
         try:
             m = PlaneMode(int(mode))
         except ValueError:
@@ -652,6 +659,8 @@ class ArduPlaneAutopilot:
             return False, f"mode {m.name} not available (air start, no pilot: GUIDED, LOITER, RTL)"
         if m == self.mode:
             return True, f"already in {m.name}"
+        if st is not None and st.is_valid():
+            self._last_st = st
         self._enter(m)
         self.counters["mode_changes"] += 1
         return True, f"mode {m.name} at t={t_s:.3f} s"
@@ -704,12 +713,17 @@ class ArduPlaneAutopilot:
         north), of the nose ("heading", HEADING_TYPE_HEADING) or of the ground track
         ("course", HEADING_TYPE_COURSE_OVER_GROUND); the bank is limited to
         atan(accel_limit / g), accel_limit >= 0.05 m/s^2 (param3). None: the lateral
-        acceleration of the heading-rate limit at AIRSPEED_CRUISE (V ZF_HDG_RATE_MAX)."""
+        acceleration of the heading-rate limit at AIRSPEED_CRUISE (V ZF_HDG_RATE_MAX).
+        heading_type "default" (HEADING_TYPE_DEFAULT) releases the hold: back to the
+        guided point's loiter."""
         if self.mode != PlaneMode.GUIDED or not math.isfinite(heading_deg) \
-                or not 0.0 <= heading_deg < 360.0 or heading_type not in ("heading", "course"):
+                or not 0.0 <= heading_deg < 360.0 or heading_type not in ("heading", "course", "default"):
             self.counters["change_heading_refused"] += 1
             return False
         self.counters["change_heading"] += 1
+        if heading_type == "default":
+            self._heading = None
+            return True
         if accel_limit_mps2 is None:
             accel_limit_mps2 = self.p.AIRSPEED_CRUISE * math.radians(self.p.ZF_HDG_RATE_MAX)
         self._heading = (wrap_pi(math.radians(heading_deg)), heading_type, max(accel_limit_mps2, 0.05))

@@ -472,11 +472,11 @@ class JsbsimAirframe:
 
     def hold(self) -> None:
         """LOITER at the current position and altitude (a GCS mode change to LOITER)."""
-        self.autopilot.set_mode(PlaneMode.LOITER, self.autopilot.t_s)
+        self.autopilot.set_mode(PlaneMode.LOITER, self.autopilot.t_s, st=self._plane_state())
 
     def resume(self) -> None:
         """Back to GUIDED (its guided point: the position of this moment)."""
-        self.autopilot.set_mode(PlaneMode.GUIDED, self.autopilot.t_s)
+        self.autopilot.set_mode(PlaneMode.GUIDED, self.autopilot.t_s, st=self._plane_state())
 
     # ------------------------------------------------------------------ integration
     def step(self, dt_s: float, wind_enu_mps: np.ndarray | None = None) -> AirframeState:
