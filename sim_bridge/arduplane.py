@@ -23,9 +23,10 @@ What follows ArduPlane, and from where (ArduPilot master, read for this module):
   [PTCH_LIM_MIN_DEG, PTCH_LIM_MAX_DEG]; a forced throttle likewise (TRIM_THROTTLE > 1).
   Otherwise roll comes from the navigation controller (`calc_nav_roll`), pitch and
   throttle from TECS (`calc_nav_pitch`, `calc_throttle`). The timeout: older
-  mode_guided.cpp hard-codes 3000 ms; master reads `plane.g2.guided_timeout`, the
-  parameter GUIDED_TIMEOUT (s, default 3.0, ParametersG2 index 40). Copter's is
-  GUID_TIMEOUT; Plane's is GUIDED_TIMEOUT.
+  mode_guided.cpp hard-codes 3000 ms ("in the last 3 seconds"); master compares with
+  `plane.g2.guided_timeout * 1000`, a ParametersG2 member whose name in Parameters.cpp is
+  GUIDED_TIMEOUT (s, default 3.0; as read in a tree tracking master). Copter's parameter
+  is GUID_TIMEOUT: a different name.
 * MAV_CMD_GUIDED_CHANGE_SPEED / _ALTITUDE / _HEADING
   (`handle_command_int_guided_slew_commands`, AP_PLANE_OFFBOARD_GUIDED_SLEW_ENABLED):
   GUIDED only (else MAV_RESULT_FAILED); a speed outside [AIRSPEED_MIN, AIRSPEED_MAX] is
@@ -57,6 +58,12 @@ Readings chosen where ArduPlane gives no rule for this use:
 
 * The loops (navigation, TECS, attitude) all run once per `update` at SCHED_LOOP_RATE
   (ArduPlane's default plane loop rate, 50 Hz); ArduPlane runs the L1 update at 10 Hz.
+* A loiter entered at its centre flies out straight (`l1_loiter`: ArduPlane's law turns
+  on the sign of a rounding error there).
+* GUIDED_CHANGE_HEADING without an acceleration limit (None) uses the lateral
+  acceleration of the heading-rate limit at AIRSPEED_CRUISE; 0 is ArduPlane's 0.05 m/s^2.
+* Gains: the attitude, TECS and L1 values are tuned for zenflock_uav (ArduPlaneParams),
+  where they differ from ArduPlane's defaults the default is named beside them.
 * The air start: TECS's pitch integrator is initialised so that the first pitch demand is
   the trimmed pitch (ArduPlane starts on the ground, with zero integrators); the plant's
   trimmed surfaces are the servo trims (SERVOn_TRIM) the attitude loops add to.
@@ -570,7 +577,6 @@ class ArduPlaneAutopilot:
         self._radius_m = params.WP_LOITER_RAD
         self._direction = 1
         self._nav_alt_m = 0.0
-        self._guided_point: tuple[float, float] | None = None
         self._guided_alt_m: float | None = None  # last commanded altitude (GUIDED)
         self._guided_alt_target_m: float | None = None
         self._guided_alt_rate_mps = _ALT_RATE_UNLIMITED_MPS
@@ -738,7 +744,6 @@ class ArduPlaneAutopilot:
             self.counters["guided_point_refused"] += 1
             return False
         self.counters["guided_point"] += 1
-        self._guided_point = (x_m, y_m)
         self._heading = None
         r = self.p.WP_LOITER_RAD if radius_m is None or radius_m == 0.0 else radius_m
         self._set_loiter((x_m, y_m), r)
@@ -832,7 +837,6 @@ class ArduPlaneAutopilot:
         heading = wrap_deg_360(math.degrees(st.yaw_rad))
         self.mode = m
         if m == PlaneMode.GUIDED:
-            self._guided_point = (x, y)
             self._heading = None
             self._set_loiter((x, y), self.p.WP_LOITER_RAD)
             if self._guided_alt_m is None:

@@ -327,21 +327,22 @@ class JsbsimAirframe:
                          self._get("accelerations/wdot-ft_sec2") * FT_M,
                          self._get("accelerations/qdot-rad_sec2")])
 
-    def _air_start(self, wind_enu: np.ndarray) -> TrimResult:
-        """Trim (in still air) and initialise JSBSim at the start in the wind wind_enu."""
+    def _air_start(self, wind_enu: np.ndarray, trim: TrimResult | None = None) -> TrimResult:
+        """Initialise JSBSim at the start in the wind wind_enu (ENU, m/s) with `trim`, or
+        trim first (in still air) when None; returns the trim."""
         f = self._fdm
         wind_ned = np.array([wind_enu[1], wind_enu[0], -wind_enu[2]], dtype=float)
-        prior = getattr(self, "trim", None)
         f.set_trim_status(True)  # actuators and lags start at their inputs
         try:
-            if prior is None:
-                trim = self._trim_jsbsim() if self._engines else self._trim_newton()
+            if trim is None and self._engines:
+                trim = self._trim_jsbsim()  # leaves JSBSim trimmed at the start, in still air
             else:
-                trim = prior
-            if not self._engines or prior is not None:
+                if trim is None:
+                    trim = self._trim_newton()
                 self._run_ic(trim.alpha_rad, trim.surfaces, wind_ned)
         finally:
             f.set_trim_status(False)
+        # JSBSim's IC holds a horizontal wind only: the full wind from here on
         f["atmosphere/wind-north-fps"] = wind_ned[0] / FT_M
         f["atmosphere/wind-east-fps"] = wind_ned[1] / FT_M
         f["atmosphere/wind-down-fps"] = wind_ned[2] / FT_M
@@ -411,7 +412,7 @@ class JsbsimAirframe:
         """Before the first step: repeat the air start in the first wind (engine-less
         aircraft; those with engines keep their still-air start)."""
         if self._steps == 0 and not np.array_equal(wind_enu, self._start_wind) and not self._engines:
-            self._air_start(wind_enu)
+            self._air_start(wind_enu, self.trim)
 
     # ------------------------------------------------------------------ readings
     def _air_velocity_ned(self) -> np.ndarray:

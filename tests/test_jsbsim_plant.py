@@ -262,7 +262,7 @@ def test_a_12_deg_per_s_turn_keeps_a_stall_margin():
     # below the stall of the model (C_L max at 24 deg)
     assert math.degrees(max(rolls)) == pytest.approx(50.0, abs=1.5)
     assert max(loads) == pytest.approx(1.0 / math.cos(math.radians(50.0)), abs=0.1)
-    assert math.degrees(max(alphas)) < 6.0
+    assert math.degrees(max(alphas)) < 4.0
 
 
 def test_c172p_of_the_jsbsim_wheel_loads_trims_and_flies():

@@ -54,12 +54,16 @@
   CONTROL SURFACES: +-25 deg each (a zenflock choice: Table E.2 gives no limits), servo
   lag 20 1/s (tau 0.05 s), rate 300 deg/s (normalised 12 /s).
 
-  PERFORMANCE (ISA, 1088 m MSL, rho 1.102 kg/m^3, W = 882.6 N):
-    56 m/s level: C_L 0.262, alpha ~ -0.3 deg, drag ~152 N (throttle ~0.28)
-    40 m/s level: C_L 0.514, alpha ~ +3.9 deg; 72 m/s: C_L 0.159, drag ~247 N
-    1 g stall (C_L max 1.63): 22.5 m/s; 50 deg bank at 56 m/s (12 deg/s heading rate):
-    n = 1.56, C_L 0.41, stall in the turn at 28 m/s: the 40-72 m/s envelope keeps
-    a factor >= 1.4 on stall speed (ArduPlane's load-factor roll limit, arduplane.py).
+  PERFORMANCE (ISA, 1088 m MSL, rho 1.102 kg/m^3, W = 882.6 N; trims of
+  sim_bridge/jsbsim_plant.py, elevator as deflection, thrust T_max x throttle):
+    40 m/s level: alpha  4.46 deg, elevator -6.07 deg, throttle 0.159 ( 87 N), C_L 0.51
+    56 m/s level: alpha -0.02 deg, elevator -2.66 deg, throttle 0.279 (153 N), C_L 0.26
+    72 m/s level: alpha -1.86 deg, elevator -1.26 deg, throttle 0.449 (247 N), C_L 0.16
+    56 m/s, 20 deg climb (steady): throttle 0.826 (454 N)
+    1 g stall (C_L max 1.63 at 24 deg): 22.5 m/s. At 56 m/s a 12 deg/s heading rate needs
+    50 deg of bank: n = 1.56, C_L 0.41, alpha 2.3 deg (flown), stall in that turn at 28 m/s; the
+    40-72 m/s envelope keeps a factor >= 1.4 on stall speed, which ArduPlane's load-factor
+    roll limit (arduplane.py) preserves at low speed.
 -->
 <fdm_config name="zenflock_uav" version="2.0" release="BETA"
     xmlns:xsi="http://www.w3.org/2001/XMLSchema-instance"
