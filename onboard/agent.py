@@ -823,10 +823,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="lockstep delay model: peers' states reach the law N ticks late (models delay; not the network)")
     p.add_argument("--mav-bind", default="127.0.0.1", help="address the MAVLink link binds (0.0.0.0 in a container)")
     p.add_argument("--bridge-host", default="127.0.0.1", help="host of the sim bridge / autopilot (MAVLink peer)")
-    p.add_argument("--autopilot", choices=PROFILES, default="stand-in",
+    p.add_argument("--autopilot", choices=PROFILES, default=None,
                    help="the autopilot's MAVLink profile: 'stand-in' (the point-mass stand-in: acceleration setpoints, "
                         "HIL_GPS/ALTITUDE in) or 'arduplane' (a real ArduPlane in GUIDED: SET_ATTITUDE_TARGET out, "
-                        "GPS_RAW_INT/GLOBAL_POSITION_INT in)")
+                        "GPS_RAW_INT/GLOBAL_POSITION_INT in); default: the one of the UAV's plant in the scenario "
+                        "(point-mass: stand-in, jsbsim: arduplane)")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -856,7 +857,8 @@ def options_from_args(ns: argparse.Namespace) -> AgentOptions:
         avoidance=ns.avoidance, ground_timeout_s=ns.ground_timeout,
         mav_bind=ns.mav_bind, bridge_host=_resolve_host(ns.bridge_host),
         peers=tuple(peers), autoconnect=not ns.no_autoconnect,
-        neighbour_delay_ticks=ns.neighbour_delay_ticks, security=sec, autopilot=ns.autopilot,
+        neighbour_delay_ticks=ns.neighbour_delay_ticks, security=sec,
+        autopilot=ns.autopilot or sc.autopilot_of(ns.uav),
     )
 
 

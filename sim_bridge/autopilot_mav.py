@@ -129,5 +129,8 @@ def autopilot_input(world: World, uid: int, msg: Any) -> Any:
     if world.autopilot_kind[uid] == "arduplane":
         if msg.get_type() != "SET_ATTITUDE_TARGET":
             raise codec.MavlinkError("type", "an ArduPlane takes SET_ATTITUDE_TARGET as its setpoint", schema=msg.get_type())
+        if msg.target_system != uid:  # MAVLink routing: not for this vehicle
+            raise codec.MavlinkError("target_system", f"{msg.target_system} is not this vehicle ({uid})",
+                                     schema=msg.get_type())
         return ardupilot.decode_set_attitude_target(msg)
     return codec.parse_accel_setpoint(msg, own_system=uid)

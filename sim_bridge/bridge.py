@@ -72,7 +72,13 @@ from typing import Any, Literal, TextIO
 from onboard.core.delay import DelayLine, split_loop_ticks
 from onboard.core.measurements import GpsFix, HeadingMeas
 from onboard.core.types import AccelSetpoint, Obstacle
-from sim_bridge.autopilot_mav import sensor_messages, system_time, traffic_messages
+from sim_bridge.autopilot_mav import (
+    arduplane_sensor_messages,
+    autopilot_input,
+    sensor_messages,
+    system_time,
+    traffic_messages,
+)
 from sim_bridge.world import (
     OBSTACLES_HEADER,
     OFFBOARD_LOSS_S,
@@ -86,7 +92,7 @@ from zenflock import messages as msgs
 from zenflock.config import Scenario
 from zenflock.errors import ConfigError, SchemaError, ZenflockError
 from zenflock.frames import GeodeticOrigin, wrap_deg_360
-from zenflock.mav import codec
+from zenflock.mav import ardupilot, codec
 from zenflock.mav.link import MavlinkEndpoint, SignatureVerdict
 from zenflock.mav.ports import COMP_AUTOPILOT, COMP_ONBOARD, PortPlan
 from zenflock.net import NetError, Publisher, ZenohNode
@@ -196,7 +202,9 @@ class UavLink:
     setpoints: int = 0  # accepted (parsed) setpoints
     setpoints_stale: int = 0  # lockstep: stamped for another tick
     rejected: collections.Counter[str] = field(default_factory=collections.Counter)
-    pending: AccelSetpoint | None = None  # lockstep: the setpoint of the current tick
+    pending: AccelSetpoint | ardupilot.AttitudeCommand | None = None  # lockstep: the setpoint of the current tick
+    arduplane: bool = False  # the ArduPlane-like autopilot of a jsbsim plant (else the stand-in)
+    dispatched: collections.Counter[str] = field(default_factory=collections.Counter)  # ardupilot.dispatch outcomes
     last_sp_mono: float = 0.0  # wall (monotonic) time of the last setpoint (realtime)
     last_gps: GpsFix | None = None
     hb_alive: bool = False
@@ -384,7 +392,8 @@ class Bridge:
                 peer_system=uid, peer_component=COMP_ONBOARD,
                 signing_key=key,
             )
-            link = UavLink(uid=uid, endpoint=ep, agent_host=host, addr_known=literal)
+            link = UavLink(uid=uid, endpoint=ep, agent_host=host, addr_known=literal,
+                           arduplane=self.world.autopilot_kind[uid] == "arduplane")
             needs_lookup |= not literal
             ep.on_message = self._make_on_message(link)
             await ep.open()
@@ -667,8 +676,13 @@ class Bridge:
         `autopilot_mav.sensor_messages`, as the harness builds them)."""
         uid = link.uid
         try:
-            batch, gps = sensor_messages(self.world, uid, t, stamp_s=self.stamp(t), boot_s=self._boot_ms(t) / 1000.0,
-                                         origin=self.origin)
+            if link.arduplane:  # what an ArduPlane sends its companion computer
+                batch, gps = arduplane_sensor_messages(self.world, uid, t, stamp_s=self.stamp(t),
+                                                       boot_s=self._boot_ms(t) / 1000.0, origin=self.origin,
+                                                       last_fix=link.last_gps)
+            else:
+                batch, gps = sensor_messages(self.world, uid, t, stamp_s=self.stamp(t),
+                                             boot_s=self._boot_ms(t) / 1000.0, origin=self.origin)
         except SchemaError as exc:  # a value out of a MAVLink field's range
             self._rl.warning(f"sensor:{uid}", "uav %d: cannot encode a sensor message: %s", uid, exc)
             batch, gps = [], None
@@ -699,6 +713,18 @@ class Bridge:
     def _make_on_message(self, link: UavLink) -> Callable[[Any], None]:
         def on_message(m: Any) -> None:
             mtype = m.get_type()
+            if link.arduplane:
+                if mtype == "SET_ATTITUDE_TARGET":
+                    self._on_setpoint(link, m)
+                elif mtype in ardupilot.DISPATCH_MESSAGES:  # guided commands, mode changes: as ArduPlane
+                    for reply in ardupilot.dispatch(m, self.world.airframes[link.uid].autopilot, self.origin,
+                                                    self.t_s, counters=link.dispatched):
+                        self._send(link, reply)
+                elif mtype == "SET_POSITION_TARGET_LOCAL_NED":
+                    link.rejected["ignored_accel_setpoint"] += 1  # ArduPlane ignores acceleration setpoints
+                elif mtype not in ("HEARTBEAT", "SYSTEM_TIME"):
+                    link.rejected[f"unexpected_{mtype.lower()}"] += 1
+                return
             if mtype == "SET_POSITION_TARGET_LOCAL_NED":
                 self._on_setpoint(link, m)
             elif mtype in ("HEARTBEAT", "SYSTEM_TIME"):
@@ -712,7 +738,7 @@ class Bridge:
 
     def _on_setpoint(self, link: UavLink, m: Any) -> None:
         try:
-            sp = codec.parse_accel_setpoint(m, own_system=link.uid)
+            sp = autopilot_input(self.world, link.uid, m)
         except SchemaError as exc:
             link.rejected[f"bad_setpoint:{getattr(exc, 'field', '?')}"] += 1
             self._rl.warning(f"sp:{link.uid}", "uav %d: setpoint rejected: %s", link.uid, exc)
@@ -753,7 +779,15 @@ class Bridge:
             return
         link.mode = mode
         if link.endpoint.is_open:  # tell the agent (and a GCS) at once
-            self._send(link, codec.build_vehicle_heartbeat(mode))
+            self._send(link, self._vehicle_heartbeat(link))
+
+    def _vehicle_heartbeat(self, link: UavLink) -> Any:
+        """The autopilot's HEARTBEAT: the stand-in's (generic, its VehicleMode) or, for an
+        ArduPlane, ArduPlane's (fixed wing, ArduPilot, its mode number and armed state)."""
+        if link.arduplane:
+            ap = self.world.airframes[link.uid].autopilot
+            return ardupilot.build_plane_heartbeat(int(ap.mode), armed=ap.armed)
+        return codec.build_vehicle_heartbeat(link.mode)
 
     # ---------------------------------------------------------------- faults
 
@@ -836,7 +870,7 @@ class Bridge:
     async def _heartbeat_loop(self) -> None:
         while True:
             for link in self.links.values():
-                self._send(link, codec.build_vehicle_heartbeat(link.mode))
+                self._send(link, self._vehicle_heartbeat(link))
             await asyncio.sleep(HEARTBEAT_PERIOD_S)
 
     async def _gcs_loop(self) -> None:
@@ -935,6 +969,11 @@ class Bridge:
             "setpoints_stale": {str(u): li.setpoints_stale for u, li in self.links.items()},
             "setpoints_ignored": {str(u): ap.setpoints_ignored for u, ap in self.world.autopilots.items()},
             "rejected": {str(u): dict(li.rejected) for u, li in self.links.items()},
+            # the ArduPlane-like autopilots: mode, what they took and refused (dispatch outcomes)
+            "arduplane": {str(u): {"mode": self.world.airframes[u].autopilot.mode.name,
+                                   "autopilot": dict(self.world.airframes[u].autopilot.counters),
+                                   "dispatched": dict(li.dispatched)}
+                          for u, li in self.links.items() if li.arduplane},
             # ADSB_VEHICLE: reports sent to each agent (the others' broadcasts), broadcasts per airframe
             "traffic_reports_sent": {str(u): li.traffic_sent for u, li in self.links.items()},
             "traffic_broadcasts": {str(u): self.traffic_broadcasts[u] for u in self.world.ids},

@@ -10,6 +10,7 @@ import math
 import subprocess
 import sys
 from collections import Counter
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -207,12 +208,16 @@ def test_no_position_report_before_the_first_fix() -> None:
 # ------------------------------------------------------------------ the agent
 
 
-def test_agent_flag_help_and_a_bad_choice() -> None:
-    """GIVEN the agent's parser THEN --autopilot takes stand-in (the default) or arduplane;
+def test_agent_flag_help_and_a_bad_choice(tmp_path: Path) -> None:
+    """GIVEN the agent's parser THEN --autopilot takes stand-in or arduplane, by default the
+    profile of the UAV's plant in the scenario (point-mass: stand-in, jsbsim: arduplane);
     GIVEN `python -m onboard.agent --autopilot px4` THEN exit 2 naming the option."""
     p = build_parser()
-    assert p.parse_args(["--uav", "1"]).autopilot == "stand-in"
-    assert p.parse_args(["--uav", "1", "--autopilot", "arduplane"]).autopilot == "arduplane"
+    assert options_from_args(p.parse_args(["--uav", "1", "--insecure"])).autopilot == "stand-in"
+    assert options_from_args(p.parse_args(["--uav", "1", "--insecure", "--autopilot", "arduplane"])).autopilot == "arduplane"
+    jsb = tmp_path / "jsb.toml"
+    jsb.write_text('plant = "jsbsim"\n' + (REPO_ROOT / "zenflock" / "scenarios" / "default.toml").read_text())
+    assert options_from_args(p.parse_args(["--uav", "2", "--insecure", "--scenario", str(jsb)])).autopilot == "arduplane"
     assert "--autopilot {stand-in,arduplane}" in p.format_help()
     r = subprocess.run([sys.executable, "-m", "onboard.agent", "--uav", "1", "--autopilot", "px4"], cwd=REPO_ROOT,
                        capture_output=True, text=True, timeout=60)

@@ -750,6 +750,10 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--net", default=None, metavar="SPEC",
                    help="impair the links through a link shaper, e.g. 'mesh:delay=150ms,jitter=20ms,loss=5%%;"
                         "mavlink:delay=20ms' (docs/netem.md)")
+    p.add_argument("--plant", choices=("point-mass", "jsbsim"), default=None,
+                   help="every UAV's plant (default: the scenario's): 'jsbsim' flies the 6-DoF JSBSim airframe behind "
+                        "the ArduPlane-like autopilot, the agents speak the arduplane profile (the scenario written "
+                        "to OUT/scenario.toml is what every process loads)")
     p.add_argument("--kill-agent", action="append", default=[], metavar="K@T",
                    help="fault agent_lost: SIGKILL UAV K's agent at run time T s, never restarted (its airframe "
                         "holds); repeatable, added to the scenario's [[fault]]s")
@@ -798,6 +802,21 @@ def add_kill_faults(sc: Scenario, values: list[str], *, duration_s: float) -> tu
     return dataclasses.replace(sc, faults=faults), tuple(added)
 
 
+def with_plant(sc: Scenario, plant: str, out: Path) -> tuple[Scenario, str]:
+    """The scenario with every UAV on `plant` (its per-UAV choices cleared), written to
+    OUT/scenario.toml for the children to load; (that scenario, its path)."""
+    import tomli_w
+
+    from zenflock.config import loads_scenario, scenario_to_dict
+
+    uavs = tuple(dataclasses.replace(u, plant=None) for u in sc.uavs)
+    sc = dataclasses.replace(sc, plant=plant, uavs=uavs)
+    out.mkdir(parents=True, exist_ok=True)
+    path = (out / "scenario.toml").resolve()
+    path.write_text(tomli_w.dumps(scenario_to_dict(sc)), encoding="utf-8")
+    return loads_scenario(path.read_text(encoding="utf-8"), source=str(path), default_name=sc.name), str(path)
+
+
 def up_main(ns: argparse.Namespace) -> int:
     name = ns.scenario or SHIPPED_BY_COUNT[ns.uavs or 3]
     sc = load_scenario(name)
@@ -810,8 +829,10 @@ def up_main(ns: argparse.Namespace) -> int:
 
         parse_spec(ns.net)  # errors name the part, before anything starts
     duration_s = ns.duration or sc.duration_s
-    sc, cli_faults = add_kill_faults(sc, list(getattr(ns, "kill_agent", None) or ()), duration_s=duration_s)
     arg = str(Path(name).resolve()) if Path(name).suffix == ".toml" else name
+    if ns.plant is not None and any(sc.plant_of(u)[0] != ns.plant for u in sc.uav_ids):
+        sc, arg = with_plant(sc, ns.plant, Path(ns.out))
+    sc, cli_faults = add_kill_faults(sc, list(getattr(ns, "kill_agent", None) or ()), duration_s=duration_s)
     secure = not ns.insecure
     router = check_endpoints("--router", [ns.router or default_router(secure=secure)], secure=secure)[0]
     opts = UpOptions(scenario=sc, scenario_arg=arg, clock=ns.clock or sc.clock, duration_s=duration_s,
