@@ -281,6 +281,8 @@ def test_params_are_ardupilots_names_and_read_only():
                  "AIRSPEED_MAX", "TRIM_THROTTLE", "THR_MAX", "WP_LOITER_RAD", "NAVL1_PERIOD", "TECS_CLMB_MAX",
                  "TECS_SINK_MAX", "TECS_TIME_CONST", "GUIDED_TIMEOUT", "RTL_ALTITUDE"):
         assert name in p
+    # MAVLink PARAM_VALUE ids: at most 16 characters
+    assert all(len(n) <= 16 and n.replace("_", "").isalnum() and n.isupper() for n in p)
     assert p["GUIDED_TIMEOUT"] == 3.0
     assert (p["AIRSPEED_MIN"], p["AIRSPEED_CRUISE"], p["AIRSPEED_MAX"]) == (40.0, 56.0, 72.0)
     assert p["PTCH_LIM_MAX_DEG"] == 20.0 and p["PTCH_LIM_MIN_DEG"] == -20.0
