@@ -526,8 +526,9 @@ class OnboardAgent:
             return
         try:
             stamp = sp.stamp_s if self.lockstep else (time.monotonic() - self._boot)
-            msg = self.output.message(self.core, sp, stamp_s=stamp)
-            self.mav.send(msg)
+            out = self.output.messages(self.core, sp, stamp_s=stamp, origin=self.origin)
+            for msg in out:
+                self.mav.send(msg)
         except SchemaError as e:
             self.rejected["setpoint_unencodable"] += 1
             self._ratelog.warning("sp-bad", "setpoint not sent: %s", e)

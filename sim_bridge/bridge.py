@@ -204,7 +204,6 @@ class UavLink:
     rejected: collections.Counter[str] = field(default_factory=collections.Counter)
     pending: AccelSetpoint | ardupilot.AttitudeCommand | None = None  # lockstep: the setpoint of the current tick
     arduplane: bool = False  # the ArduPlane-like autopilot of a jsbsim plant (else the stand-in)
-    dispatched: collections.Counter[str] = field(default_factory=collections.Counter)  # ardupilot.dispatch outcomes
     last_sp_mono: float = 0.0  # wall (monotonic) time of the last setpoint (realtime)
     last_gps: GpsFix | None = None
     hb_alive: bool = False
@@ -717,8 +716,7 @@ class Bridge:
                 if mtype == "SET_ATTITUDE_TARGET":
                     self._on_setpoint(link, m)
                 elif mtype in ardupilot.DISPATCH_MESSAGES:  # guided commands, mode changes: as ArduPlane
-                    for reply in ardupilot.dispatch(m, self.world.airframes[link.uid].autopilot, self.origin,
-                                                    self.t_s, counters=link.dispatched):
+                    for reply in self.world.autopilot_message(link.uid, m, self.t_s):
                         self._send(link, reply)
                 elif mtype == "SET_POSITION_TARGET_LOCAL_NED":
                     link.rejected["ignored_accel_setpoint"] += 1  # ArduPlane ignores acceleration setpoints
@@ -972,7 +970,7 @@ class Bridge:
             # the ArduPlane-like autopilots: mode, what they took and refused (dispatch outcomes)
             "arduplane": {str(u): {"mode": self.world.airframes[u].autopilot.mode.name,
                                    "autopilot": dict(self.world.airframes[u].autopilot.counters),
-                                   "dispatched": dict(li.dispatched)}
+                                   "dispatched": dict(self.world.dispatched[u])}
                           for u, li in self.links.items() if li.arduplane},
             # ADSB_VEHICLE: reports sent to each agent (the others' broadcasts), broadcasts per airframe
             "traffic_reports_sent": {str(u): li.traffic_sent for u, li in self.links.items()},

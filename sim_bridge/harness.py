@@ -370,9 +370,12 @@ class Harness:
                 m = None
                 if out is not None:
                     try:  # what the agent sends its autopilot (setpoint_output: its profile)
-                        m = self.outputs[uid].message(self.agents[uid], out.setpoint, stamp_s=t)
+                        *cmds, m = self.outputs[uid].messages(self.agents[uid], out.setpoint, stamp_s=t,
+                                                              origin=self.origin)
                     except SchemaError:
-                        m = None  # not encodable: not sent (the agent counts it)
+                        cmds, m = [], None  # not encodable: not sent (the agent counts it)
+                    for c in cmds:  # mode requests, guided points: taken on receipt, before the tick's setpoint
+                        w.autopilot_message(uid, as_received(c), t)
                 m = self._setpoint_lines[uid].step(m)
                 if m is not None and d.mavlink_loss > 0.0 and self._loss_rng.random() < d.mavlink_loss:
                     m = None  # lost on the link: the autopilot keeps the previous one

@@ -29,6 +29,7 @@ a setpoint arrives again. `execute(cmd, t)` performs every `sim/cmd` action on t
 from __future__ import annotations
 
 import math
+from collections import Counter
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -47,7 +48,7 @@ from zenflock.config import Scenario
 from zenflock.errors import CommandRejectedError, SchemaError
 from zenflock.frames import wrap_deg_180, wrap_deg_360
 from zenflock.mav import codec
-from zenflock.mav.ardupilot import AttitudeCommand
+from zenflock.mav.ardupilot import AttitudeCommand, dispatch
 
 __all__ = [
     "BRIDGE_FAULTS",
@@ -138,6 +139,8 @@ class World:
             uid: Transponder(uid, scenario.sensors, transponder_rng(seed, uid)) for uid in sorted(self.ids)}
         self.autopilots: dict[int, AutopilotState] = {uid: AutopilotState() for uid in self.ids}
         self.heading_rate_dps: dict[int, float] = dict.fromkeys(self.ids, 0.0)
+        #: ArduPlane-like autopilots: outcomes of the command messages they took (ardupilot.dispatch)
+        self.dispatched: dict[int, Counter[str]] = {uid: Counter() for uid in self.ids}
         # oid -> (appear_s, obstacle as of its stamp_s)
         self.obstacles: dict[str, tuple[float, Obstacle]] = {
             ob.oid: (ob.appear_s, ob.to_obstacle()) for ob in scenario.obstacles
@@ -246,6 +249,18 @@ class World:
         ap.setpoints_applied += 1
         ap.last_sp_t = t_s
         return True
+
+    def autopilot_message(self, uid: int, msg: Any, t_s: float) -> list[Any]:
+        """A command message for uid's ArduPlane-like autopilot (COMMAND_LONG / COMMAND_INT,
+        MISSION_ITEM_INT, SET_MODE) at t_s, taken as ArduPlane takes it
+        (`ardupilot.dispatch`, outcomes counted in `dispatched[uid]`); returns the replies.
+        The stand-in takes none: counted in its setpoints_ignored."""
+        if self.autopilot_kind[uid] != "arduplane":
+            self.autopilots[uid].setpoints_ignored += 1
+            return []
+        if self.autopilots[uid].link_fault:
+            return []  # autopilot_link_loss: nothing is heard
+        return dispatch(msg, self.airframes[uid].autopilot, self.scenario.origin, t_s, counters=self.dispatched[uid])
 
     def apply_setpoints(self, t_s: float, setpoints: Mapping[int, AccelSetpoint | None], *,
                         timed_out: Iterable[int] = (), lost: Iterable[int] = (),

@@ -191,6 +191,7 @@ class AgentCore:
         self._leader_heading: tuple[float, float] | None = None  # (t_s, heading_deg)
         self._leader_turn_rate_dps = 0.0
         self.mode = "formation"  # formation | hold | rtl
+        self.mode_epoch = 0  # swarm mode commands taken (resume too): an autopilot profile acts on each
         self.home_xy: tuple[float, float] | None = None  # launch point (first estimate)
         self._loiter_centre: tuple[float, float] | None = None
         self.geofence_active = False
@@ -487,6 +488,9 @@ class AgentCore:
         """Swarm command: "hold" loiters where the UAV is, "rtl" flies to the launch point
         and loiters there, "resume" returns to formation flight (and the leader to its
         last command)."""
+        if action not in ("hold", "rtl", "resume"):
+            raise ValueError(f"unknown swarm action {action!r}")
+        self.mode_epoch += 1
         if action == "resume":
             self.mode = "formation"
             self._loiter_centre = None

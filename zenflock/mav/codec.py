@@ -571,6 +571,33 @@ def build_message_interval_request(
     )  # fmt: skip
 
 
+def build_mode_request(custom_mode: int, *, target_system: int,
+                       target_component: int = COMP_AUTOPILOT) -> MAVLinkMessage:
+    """COMMAND_LONG MAV_CMD_DO_SET_MODE: param1 = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, param2 =
+    the autopilot's custom mode (ArduPlane's mode number, `ArduPlaneMode`); confirmation 0."""
+    return mavlink2.MAVLink_command_long_message(
+        target_system, target_component, mavlink2.MAV_CMD_DO_SET_MODE, 0,
+        float(mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(int(custom_mode)), 0.0, 0.0, 0.0, 0.0, 0.0,
+    )  # fmt: skip
+
+
+def build_reposition(x_m: float, y_m: float, h_m: float, origin: GeodeticOrigin, *, target_system: int,
+                     target_component: int = COMP_AUTOPILOT) -> MAVLinkMessage:
+    """COMMAND_INT MAV_CMD_DO_REPOSITION to the local ENU point (x_m, y_m) at h_m (m above
+    the origin: MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, home = the origin): ArduPlane's guided
+    point in GUIDED (param1 -1: default speed, param2 0: no mode change, param3 0: the
+    default loiter radius, param4 NaN: clockwise)."""
+    t = "COMMAND_INT"
+    _finite(t, x_m=x_m, y_m=y_m, h_m=h_m)
+    lat, lon, _ = origin.local_to_geodetic(x_m, y_m, h_m)
+    return mavlink2.MAVLink_command_int_message(
+        target_system, target_component, mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        mavlink2.MAV_CMD_DO_REPOSITION, 0, 0, -1.0, 0.0, 0.0, math.nan,
+        _int_in(t, "x", lat * 1e7, -900_000_000, 900_000_000), _int_in(t, "y", lon * 1e7, -1_800_000_000, 1_800_000_000),
+        float(h_m),
+    )  # fmt: skip
+
+
 def parse_message_interval_request(
     msg: Any, *, own_system: int, own_component: int = COMP_AUTOPILOT
 ) -> tuple[int, int]:

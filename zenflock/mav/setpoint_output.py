@@ -12,6 +12,21 @@ carry NED. Two profiles (`onboard.agent --autopilot`):
 
 `time_boot_ms` carries `stamp_s`: the tick's stamp in lockstep (the bridge matches it to
 the tick), the agent's time since start in realtime.
+
+The arduplane profile also keeps what ArduPlane decides on its own in agreement with the
+agent (`messages`):
+- the swarm's mode: each swarm mode command the core takes (hold, rtl, resume) asks the
+  autopilot for the matching mode once (MAV_CMD_DO_SET_MODE: hold -> LOITER, rtl -> RTL,
+  resume / formation -> GUIDED; and GUIDED at the first tick). Edge-triggered: a mode a
+  GCS sets on one vehicle stands until the swarm's next mode command; outside GUIDED the
+  autopilot refuses the attitude targets (ArduPlane flies its own LOITER / RTL), which
+  keep coming once per tick so the lockstep bridge still closes each tick on them.
+- the guided point: every GUIDED_POINT_PERIOD_S in GUIDED, MAV_CMD_DO_REPOSITION to a
+  point GUIDED_POINT_AHEAD_M ahead on the estimated course at the estimated altitude.
+  ArduPlane flies to its guided point once the forced attitude lapses (GUIDED_TIMEOUT,
+  3 s): so an agent that dies leaves its airframe flying straight on and level, what
+  `onboard.core.hazards` predicts for a lost peer, instead of turning back to where
+  GUIDED was entered.
 """
 
 from __future__ import annotations
@@ -22,13 +37,19 @@ from typing import Any
 
 from onboard.core.output_profile import AttitudeOuterLoop, OuterLoopGains
 from onboard.core.types import AccelSetpoint
+from zenflock.frames import GeodeticOrigin
 from zenflock.mav import codec
 from zenflock.mav.ports import COMP_AUTOPILOT
 from zenflock.params import AirframeParams
 
-__all__ = ["PROFILES", "SetpointOutput"]
+__all__ = ["GUIDED_POINT_AHEAD_M", "GUIDED_POINT_PERIOD_S", "MODE_OF_SWARM", "PROFILES", "SetpointOutput"]
 
 PROFILES = ("stand-in", "arduplane")
+#: the ArduPlane mode each swarm mode of the core asks for
+MODE_OF_SWARM = {"formation": codec.ArduPlaneMode.GUIDED, "hold": codec.ArduPlaneMode.LOITER,
+                 "rtl": codec.ArduPlaneMode.RTL}
+GUIDED_POINT_AHEAD_M = 2000.0  # m along the course: ~36 s of straight flight at 56 m/s
+GUIDED_POINT_PERIOD_S = 1.0
 
 
 class SetpointOutput:
@@ -42,6 +63,36 @@ class SetpointOutput:
         self.profile = profile
         self.uav_id = uav_id
         self.outer = AttitudeOuterLoop(OuterLoopGains.for_airframe(airframe)) if profile == "arduplane" else None
+        self._mode_asked: tuple[str, int] | None = None  # (core mode, its epoch) last asked for
+        self._point_t = -math.inf  # stamp of the last guided point (s)
+        self.mode_requests = 0
+        self.guided_points = 0
+
+    def messages(self, core: Any, sp: AccelSetpoint, *, stamp_s: float, origin: GeodeticOrigin) -> list[Any]:
+        """Every message of the tick, in the order sent: (arduplane) a mode request when the
+        core's swarm mode changed, a guided point when one is due, then the setpoint
+        (`message`). Raises SchemaError when a value does not fit its field."""
+        out: list[Any] = []
+        if self.outer is not None:
+            asked = (core.mode, core.mode_epoch)
+            if asked != self._mode_asked:
+                out.append(codec.build_mode_request(MODE_OF_SWARM.get(core.mode, codec.ArduPlaneMode.GUIDED),
+                                                    target_system=self.uav_id))
+                self._mode_asked = asked
+                self.mode_requests += 1
+            own = core.own
+            if (core.mode == "formation" and own is not None and own.valid
+                    and sp.stamp_s - self._point_t >= GUIDED_POINT_PERIOD_S - 1e-9):
+                vx, vy = own.vx_mps, own.vy_mps
+                speed = math.hypot(vx, vy)
+                if math.isfinite(speed) and speed > 1.0:
+                    k = GUIDED_POINT_AHEAD_M / speed
+                    out.append(codec.build_reposition(own.x_m + k * vx, own.y_m + k * vy, own.h_m, origin,
+                                                      target_system=self.uav_id))
+                    self._point_t = sp.stamp_s
+                    self.guided_points += 1
+        out.append(self.message(core, sp, stamp_s=stamp_s))
+        return out
 
     def message(self, core: Any, sp: AccelSetpoint, *, stamp_s: float) -> Any:
         """The message carrying setpoint sp, stamped stamp_s (s). arduplane: the outer loop
