@@ -88,21 +88,29 @@ action = "resume"
 """
 
 
-def _scenario(tmp_path: Path, name: str) -> Path:
-    text = (Path(config.__file__).parent / "scenarios" / f"{name}.toml").read_text()
+def _scenario(tmp_path: Path, name: str, plant: str) -> tuple[Path, Path]:
+    """(the scenario with the script, without it) on `plant`."""
+    text = f'plant = "{plant}"\n' + (Path(config.__file__).parent / "scenarios" / f"{name}.toml").read_text()
     shape = config.load_scenario(name).formation.shape
     p = tmp_path / f"{name}_every_command.toml"
     p.write_text(text + SCRIPT.format(shape=shape))
     sc = config.load_scenario(str(p))
     assert {c.kind for c in sc.commands} >= {"sim", "formation", "leader", "swarm"}
-    return p
+    plain = tmp_path / f"{name}_unscripted.toml"
+    plain.write_text(text)
+    return p, plain
 
 
 @pytest.mark.slow
 @pytest.mark.timeout(240)
-@pytest.mark.parametrize("name,secure", [("default", True), ("v5", False)])
-async def test_harness_and_lockstep_processes_fly_the_same_truth(tmp_path: Path, name: str, secure: bool) -> None:
-    path = _scenario(tmp_path, name)
+@pytest.mark.parametrize("name,secure,plant", [("default", True, "point-mass"), ("v5", False, "point-mass"),
+                                               ("default", False, "jsbsim")])
+async def test_harness_and_lockstep_processes_fly_the_same_truth(tmp_path: Path, name: str, secure: bool,
+                                                                 plant: str) -> None:
+    """The JSBSim case: 6-DoF airframes behind the ArduPlane-like autopilot, the agents on
+    the arduplane profile (attitude targets, mode requests for hold / rtl / resume, guided
+    points), the same truth.csv to the bit."""
+    path, plain = _scenario(tmp_path, name, plant)
     # the harness
     h = Harness(config.load_scenario(str(path)))
     h.run(DURATION_S, truth_csv=tmp_path / "harness_truth.csv")
@@ -112,7 +120,7 @@ async def test_harness_and_lockstep_processes_fly_the_same_truth(tmp_path: Path,
     assert len(h.replies) == len(due)
     # the script acts, on its ticks: without it the truth is the same until the obstacle
     # added at 2 s can steer (2.02 s) and differs at the latest from the wind set at 4 s
-    Harness(config.load_scenario(name)).run(DURATION_S, truth_csv=tmp_path / "unscripted_truth.csv")
+    Harness(config.load_scenario(str(plain))).run(DURATION_S, truth_csv=tmp_path / "unscripted_truth.csv")
     a = (tmp_path / "harness_truth.csv").read_text().splitlines()
     u = (tmp_path / "unscripted_truth.csv").read_text().splitlines()
     first = next(i for i, (x, y) in enumerate(zip(a, u, strict=True)) if x != y)
