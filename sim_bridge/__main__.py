@@ -17,11 +17,17 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from sim_bridge.bridge import LOOPBACK, Bridge, BridgeOptions
+from sim_bridge.gcs_link import gcs_signing_key
 from zenflock.config import load_scenario
 from zenflock.errors import ConfigError, SchemaError
 from zenflock.keys import validate_swarm
 from zenflock.mav.ports import UAV_ID_MAX, UAV_ID_MIN, PortPlan
-from zenflock.security.runtime import NetSecurity, add_security_args, mavlink_signing_key
+from zenflock.security.runtime import (
+    NetSecurity,
+    add_security_args,
+    gcs_passphrase,
+    mavlink_signing_key,
+)
 
 
 def _number(*, lo: float | None = None, lo_open: bool = False, integer: bool = False) -> Callable[[str], float]:
@@ -71,7 +77,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", help="write truth.csv, obstacles.csv and bridge.json here")
     p.add_argument("--exit-at-end", action="store_true", help="exit 0 once duration_s is simulated")
     p.add_argument("--gcs-port", type=_number(lo=1024, integer=True), metavar="P",
-                   help="UDP port of the combined GCS stream on --gcs-host (default 14550 + offset)")
+                   help="UDP port on --gcs-host the GCS link streams every vehicle to, where a listening GCS "
+                        "(MAVProxy --master=udpin:0.0.0.0:P) gets it (default 14550 + offset)")
+    p.add_argument("--gcs-bind-port", type=_number(lo=0, integer=True), default=0, metavar="P",
+                   help="the GCS link's own UDP port on --mav-bind, where it answers from and where a GCS that "
+                        "connects out (MAVProxy --master=udpout:HOST:P) must send (default 0: a free port, logged)")
+    p.add_argument("--gcs-passphrase-file", metavar="F",
+                   help="passphrase of the GCS link's MAVLink 2 signing (key = sha256(passphrase), as MAVProxy's "
+                        "`signing key <passphrase>`; default: the key folder's gcs-mavlink.passphrase; "
+                        "unsigned only with --insecure)")
     p.add_argument("--mav-bind", default=LOOPBACK, metavar="ADDR",
                    help="address the vehicle-side MAVLink ports bind (default 127.0.0.1; 0.0.0.0 in a container)")
     p.add_argument("--agent-host", default=LOOPBACK, metavar="TEMPLATE",
@@ -111,10 +125,21 @@ def options_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser)
         lo, hi = base + UAV_ID_MIN + plan.port_offset, base + UAV_ID_MAX + plan.port_offset
         if lo <= gcs_port <= hi:
             parser.error(f"argument --gcs-port: {gcs_port} is inside the {name} ports {lo}..{hi}")
+    gcs_bind_port = int(args.gcs_bind_port)
+    if gcs_bind_port:
+        if gcs_bind_port < 1024 or gcs_bind_port > 65535:
+            parser.error(f"argument --gcs-bind-port: {gcs_bind_port} outside 1024..65535 (or 0: a free port)")
+        if gcs_bind_port == gcs_port:
+            parser.error(f"argument --gcs-bind-port: {gcs_bind_port} is the GCS stream's destination (--gcs-port)")
+        for name, base in (("vehicle", plan.vehicle_base), ("agent", plan.agent_base)):
+            lo, hi = base + UAV_ID_MIN + plan.port_offset, base + UAV_ID_MAX + plan.port_offset
+            if lo <= gcs_bind_port <= hi:
+                parser.error(f"argument --gcs-bind-port: {gcs_bind_port} is inside the {name} ports {lo}..{hi}")
     sec = NetSecurity.from_args(args, swarm=swarm, who="zenflock-bridge")
     router = sec.check_endpoints("--router", args.router or [sec.default_router])
     listen = sec.check_endpoints("--listen", args.listen or [sec.default_listen])
     key = mavlink_signing_key(args.signing_key_file, sec)
+    gcs_pass = gcs_passphrase(args.gcs_passphrase_file, sec)
     return BridgeOptions(
         scenario=scenario,
         swarm=swarm,
@@ -136,6 +161,9 @@ def options_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser)
         mav_bind=args.mav_bind,
         agent_host=args.agent_host,
         gcs_host=args.gcs_host,
+        gcs_bind_port=gcs_bind_port,
+        gcs_signing_key=gcs_signing_key(gcs_pass[0]) if gcs_pass is not None else None,
+        gcs_passphrase_file=gcs_pass[1] if gcs_pass is not None else None,
     )
 
 

@@ -70,7 +70,7 @@ from pathlib import Path
 from typing import Any, Literal, TextIO
 
 from onboard.core.delay import DelayLine, split_loop_ticks
-from onboard.core.measurements import GpsFix, HeadingMeas
+from onboard.core.measurements import GpsFix
 from onboard.core.types import AccelSetpoint, Obstacle
 from sim_bridge.autopilot_mav import (
     arduplane_sensor_messages,
@@ -78,6 +78,13 @@ from sim_bridge.autopilot_mav import (
     sensor_messages,
     system_time,
     traffic_messages,
+)
+from sim_bridge.gcs_link import (
+    STAND_IN_PLANE_MODES,
+    GcsLink,
+    GcsTelemetry,
+    ReadOnlyPlane,
+    scenario_gcs_params,
 )
 from sim_bridge.world import (
     OBSTACLES_HEADER,
@@ -110,7 +117,6 @@ READY_LINE = "BRIDGE READY"
 CLOCK_PRIORITY = "interactive_high"  # sim/clock and sim/obstacle/* (one lane: they stay in order)
 TRUTH_RATE_HZ = 20.0
 OBSTACLE_RATE_HZ = 5.0
-GCS_RATE_HZ = 4.0
 HEARTBEAT_PERIOD_S = 1.0
 STATUS_PERIOD_S = 1.0
 CSV_FLUSH_PERIOD_S = 0.25
@@ -168,6 +174,14 @@ class BridgeOptions:
     mav_bind: str = LOOPBACK
     agent_host: str = LOOPBACK
     gcs_host: str = LOOPBACK
+    #: the GCS link (sim_bridge.gcs_link): it streams to gcs_host:gcs_port and answers from
+    #: its own UDP port mav_bind:gcs_bind_port (0: a free one, logged at the start), which is
+    #: where a GCS that connects out (MAVProxy --master=udpout:HOST:PORT) must send
+    gcs_bind_port: int = 0
+    #: its signing key, sha256 of the GCS passphrase (gcs_link.gcs_signing_key); None:
+    #: unsigned (--insecure); gcs_passphrase_file: where the passphrase is (for the log)
+    gcs_signing_key: bytes | None = None
+    gcs_passphrase_file: Path | None = None
 
 
 #: MAVLink counters of packets the signing check refused
@@ -266,7 +280,7 @@ class Bridge:
         self.links: dict[int, UavLink] = {}
         self.node: ZenohNode | None = None
         self.acl: AclDenialCounter | None = None  # refusals of this node's access control (secure)
-        self.gcs: MavlinkEndpoint | None = None
+        self.gcs: GcsLink | None = None
         self.live: set[int] = set()
         # realtime: re-read when the run starts
         self.stamp0_s = 0.0 if self.lockstep else time.time() + opts.clock_offset_s
@@ -341,7 +355,6 @@ class Bridge:
                      self.scenario.name, len(self.world.ids), self.opts.clock, self.opts.duration_s, self.dt_s)
             self._tasks += [
                 asyncio.create_task(self._heartbeat_loop(), name="heartbeats"),
-                asyncio.create_task(self._gcs_loop(), name="gcs"),
                 asyncio.create_task(self._status_loop(), name="status"),
             ]
             main = asyncio.create_task(self._main(), name="main")
@@ -368,7 +381,7 @@ class Bridge:
             for link in self.links.values():
                 link.endpoint.close()
             if self.gcs is not None:
-                self.gcs.close()
+                await self.gcs.aclose()
             await node.aclose()
             for sig in (signal.SIGINT, signal.SIGTERM):
                 loop.remove_signal_handler(sig)
@@ -400,11 +413,14 @@ class Bridge:
         gcs_host = self.opts.gcs_host
         if not _is_ip_literal(gcs_host):
             gcs_host = await self._lookup(gcs_host) or LOOPBACK
-        self.gcs = MavlinkEndpoint(
-            local_addr=(bind, 0), remote_addr=(gcs_host, self.opts.gcs_port),
-            system_id=1, component_id=COMP_AUTOPILOT, signing_key=key,
+        self.gcs = GcsLink(
+            autopilots=self._gcs_autopilots(), telemetry=self._gcs_telemetry, origin=self.origin,
+            clock=lambda: self.t_s, gcs_addr=(gcs_host, self.opts.gcs_port),
+            local_addr=(bind, self.opts.gcs_bind_port), extra_params=scenario_gcs_params(self.scenario),
+            signing_key=self.opts.gcs_signing_key, on_accepted=self._on_gcs_accepted,
         )
         await self.gcs.open()
+        self._log_gcs_setup()
         if needs_lookup:
             await self._resolve_agents()
             self._tasks.append(asyncio.create_task(self._resolve_loop(), name="resolve"))
@@ -871,38 +887,65 @@ class Bridge:
                 self._send(link, self._vehicle_heartbeat(link))
             await asyncio.sleep(HEARTBEAT_PERIOD_S)
 
-    async def _gcs_loop(self) -> None:
-        gcs = self.gcs
-        assert gcs is not None
-        n = 0
-        per_heartbeat = max(1, round(GCS_RATE_HZ * HEARTBEAT_PERIOD_S))
-        while True:
-            for uid in self.world.ids:
-                try:
-                    self._send_gcs(gcs, uid, heartbeat=n % per_heartbeat == 0)
-                except ZenflockError as exc:
-                    self._rl.warning(f"gcs:{uid}", "GCS stream of uav %d: %s", uid, exc)
-            n += 1
-            await asyncio.sleep(1.0 / GCS_RATE_HZ)
+    # -- the GCS link (sim_bridge.gcs_link): what it shows and what it may command
 
-    def _send_gcs(self, gcs: MavlinkEndpoint, uid: int, *, heartbeat: bool) -> None:
+    def _gcs_autopilots(self) -> dict[int, Any]:
+        """The GCS link's vehicles: an ArduPlane UAV's own ArduPlaneAutopilot (a GCS may
+        change its mode and give it guided commands, as the agent can); the stand-in as a
+        ReadOnlyPlane showing its mode as ArduPlane's (STAND_IN_PLANE_MODES), refusing every
+        command (its agent's setpoints are all it flies)."""
+        out: dict[int, Any] = {}
+        for uid, link in self.links.items():
+            if link.arduplane:
+                out[uid] = self.world.airframes[uid].autopilot
+            else:
+                out[uid] = ReadOnlyPlane(lambda link=link: STAND_IN_PLANE_MODES[link.mode])
+        return out
+
+    def _gcs_telemetry(self, uid: int) -> GcsTelemetry | None:
+        """UAV uid as the GCS link shows it now: the world's truth stamped with the run time,
+        its attitude and heading rate, airspeed (and an ArduPlane's throttle), the link's
+        last GPS fix (GPS unhealthy in a dropout), the scenario's geofence (the horizontal
+        circle safety.geofence_radius_m about the origin, as the agents enforce it) and the
+        stand-in's failsafe hold."""
+        link = self.links.get(uid)
+        if link is None:
+            return None
         t = self.t_s
-        link = self.links[uid]
         st = self.world.airframes[uid].state
         ks = dataclasses.replace(self.world.truth(uid, t), stamp_s=t)
-        ident = {"system_id": uid, "component_id": COMP_AUTOPILOT}
-        if heartbeat:
-            gcs.send_as(codec.build_vehicle_heartbeat(link.mode), **ident)
-        gcs.send_as(codec.build_global_position_int(ks, self.origin), **ident)
         roll, pitch = self.world.roll_pitch_rad(uid)
-        gcs.send_as(codec.build_attitude(
-            HeadingMeas(stamp_s=t, heading_deg=st.heading_deg, sigma_deg=0.0),
-            roll_rad=roll, pitch_rad=pitch, yaw_rate_rps=math.radians(self.world.heading_rate_dps[uid])), **ident)
-        gps_ok = self.world.sensors[uid].gps_available(t)
-        gcs.send_as(codec.build_sys_status(gps_healthy=gps_ok), **ident)
-        if link.last_gps is not None:
-            fix = link.last_gps if gps_ok else dataclasses.replace(link.last_gps, fix_ok=False)
-            gcs.send_as(codec.build_gps_raw_int(fix, self.origin), **ident)
+        throttle = 100.0 * self.world.airframes[uid].autopilot.surfaces.throttle if link.arduplane else 0.0
+        return GcsTelemetry(
+            state=ks, heading_deg=st.heading_deg, roll_rad=roll, pitch_rad=pitch,
+            yaw_rate_rps=math.radians(self.world.heading_rate_dps[uid]), airspeed_mps=st.airspeed_mps,
+            throttle_pct=throttle, gps=link.last_gps, gps_ok=self.world.sensors[uid].gps_available(t),
+            inside_fence=math.hypot(ks.x_m, ks.y_m) <= self.scenario.safety.geofence_radius_m,
+            failsafe=self.world.autopilots[uid].failsafe, flying=True)
+
+    def _on_gcs_accepted(self, uid: int, what: str) -> None:
+        """An autopilot took a GCS command: logged; a lockstep run is no longer reproducible
+        (the command came at a wall-clock moment)."""
+        log.info("uav %d: GCS command %s accepted at t=%.3f s", uid, what, self.t_s)
+        if self.lockstep and self.started and not self.finished:
+            self._note_nondeterminism(f"GCS command {what} to uav {uid} at tick {self.tick}")
+
+    def _log_gcs_setup(self) -> None:
+        """How a GCS joins: where the stream goes, the link's own port, and the signing."""
+        gcs = self.gcs
+        assert gcs is not None
+        (dhost, dport), (bhost, bport) = gcs.gcs_addr or ("-", 0), gcs.bound_addr
+        log.info("GCS link: streaming every vehicle to %s:%d (a GCS listens there: MAVProxy --master=udpin:%s:%d); "
+                 "answering from %s:%d (a GCS that connects out sends there: --master=udpout:%s:%d)",
+                 dhost, dport, dhost, dport, bhost, bport, bhost, bport)
+        if gcs.signing:
+            log.info("GCS link: MAVLink 2 signed with sha256 of the passphrase in %s; in MAVProxy: "
+                     "`signing key <passphrase>` and `set allow_unsigned 0` (or the line 'udpin:%s:%d <passphrase>' "
+                     "in ~/.mavproxy/signing.keys); unsigned or wrongly signed packets are dropped and counted",
+                     self.opts.gcs_passphrase_file or "the passphrase file", dhost, dport)
+        else:
+            log.warning("GCS link: UNSIGNED (--insecure): whoever reaches %s:%d may change an ArduPlane's mode",
+                        bhost, bport)
 
     async def _status_loop(self) -> None:
         last_tick, last_wall = 0, time.monotonic()
@@ -983,7 +1026,8 @@ class Bridge:
                                          "known": li.addr_known, "changes": li.addr_changes,
                                          "unresolved_sends": li.unresolved_sends}
                                 for u, li in self.links.items()},
-            "gcs_mavlink": dict(self.gcs.counters) if self.gcs is not None else {},
+            # the GCS link: bound/destination addresses, signing, counters, command outcomes, peers
+            "gcs_mavlink": self.gcs.summary() if self.gcs is not None else {},
             "signing": self.opts.signing_key is not None,
             "zenoh": self.node.counters if self.node is not None else {},
             "zenoh_security": security_report(self.opts.security, self.acl),

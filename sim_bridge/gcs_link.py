@@ -47,8 +47,11 @@ a fixed `local_addr` port for that.
 
 Signing policy. zenflock's swarm key (`mavlink.key`, 32 random bytes) signs the
 agent <-> bridge links; it is NOT used here. MAVProxy cannot load a raw key: its
-`signing key <passphrase>` uses sha256(passphrase). So:
-- default (signing_key None): the GCS link is unsigned, and it is meant for loopback
+`signing key <passphrase>` uses sha256(passphrase). The bridge (sim_bridge.bridge) signs
+this link in secure mode, its default, with the passphrase `zenflock keys init` writes to
+DIR/gcs-mavlink.passphrase (copied into DIR/bridge/); with --insecure it is unsigned, as
+every MAVLink link then. This class:
+- signing_key None: the GCS link is unsigned, and it is meant for loopback
   (the bridge's default bind and GCS host); the link logs a warning when bound to a
   non-loopback address without a key, because then anyone who can reach the port may
   command the vehicles.
@@ -220,11 +223,25 @@ class GcsTelemetry:
 TelemetrySource = Callable[[int], GcsTelemetry | None]
 
 
+#: The ArduPlane mode a GCS is shown for the autopilot stand-in's codec.VehicleMode:
+#: before the run (BOOT) INITIALISING; flying its agent's setpoints (OFFBOARD) GUIDED, what
+#: an ArduPlane flying a companion computer's targets is in; in its failsafe HOLD CRUISE,
+#: ArduPlane's mode that does what the hold does (heading, altitude and airspeed held,
+#: straight on; LOITER would circle, RTL turn home), shown with MAV_STATE_CRITICAL
+#: (GcsTelemetry.failsafe).
+STAND_IN_PLANE_MODES: dict[codec.VehicleMode, int] = {
+    codec.VehicleMode.BOOT: int(ardupilot.PlaneMode.INITIALISING),
+    codec.VehicleMode.OFFBOARD: int(ardupilot.PlaneMode.GUIDED),
+    codec.VehicleMode.HOLD: int(ardupilot.PlaneMode.CRUISE),
+}
+
+
 class ReadOnlyPlane:
     """An ArduPlaneLike face for a vehicle that does not take GCS commands (the point-mass
     stand-in flying its agent's setpoints): `mode_of()` gives its ArduPlane mode number
-    (e.g. GUIDED while it follows the agent, LOITER while it holds, INITIALISING before),
-    every command is refused (DO_SET_MODE -> FAILED, guided commands -> FAILED/DENIED)."""
+    (the bridge maps the stand-in's mode with STAND_IN_PLANE_MODES: GUIDED while it follows
+    the agent, CRUISE while it holds, INITIALISING before), every command is refused
+    (DO_SET_MODE -> FAILED, guided commands -> FAILED/DENIED)."""
 
     def __init__(self, mode_of: Callable[[], int], *, armed_of: Callable[[], bool] = lambda: True,
                  params: Mapping[str, float] | None = None) -> None:
@@ -327,7 +344,10 @@ class GcsLink:
     signing_key: 32 bytes (gcs_signing_key) or None (unsigned; module docstring);
     stream_hz: default rate of the streamed messages but HEARTBEAT (1 Hz);
     max_peers / peer_timeout_s: GCS addresses answered and streamed to (s, wall clock);
-    wall_clock: monotonic time source (s) of the streams and peers.
+    wall_clock: monotonic time source (s) of the streams and peers;
+    on_accepted: called (system id, what: the command's or message's name) after an
+    autopilot took a GCS command (dispatch counted it accepted), e.g. to log it or to mark a
+    lockstep run nondeterministic; it must not raise (an exception is counted handler_errors).
     """
 
     def __init__(
@@ -345,6 +365,7 @@ class GcsLink:
         max_peers: int = 4,
         peer_timeout_s: float = 30.0,
         wall_clock: Callable[[], float] = time.monotonic,
+        on_accepted: Callable[[int, str], None] | None = None,
     ) -> None:
         for uid in autopilots:
             if isinstance(uid, bool) or not isinstance(uid, int) or not 1 <= uid <= 254:
@@ -367,6 +388,7 @@ class GcsLink:
         self.max_peers = max_peers
         self.peer_timeout_s = peer_timeout_s
         self._wall = wall_clock
+        self.on_accepted = on_accepted
         self._key = bytes(signing_key) if signing_key is not None else None
         self._verifier = SignatureVerifier(self._key) if self._key is not None else None
         self._schedule = _Schedule(stream_hz)
@@ -687,10 +709,14 @@ class GcsLink:
         elif mtype in ("COMMAND_LONG", "COMMAND_INT") and int(m.command) in _LINK_COMMANDS:
             self._link_command(sysid, m, addr)
         elif mtype in ardupilot.DISPATCH_MESSAGES:
+            accepted = self.command_counters["accepted"]
             replies = ardupilot.dispatch(m, self.autopilots[sysid], self.origin, self.clock(),
                                          counters=self.command_counters)
             for r in replies:
                 self._reply(sysid, r, addr, r.get_type())
+            if self.on_accepted is not None and self.command_counters["accepted"] > accepted:
+                what = ardupilot.command_name(int(m.command)) if hasattr(m, "command") else mtype
+                self.on_accepted(sysid, what)
         else:
             self.counters[f"ignored:{mtype}"] += 1
 
@@ -861,6 +887,7 @@ def _is_loopback(host: str) -> bool:
 
 __all__ = [
     "DEFAULT_GCS_ADDR",
+    "STAND_IN_PLANE_MODES",
     "GcsLink",
     "GcsTelemetry",
     "ReadOnlyPlane",

@@ -23,6 +23,11 @@ Folder layout written by `init_keys` (private keys 0600, folders 0700)::
                                container's mounted secret) needs
     DIR/mavlink.key            the swarm's MAVLink 2 signing key (32 random bytes, 0600),
     DIR/{uav<k>,bridge}/mavlink.key   copied into the bundles of the MAVLink endpoints
+    DIR/gcs-mavlink.passphrase the passphrase of the bridge's GCS MAVLink link (random,
+    DIR/bridge/gcs-mavlink.passphrase  URL-safe, 256 bits, one line, 0600; kept when
+                               present): a GCS signs with sha256(passphrase), which is what
+                               MAVProxy's `signing key <passphrase>` uses (it cannot load
+                               a raw key such as mavlink.key); copied into the bridge's bundle
     DIR/swarm.json             the manifest: ``{"uav_ids": [...]}``, every UAV identity
     DIR/<identity>/swarm.json  issued in DIR (public; the access control lists of every
                                node are written from it, see `swarm_uav_ids`)
@@ -43,6 +48,7 @@ import ipaddress
 import json
 import os
 import re
+import secrets
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
@@ -67,6 +73,7 @@ __all__ = [
     "PkiError",
     "check_credentials",
     "credentials",
+    "gcs_passphrase_path",
     "identities_for",
     "init_keys",
     "mavlink_key_path",
@@ -84,6 +91,11 @@ REPLAY = "replay"
 ROLES: tuple[str, ...] = (BRIDGE, GCS, OBSERVER, REPLAY, ROUTER)
 MANIFEST = "swarm.json"
 MAVLINK_KEY = "mavlink.key"
+#: the GCS link's signing passphrase (sim_bridge.gcs_link: key = sha256(passphrase))
+GCS_PASSPHRASE = "gcs-mavlink.passphrase"
+#: bytes of randomness in a new GCS passphrase (token_urlsafe: 43 characters; never 32,
+#: which `zenflock.mav.link.signing_key_from_file` would take for a raw key)
+GCS_PASSPHRASE_BYTES = 32
 
 CA_CERT = "ca.pem"
 CA_KEY = "ca-key.pem"
@@ -157,6 +169,7 @@ class InitReport:
     kept: list[str] = dataclasses.field(default_factory=list)
     permissions_fixed: list[str] = dataclasses.field(default_factory=list)
     mavlink_key_created: bool = False
+    gcs_passphrase_created: bool = False
 
 
 # -- helpers ------------------------------------------------------------------------------
@@ -435,6 +448,7 @@ def init_keys(
         report.created.append(identity)
     _write_manifest(out)
     _write_mavlink_key(out, report)
+    _write_gcs_passphrase(out, report)
     return report
 
 
@@ -452,6 +466,39 @@ def _write_mavlink_key(out: Path, report: InitReport) -> None:
             copy = folder / MAVLINK_KEY
             if not copy.is_file() or copy.read_bytes() != key:
                 _write_private(copy, key)
+
+
+def _write_gcs_passphrase(out: Path, report: InitReport) -> None:
+    """DIR/gcs-mavlink.passphrase (kept when present and not blank: the user may have put
+    the passphrase of an existing GCS setup there) and its copy in the bridge's bundle."""
+    path = out / GCS_PASSPHRASE
+    if not path.is_file() or not path.read_bytes().strip():
+        _write_private(path, (secrets.token_urlsafe(GCS_PASSPHRASE_BYTES) + "\n").encode("ascii"))
+        report.gcs_passphrase_created = True
+    elif _fix_mode(path, 0o600):
+        report.permissions_fixed.append(str(path))
+    data = path.read_bytes()
+    copy = out / BRIDGE / GCS_PASSPHRASE
+    if (out / BRIDGE).is_dir() and (not copy.is_file() or copy.read_bytes() != data):
+        _write_private(copy, data)
+    elif _fix_mode(copy, 0o600):
+        report.permissions_fixed.append(str(copy))
+
+
+def gcs_passphrase_path(keys_dir: str | Path) -> Path:
+    """The GCS link's passphrase file in a swarm folder or the bridge's bundle (PkiError
+    naming it, and how to make it, when it is not there)."""
+    base = Path(keys_dir)
+    path = base / GCS_PASSPHRASE
+    if not path.is_file():
+        if (base / CERT).is_file():  # one identity's bundle: the swarm folder is elsewhere
+            how = (f"run `zenflock keys init --out DIR` on the swarm key folder DIR of this bundle: it writes "
+                   f"DIR/{GCS_PASSPHRASE} and copies it into DIR/{BRIDGE}/")
+        else:
+            how = f"run `zenflock keys init --out {base}` to add it"
+        raise PkiError(f"missing {path}: the GCS MAVLink link is signed in secure mode ({how}; "
+                       "or --insecure)")
+    return path
 
 
 def mavlink_key_path(keys_dir: str | Path) -> Path:

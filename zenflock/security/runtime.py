@@ -39,8 +39,8 @@ from zenflock.net.zconfig import (
 from zenflock.security import pki
 from zenflock.security import zenoh_secure as zs
 
-__all__ = ["KEYS_ENV", "NetSecurity", "add_security_args", "check_endpoints", "default_router", "insecure_warning",
-           "mavlink_signing_key",
+__all__ = ["KEYS_ENV", "NetSecurity", "add_security_args", "check_endpoints", "default_router", "gcs_passphrase",
+           "insecure_warning", "mavlink_signing_key",
            "security_report", "swap_scheme"]
 
 KEYS_ENV = "ZENFLOCK_KEYS"
@@ -95,6 +95,34 @@ def mavlink_signing_key(path: str | None, sec: NetSecurity | None) -> bytes | No
         return signing_key_from_file(path)
     except ConfigError as e:
         raise ConfigError(field, e.reason) from None
+
+
+def gcs_passphrase(path: str | None, sec: NetSecurity | None) -> tuple[str, Path] | None:
+    """The passphrase of the bridge's GCS MAVLink link and its file: ``--gcs-passphrase-file``
+    when given, else the key folder's ``gcs-mavlink.passphrase`` (secure mode), else None:
+    unsigned, which only ``--insecure`` gives. The passphrase is the file's text, stripped:
+    printable ASCII without spaces (one word, as MAVProxy's `signing key <passphrase>` and
+    ~/.mavproxy/signing.keys take it). ConfigError names the option and the file at fault."""
+    field = "--gcs-passphrase-file"
+    if path is None:
+        if sec is None or sec.keys_dir is None:
+            return None
+        try:
+            path = str(pki.gcs_passphrase_path(sec.keys_dir))
+        except pki.PkiError as e:
+            raise ConfigError("--keys", str(e)) from None
+        field = "--keys"
+    try:
+        text = Path(path).read_bytes().decode("ascii").strip()
+    except OSError as exc:
+        raise ConfigError(field, f"cannot read {path}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(field, f"{path}: the GCS passphrase must be ASCII (MAVProxy hashes it as ASCII)") from None
+    if not text:
+        raise ConfigError(field, f"{path} is empty (delete it and run `zenflock keys init` for a new one)")
+    if not text.isprintable() or any(c.isspace() for c in text):
+        raise ConfigError(field, f"{path}: the GCS passphrase must be one word of printable ASCII")
+    return text, Path(path)
 
 
 def insecure_warning(what: str) -> str:
