@@ -6,6 +6,10 @@
   `fig_lyapunov.png` (sim_bridge.paper_vertical);
 * the same vertical scenario with the estimator in the loop on the point-mass plant, in
   files of its own: `vertical_ca_estimated.csv`, `fig7_vertical_estimated.png`;
+* that scenario on three plants from the same initial conditions: the paper's linear model
+  (Eq. 6, exact states, the scenario's horizontal layout frozen), the point mass and the
+  6-DoF JSBSim airframe behind the ArduPlane-like autopilot (both with Kalman estimates):
+  `vertical_plants.csv`, `fig7_vertical_plants.png` (sim_bridge.paper_vertical.plot_plants);
 * the formation meeting a moving obstacle at 56 m/s head-on ("the enemy ahead", Theorem 2),
   flown with the classic APF (Khatib, the baseline), the improved APF and the
   three-dimensional composite law, plus a run without avoidance (Fig. 10):
@@ -24,6 +28,7 @@ import logging
 import math
 import sys
 import time
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import matplotlib
@@ -32,8 +37,19 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from onboard.core.graph import FormationGraph
 from sim_bridge.harness import Harness, HarnessResult
-from sim_bridge.paper_vertical import run_paper_vertical
+from sim_bridge.paper_vertical import (
+    PAPER_MAX_ALT_GAP_M,
+    AltitudeTrace,
+    altitude_difference,
+    plant_figures,
+    plot_plants,
+    run_paper_vertical,
+    simulate_vertical,
+    trace_of_run,
+    write_plants_csv,
+)
 from zenflock.config import Scenario, load_scenario
 from zenflock.jsonio import jsonable, write_json
 
@@ -46,6 +62,17 @@ METHOD_LABEL = {
     "composite": "3D composite (consensus+APF)",
     "off": "no avoidance",
 }
+
+#: the harness plants the vertical scenario flies on, beside the linear model
+VERTICAL_PLANTS = ("point-mass", "jsbsim")
+PLANT_LABEL = {
+    "linear": "linear model (Eq. 6, exact states)",
+    "point-mass": "point mass, Kalman estimates",
+    "jsbsim": "JSBSim zenflock_uav + ArduPlane-like, Kalman estimates",
+}
+#: settling band of the consensus error (m): 25 % of the initial 1.2 m, above the
+#: estimate-driven wander of the harness plants in steady flight (~0.1 m rms)
+SETTLE_BAND_M = 0.3
 
 
 def write_trajectory_csv(path: Path, res: HarnessResult) -> None:
@@ -172,7 +199,11 @@ def paper_main(ns: argparse.Namespace) -> int:
     print(f"[paper] vertical scenario (exact states, Eq. 6 + Eq. 21) -> {out}", flush=True)
     summary: dict = {"vertical": run_paper_vertical(out)}
     print("[paper] vertical scenario with the estimator in the loop", flush=True)
-    summary["vertical_estimated"] = run_vertical_estimated(out)
+    sc_v = load_scenario("paper_vertical")
+    flown = {p: fly_vertical(sc_v, plant=p) for p in VERTICAL_PLANTS}
+    summary["vertical_estimated"] = run_vertical_estimated(out, flown["point-mass"].result)
+    print("[paper] vertical scenario on three plants: linear model, point mass, JSBSim", flush=True)
+    summary["vertical_plants"] = run_vertical_plants(sc_v, flown, out)
     print("[paper] head-on moving obstacle under 4 avoidance methods (Fig. 10)", flush=True)
     enc = load_scenario("encounter_headon")
     results = run_encounters(enc, out, duration_s=35.0 if ns.quick else None)
@@ -188,7 +219,18 @@ def paper_main(ns: argparse.Namespace) -> int:
               f"min UAV distance {s['min_distance_m']:6.2f} m, contacts {s['contacts']}", flush=True)
     if isinstance(v, dict):
         print(f"  vertical summary keys: {', '.join(sorted(v))}", flush=True)
+    for p, fig in summary["vertical_plants"]["plants"].items():
+        f = fig["followers"]
+        print(f"  vertical on {p:10s} steady |e| max {fig['max_abs_consensus_error_steady_m']:5.2f} m "
+              f"(paper {PAPER_MAX_ALT_GAP_M:g} m), overshoot "
+              + ", ".join(f"UAV {u} {s['overshoot_m']:.2f} m" for u, s in f.items())
+              + ", settled (+-" + f"{SETTLE_BAND_M:g} m) "
+              + ", ".join(f"UAV {u} {_fmt_s(s['settling_time_s'])}" for u, s in f.items()), flush=True)
     return 0
+
+
+def _fmt_s(t: float | None) -> str:
+    return "never" if t is None else f"{t:.1f} s"
 
 
 def _encounter_summary(res: HarnessResult) -> dict:
@@ -198,11 +240,94 @@ def _encounter_summary(res: HarnessResult) -> dict:
     return {k: s[k] for k in keep}
 
 
-def run_vertical_estimated(out: Path) -> dict:
+@dataclass(frozen=True)
+class FlownVertical:
+    """One harness flight of the vertical scenario: the result, the ArduPlane outer loop's
+    counters per UAV (`AttitudeOuterLoop.counters`: steps, sat_<limit> ticks; empty for a
+    point mass) and the wall time it took (s)."""
+
+    plant: str
+    result: HarnessResult
+    outer_counters: dict[int, dict[str, int]]
+    wall_s: float
+
+
+def fly_vertical(sc: Scenario, *, plant: str) -> FlownVertical:
+    """The scenario flown in the harness on `plant` (every UAV), composite law, sampled
+    every tick."""
+    t0 = time.perf_counter()
+    h = Harness(replace(sc, plant=plant), avoidance="composite", sample_every=1)
+    res = h.run()
+    wall = time.perf_counter() - t0
+    log.info("vertical on %s: %.1f s simulated in %.1f s", plant, res.truth.t_s[-1], wall)
+    counters = {uid: dict(o.outer.counters) for uid, o in h.outputs.items() if o.outer is not None}
+    return FlownVertical(plant=plant, result=res, outer_counters=counters, wall_s=wall)
+
+
+def trace_of_harness(res: HarnessResult, *, plant: str) -> AltitudeTrace:
+    """A harness flight as an AltitudeTrace (truth; the law's vertical setpoint)."""
+    sc, tr = res.scenario, res.truth
+    offsets = tuple(0.0 if u == sc.leader_id else float(sc.formation.altitude_offsets_m.get(u, 0.0)) for u in tr.ids)
+    return AltitudeTrace(plant=plant, label=PLANT_LABEL[plant], t_s=tr.t_s, ids=tuple(tr.ids), leader_id=sc.leader_id,
+                         h_m=tr.pos_m[:, :, 2], vh_mps=tr.vel_mps[:, :, 2], ah_cmd_mps2=res.accel_cmd[:, :, 2],
+                         xy_m=tr.pos_m[:, :, :2], offsets_m=offsets)
+
+
+def linear_trace(sc: Scenario, *, sample_dt_s: float) -> AltitudeTrace:
+    """The scenario on the paper's linear model (sim_bridge.paper_vertical.simulate_vertical):
+    its gains, graph, initial altitudes (level start) and offsets, its initial horizontal
+    positions frozen, CA on (Eq. 21)."""
+    uavs = sorted(sc.uavs, key=lambda u: u.id)
+    ids = [u.id for u in uavs]
+    xy = [(u.x_m, u.y_m) for u in uavs]
+    run = simulate_vertical(
+        with_ca=True, params=sc.vertical, duration_s=sc.duration_s, sample_dt_s=sample_dt_s,
+        h0=[u.h_m for u in uavs], vh0=[0.0] * len(uavs),
+        offsets=[0.0 if u == sc.leader_id else float(sc.formation.altitude_offsets_m.get(u, 0.0)) for u in ids],
+        graph=FormationGraph(sc.leader_id, ids, sc.edges), xy_m=xy,
+    )
+    return trace_of_run(run, xy_m=xy, plant="linear", label=PLANT_LABEL["linear"])
+
+
+def run_vertical_plants(sc: Scenario, flown: dict[str, FlownVertical], out: Path) -> dict:
+    """The vertical scenario on the linear model and on every flown harness plant, from the
+    same initial conditions: `vertical_plants.csv`, `fig7_vertical_plants.png`, and the
+    measures of `paper_vertical.plant_figures` per plant (steady flight from the
+    scenario's safety.settle_time_s), JSBSim against the point mass, the outer loop's
+    saturation counters."""
+    dt = float(next(iter(flown.values())).result.truth.t_s[1])
+    traces = [linear_trace(sc, sample_dt_s=dt)] + [trace_of_harness(f.result, plant=p) for p, f in flown.items()]
+    steady_from = sc.safety.settle_time_s
+    write_plants_csv(out / "vertical_plants.csv", traces)
+    plot_plants(traces, out / "fig7_vertical_plants.png", params=sc.vertical, steady_from_s=steady_from,
+                settle_band_m=SETTLE_BAND_M)
+    by_plant = {tr.plant: tr for tr in traces}
+    summary: dict = {
+        "scenario": sc.name,
+        "steady_from_s": steady_from,
+        "settle_band_m": SETTLE_BAND_M,
+        "paper_max_altitude_gap_m": PAPER_MAX_ALT_GAP_M,
+        "sample_dt_s": dt,
+        "plants": {tr.plant: plant_figures(tr, params=sc.vertical, steady_from_s=steady_from,
+                                           settle_band_m=SETTLE_BAND_M) for tr in traces},
+        "outer_loop_counters": {p: {str(u): c for u, c in f.outer_counters.items()} for p, f in flown.items()
+                                if f.outer_counters},
+        "wall_time_s": {p: f.wall_s for p, f in flown.items()},
+        "files": ["vertical_plants.csv", "fig7_vertical_plants.png"],
+    }
+    if "jsbsim" in by_plant and "point-mass" in by_plant:
+        summary["jsbsim_vs_point_mass_max_altitude_difference_m"] = altitude_difference(by_plant["jsbsim"],
+                                                                                        by_plant["point-mass"])
+    return summary
+
+
+def run_vertical_estimated(out: Path, res: HarnessResult | None = None) -> dict:
     """The paper's vertical scenario on the point-mass plant with each agent's Kalman
-    estimate in the loop (an extra figure, in files of its own)."""
+    estimate in the loop (an extra figure, in files of its own); res: that flight when
+    already flown (`fly_vertical`), else it is flown here."""
     sc = load_scenario("paper_vertical")
-    res = Harness(sc, avoidance="composite", sample_every=5).run()
+    if res is None:
+        res = fly_vertical(sc, plant="point-mass").result
     tr = res.truth
     li = tr.index(sc.leader_id)
     with (out / "vertical_ca_estimated.csv").open("w", newline="") as f:

@@ -9,6 +9,12 @@ onboard controller calls: `onboard.core.consensus.consensus_accel` and
 rate (0 in the paper: constant 600 m). Horizontal distances are frozen, so the safe
 regions overlap horizontally all the time when they are below 2r (default 0 m).
 Integration: classic fourth-order Runge-Kutta at dt = 1 ms, sampled every 10 ms.
+
+The same experiment flown on other plants (the harness's point mass and JSBSim airframes,
+`sim_bridge.paper`) is compared with this model through `AltitudeTrace`: the measures
+(`plant_figures`: settling, overshoot, steady consensus error against the paper's 1.2 m,
+vertical gaps, how closely h'' follows the commanded acceleration of Eq. 6) are pure
+functions of sampled arrays; flying, files and figures stay outside them.
 """
 
 from __future__ import annotations
@@ -25,7 +31,7 @@ import numpy as np
 from onboard.core.analysis import lyapunov_v, m_matrix
 from onboard.core.consensus import consensus_accel
 from onboard.core.graph import FormationGraph
-from onboard.core.vertical_apf import apf_force_on, pair_force_unchecked, total_potential
+from onboard.core.vertical_apf import apf_force_on, overlaps, pair_force_unchecked, total_potential
 from zenflock.params import VerticalParams
 
 PAPER_IDS = (1, 2, 3)
@@ -33,6 +39,8 @@ PAPER_LEADER = 1
 PAPER_H0 = (600.0, 601.2, 598.8)
 PAPER_VH0 = (0.0, 0.0, 0.0)
 PAPER_OFFSETS = (0.0, 0.0, 0.0)
+#: Sec. VI-A: "the altitude gap between them was constrained to be no more than 1.2 m" (m)
+PAPER_MAX_ALT_GAP_M = 1.2
 
 
 @dataclass(frozen=True)
@@ -422,3 +430,300 @@ def run_paper_vertical(out_dir: Path) -> dict[str, Any]:
     summary = vertical_summary(run_no_ca, run_ca)
     summary["files"] = ["vertical_no_ca.csv", "vertical_ca.csv", "fig7_vertical.png", "fig8_vertical_gaps.png", "fig_lyapunov.png"]
     return summary
+
+
+# ---- the same experiment across plants ---------------------------------------------------
+
+
+@dataclass(frozen=True)
+class AltitudeTrace:
+    """The vertical experiment as flown on one plant, sampled on a uniform time base.
+
+    plant: the plant's key ("linear", "point-mass", "jsbsim": the CSV's plant column);
+    label: its name in the legends; t_s (T,): sample times (s); ids (N,): UAV ids, the
+    columns of every array; leader_id; h_m (T, N): true altitude (m, up); vh_mps (T, N):
+    true vertical speed (m/s, up); ah_cmd_mps2 (T, N): the vertical acceleration the law
+    commanded at the sample (m/s^2, up; Eq. 21 at the followers, the leader's altitude
+    hold at the leader), held until the next sample; xy_m (T, N, 2): true horizontal
+    position (m, ENU); offsets_m (N,): desired offsets d_hi of Eq. 19 (m, 0 at the leader).
+    """
+
+    plant: str
+    label: str
+    t_s: np.ndarray
+    ids: tuple[int, ...]
+    leader_id: int
+    h_m: np.ndarray
+    vh_mps: np.ndarray
+    ah_cmd_mps2: np.ndarray
+    xy_m: np.ndarray
+    offsets_m: tuple[float, ...]
+
+    @property
+    def leader_index(self) -> int:
+        return self.ids.index(self.leader_id)
+
+    @property
+    def follower_ids(self) -> tuple[int, ...]:
+        return tuple(u for u in self.ids if u != self.leader_id)
+
+    def pairs(self) -> list[tuple[int, int]]:
+        return [(a, b) for k, a in enumerate(self.ids) for b in self.ids[k + 1 :]]
+
+    def gap(self, i_id: int, j_id: int) -> np.ndarray:
+        """Vertical gap h_i - h_j over time (m)."""
+        return self.h_m[:, self.ids.index(i_id)] - self.h_m[:, self.ids.index(j_id)]
+
+    def horizontal_distance(self, i_id: int, j_id: int) -> np.ndarray:
+        """Horizontal distance l between UAVs i and j over time (m, Eq. 9's l_r)."""
+        d = self.xy_m[:, self.ids.index(i_id)] - self.xy_m[:, self.ids.index(j_id)]
+        return np.hypot(d[:, 0], d[:, 1])
+
+
+def trace_of_run(run: VerticalRun, *, xy_m: Sequence[tuple[float, float]], plant: str = "linear",
+                 label: str = "linear model (Eq. 6, exact states)") -> AltitudeTrace:
+    """A run of `simulate_vertical` as an AltitudeTrace; xy_m: its frozen horizontal
+    positions (m, aligned with run.ids), the ones it was simulated with."""
+    xy = np.asarray(xy_m, dtype=float)
+    if xy.shape != (len(run.ids), 2):
+        raise ValueError(f"trace_of_run: xy_m has shape {xy.shape}, expected ({len(run.ids)}, 2)")
+    return AltitudeTrace(
+        plant=plant, label=label, t_s=run.t_s, ids=run.ids, leader_id=run.ids[run.leader_index],
+        h_m=run.h_m, vh_mps=run.vh_mps, ah_cmd_mps2=run.ah_mps2,
+        xy_m=np.broadcast_to(xy, (run.t_s.size, *xy.shape)).copy(), offsets_m=run.offsets_m,
+    )
+
+
+def consensus_error(tr: AltitudeTrace) -> np.ndarray:
+    """Altitude consensus error e_i = h_i - h_L - d_hi (m, (T, N)), the follower error of
+    Eq. 19 and Eq. 28 against the leader L; NaN in the leader's column."""
+    e = tr.h_m - tr.h_m[:, [tr.leader_index]] - np.asarray(tr.offsets_m, dtype=float)[None, :]
+    e[:, tr.leader_index] = np.nan
+    return e
+
+
+def settling_time(t_s: np.ndarray, e_m: np.ndarray, *, band_m: float) -> float | None:
+    """First sample time (s) from which |e| stays within band_m to the end; None when the
+    last sample is outside it (not settled within the run)."""
+    outside = np.abs(e_m) > band_m
+    if outside[-1]:
+        return None
+    if not outside.any():
+        return float(t_s[0])
+    return float(t_s[int(np.flatnonzero(outside)[-1]) + 1])
+
+
+def overshoot(t_s: np.ndarray, e_m: np.ndarray, *, until_s: float) -> tuple[float, float | None]:
+    """Largest excursion of e past zero, opposite to its initial sign, before until_s:
+    (overshoot in m >= 0, its time in s or None when there is none). After until_s an
+    excursion is the steady error (measured apart), not an overshoot."""
+    sign = float(np.sign(e_m[0]))
+    window = t_s < until_s
+    if sign == 0.0 or not window.any():
+        return 0.0, None
+    past = -sign * e_m[window]
+    k = int(np.argmax(past))
+    if past[k] <= 0.0:
+        return 0.0, None
+    return float(past[k]), float(t_s[k])
+
+
+def accel_tracking(t_s: np.ndarray, vh_mps: np.ndarray, ah_cmd_mps2: np.ndarray, *,
+                   max_lag_s: float = 2.0) -> dict[str, float]:
+    """How closely the realised vertical acceleration follows the command (Eq. 6 says
+    h'' = T_total / m exactly: the paper's model tracks with no error and no lag).
+
+    Realised a_k = (vh_{k+1} - vh_k) / dt over each sample interval (the command is held
+    over it); for every lag L = 0 .. max_lag_s in whole samples, the rms of
+    a_k - ah_cmd_{k-L} over the same samples k >= max_lag. Returns rms_cmd_mps2 (the
+    command's rms there), rms_error_mps2 (at lag 0), best_lag_s and rms_error_best_lag_mps2
+    (the lag of least rms error: the plant's delay at the sample resolution).
+    Raises ValueError unless t_s is uniform and longer than max_lag_s.
+    """
+    dt = np.diff(t_s)
+    if dt.size < 2 or not np.allclose(dt, dt[0], rtol=1e-6, atol=1e-9) or dt[0] <= 0.0:
+        raise ValueError("accel_tracking: t_s must be uniform and increasing with at least 3 samples")
+    a = np.diff(vh_mps) / dt[0]
+    lmax = round(max_lag_s / dt[0])
+    if lmax >= a.size:
+        raise ValueError(f"accel_tracking: max_lag_s {max_lag_s} is not shorter than the run")
+    k = np.arange(lmax, a.size)
+    rms = [float(np.sqrt(np.mean((a[k] - ah_cmd_mps2[k - lag]) ** 2))) for lag in range(lmax + 1)]
+    best = int(np.argmin(rms))
+    return {"rms_cmd_mps2": float(np.sqrt(np.mean(ah_cmd_mps2[k] ** 2))), "rms_error_mps2": rms[0],
+            "best_lag_s": best * float(dt[0]), "rms_error_best_lag_mps2": rms[best]}
+
+
+def close_pair(tr: AltitudeTrace) -> tuple[int, int]:
+    """The pair (i < j) that comes closest horizontally over the run: the one whose
+    vertical separation would matter first (Eq. 9 needs l <= 2r)."""
+    return min(tr.pairs(), key=lambda p: float(np.min(tr.horizontal_distance(*p))))
+
+
+def plant_figures(
+    tr: AltitudeTrace,
+    *,
+    params: VerticalParams,
+    steady_from_s: float,
+    settle_band_m: float,
+    paper_bound_m: float = PAPER_MAX_ALT_GAP_M,
+    max_lag_s: float = 2.0,
+) -> dict[str, Any]:
+    """JSON-ready measures of one plant's flight of the vertical experiment.
+
+    Per follower (e_i of `consensus_error`, m): initial error, settling time into
+    +-settle_band_m (s, None if never), overshoot before steady_from_s (m and % of the
+    initial error, with its time), largest and rms |e_i| from steady_from_s on; over all
+    followers the largest steady |e| and whether it stays within paper_bound_m (Sec. VI-A:
+    1.2 m). The leader's largest departure from its initial altitude (m; the paper's leader
+    holds 600 m exactly). Per pair: smallest |h_i - h_j| (m) overall and from
+    steady_from_s, smallest horizontal distance l (m) and the samples whose safe regions
+    overlap (Eq. 9's test, `vertical_apf.overlaps`: only then does the APF of Eq. 13 act);
+    the smallest vertical gap of all pairs; the close pair (`close_pair`) and its numbers.
+    Per UAV: `accel_tracking` of the commanded vertical acceleration (Eq. 6).
+    """
+    e = consensus_error(tr)
+    t = tr.t_s
+    steady = t >= steady_from_s
+    if not steady.any():
+        raise ValueError(f"plant_figures: steady_from_s {steady_from_s} is after the run's end {t[-1]}")
+    followers: dict[str, Any] = {}
+    for uid in tr.follower_ids:
+        ei = e[:, tr.ids.index(uid)]
+        e0 = float(ei[0])
+        over, over_t = overshoot(t, ei, until_s=steady_from_s)
+        followers[str(uid)] = {
+            "initial_error_m": e0,
+            "settling_time_s": settling_time(t, ei, band_m=settle_band_m),
+            "overshoot_m": over,
+            "overshoot_pct": 100.0 * over / abs(e0) if e0 != 0.0 else 0.0,
+            "overshoot_at_s": over_t,
+            "max_abs_error_steady_m": float(np.max(np.abs(ei[steady]))),
+            "rms_error_steady_m": float(np.sqrt(np.mean(ei[steady] ** 2))),
+        }
+    worst = max(f["max_abs_error_steady_m"] for f in followers.values())
+    pairs: dict[str, Any] = {}
+    for i_id, j_id in tr.pairs():
+        g = tr.gap(i_id, j_id)
+        lr = tr.horizontal_distance(i_id, j_id)
+        pairs[f"{i_id}-{j_id}"] = {
+            "min_abs_vertical_gap_m": float(np.min(np.abs(g))),
+            "min_abs_vertical_gap_steady_m": float(np.min(np.abs(g[steady]))),
+            "min_horizontal_distance_m": float(np.min(lr)),
+            "overlap_samples": sum(overlaps(float(dh), float(lk), params) for dh, lk in zip(g, lr, strict=True)),
+        }
+    cp = f"{close_pair(tr)[0]}-{close_pair(tr)[1]}"
+    h_l = tr.h_m[:, tr.leader_index]
+    return {
+        "plant": tr.plant,
+        "label": tr.label,
+        "followers": followers,
+        "max_abs_consensus_error_steady_m": worst,
+        "within_paper_bound": bool(worst <= paper_bound_m),
+        "leader_max_deviation_m": float(np.max(np.abs(h_l - h_l[0]))),
+        "pairs": pairs,
+        "min_vertical_gap_m": min(p["min_abs_vertical_gap_m"] for p in pairs.values()),
+        "close_pair": cp,
+        "close_pair_safe_regions_overlap": pairs[cp]["overlap_samples"] > 0,
+        "accel_tracking": {str(uid): accel_tracking(t, tr.vh_mps[:, n], tr.ah_cmd_mps2[:, n], max_lag_s=max_lag_s)
+                           for n, uid in enumerate(tr.ids)},
+    }
+
+
+def altitude_difference(a: AltitudeTrace, b: AltitudeTrace) -> dict[str, float]:
+    """Largest |h_a - h_b| per UAV (m) of two flights on the same time base (ValueError
+    otherwise): with the same seed the sensor noise is the same, so it is the plants'."""
+    if a.ids != b.ids or a.t_s.shape != b.t_s.shape or not np.allclose(a.t_s, b.t_s, atol=1e-9):
+        raise ValueError(f"altitude_difference: {a.plant} and {b.plant} are not on one time base and id set")
+    return {str(uid): float(np.max(np.abs(a.h_m[:, n] - b.h_m[:, n]))) for n, uid in enumerate(a.ids)}
+
+
+def write_plants_csv(path: Path, traces: Sequence[AltitudeTrace]) -> None:
+    """Long format, one row per plant per sample per UAV (plant-major, UAVs in id order).
+
+    Columns: plant, t_s, uav_id, role, h_m, vh_mps, ah_cmd_mps2, h_err_m (e_i of
+    `consensus_error`, empty for the leader), x_m, y_m.
+    """
+    with Path(path).open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["plant", "t_s", "uav_id", "role", "h_m", "vh_mps", "ah_cmd_mps2", "h_err_m", "x_m", "y_m"])
+        for tr in traces:
+            e = consensus_error(tr)
+            lead = tr.leader_index
+            for s, t in enumerate(tr.t_s):
+                for k, uid in enumerate(tr.ids):
+                    w.writerow([
+                        tr.plant, f"{t:.3f}", uid, "leader" if k == lead else "follower",
+                        f"{tr.h_m[s, k]:.6f}", f"{tr.vh_mps[s, k]:.6f}", f"{tr.ah_cmd_mps2[s, k]:.6f}",
+                        "" if k == lead else f"{e[s, k]:.6f}", f"{tr.xy_m[s, k, 0]:.3f}", f"{tr.xy_m[s, k, 1]:.3f}",
+                    ])
+
+
+PLANT_COLOUR = {"linear": "k", "point-mass": "tab:blue", "jsbsim": "tab:orange"}
+
+
+def plot_plants(
+    traces: Sequence[AltitudeTrace],
+    path: Path,
+    *,
+    params: VerticalParams,
+    steady_from_s: float,
+    settle_band_m: float,
+    paper_bound_m: float = PAPER_MAX_ALT_GAP_M,
+) -> None:
+    """The experiment on every plant, on shared axes: top row, the altitude h (m) of each
+    UAV; bottom row, each follower's consensus error e_i (m) with the paper's +-1.2 m and
+    the settling band, and the vertical gap of the close pair (of the last trace) with its
+    smallest horizontal distance against 2r."""
+    plt = _plt()
+    ref = traces[-1]
+    n = len(ref.ids)
+    fig, axes = plt.subplots(2, n, figsize=(4.6 * n, 7.5), sharex=True)
+    for col, uid in enumerate(ref.ids):
+        ax = axes[0, col]
+        for tr in traces:
+            ax.plot(tr.t_s, tr.h_m[:, tr.ids.index(uid)], color=PLANT_COLOUR.get(tr.plant), lw=1.1, label=tr.label)
+        role = "leader" if uid == ref.leader_id else "follower"
+        ax.set_title(f"UAV {uid} ({role}): altitude")
+        ax.set_ylabel("h (m)")
+        ax.grid(True, alpha=0.3)
+    y0, y1 = zip(*(axes[0, c].get_ylim() for c in range(n)), strict=True)
+    for c in range(n):
+        axes[0, c].set_ylim(min(y0), max(y1))
+    axes[0, 0].legend(loc="upper right", fontsize=8)
+    followers = ref.follower_ids
+    for col, uid in enumerate(followers):
+        ax = axes[1, col]
+        for tr in traces:
+            ax.plot(tr.t_s, consensus_error(tr)[:, tr.ids.index(uid)], color=PLANT_COLOUR.get(tr.plant), lw=1.1,
+                    label=tr.label)
+        ax.axhspan(-settle_band_m, settle_band_m, color="tab:green", alpha=0.10, label=f"+-{settle_band_m:g} m (settled)")
+        for sgn in (-1.0, 1.0):
+            ax.axhline(sgn * paper_bound_m, color="tab:red", ls=":", lw=1.0,
+                       label=f"+-{paper_bound_m:g} m (paper)" if sgn > 0 else None)
+        ax.axvline(steady_from_s, color="grey", ls="--", lw=0.8, label=f"steady from {steady_from_s:g} s")
+        ax.set_title(f"UAV {uid}: consensus error h_{uid} - h_L - d_{uid}")
+        ax.set_ylabel("e (m)")
+        ax.set_ylim(-1.5 * paper_bound_m, 1.5 * paper_bound_m)
+        ax.grid(True, alpha=0.3)
+    axes[1, 0].legend(loc="lower right", fontsize=7)
+    ax = axes[1, len(followers)] if len(followers) < n else None
+    if ax is not None:
+        i_id, j_id = close_pair(ref)
+        l_min = float(np.min(ref.horizontal_distance(i_id, j_id)))
+        for tr in traces:
+            ax.plot(tr.t_s, tr.gap(i_id, j_id), color=PLANT_COLOUR.get(tr.plant), lw=1.1, label=tr.label)
+        ax.axhline(0.0, color="k", lw=0.6)
+        two_r = 2.0 * params.safe_radius_m
+        side = "<=" if l_min <= two_r else ">"
+        note = "regions overlap: Eq. 13 acts" if l_min <= two_r else "regions never overlap: Eq. 13 idle"
+        ax.set_title(f"close pair h{i_id} - h{j_id}: min l {l_min:.1f} m {side} 2r = {two_r:g} m\n({note})",
+                     fontsize=9)
+        ax.set_ylabel("vertical gap (m)")
+        ax.grid(True, alpha=0.3)
+    for c in range(n):
+        axes[1, c].set_xlabel("t (s)")
+    fig.suptitle("Paper vertical scenario (Sec. VI-A) on three plants, same initial conditions")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
