@@ -81,11 +81,14 @@ def test_one_g_lateral_is_a_45_degree_coordinated_bank(heading_deg: float) -> No
 
 
 def test_bank_limits_roll_limit_and_turn_rate() -> None:
-    """GIVEN a_lat = 2 g WHEN the loop steps THEN the bank stops at the roll limit (45 deg
-    by default) or, with a 60 deg roll limit, at atan(V psi'_max / g) where the turn rate
-    g tan(phi) / V is exactly 12 deg/s; at 40 m/s that bound is 40.5 deg."""
+    """GIVEN a_lat = 2 g WHEN the loop steps THEN the bank stops at the roll limit (50 deg
+    by default, the leader's 40 deg) or, with a 60 deg roll limit, at atan(V psi'_max / g)
+    where the turn rate g tan(phi) / V is exactly 12 deg/s; at 40 m/s that bound is 40.5 deg."""
     tgt = AttitudeOuterLoop().step(accel(0.0, lateral=2 * G_MPS2), airspeed_mps=V0, heading_deg=0.0, vh_mps=0.0)
-    assert tgt.roll_deg == pytest.approx(45.0)
+    assert tgt.roll_deg == pytest.approx(50.0)
+    tgt = AttitudeOuterLoop().step(accel(0.0, lateral=2 * G_MPS2), airspeed_mps=V0, heading_deg=0.0, vh_mps=0.0,
+                                   leader=True)
+    assert tgt.roll_deg == pytest.approx(40.0)
     for v in (V0, 40.0):
         loop = AttitudeOuterLoop(OuterLoopGains(roll_limit_deg=60.0))
         tgt = loop.step(accel(0.0, lateral=-2 * G_MPS2), airspeed_mps=v, heading_deg=0.0, vh_mps=0.0)
@@ -103,12 +106,12 @@ def test_climb_command_pitches_up_within_the_rate_limit() -> None:
     loop = AttitudeOuterLoop(OuterLoopGains(vertical_integral_gain_per_s=0.0))
     p0 = loop.step(accel(0.0), airspeed_mps=V0, heading_deg=0.0, vh_mps=0.0).pitch_deg
     pitches = [p0]
-    for k in range(1, 40):
+    for k in range(1, 80):
         pitches.append(loop.step(accel(k * DT, up=9.0), airspeed_mps=V0, heading_deg=0.0, vh_mps=0.0).pitch_deg)
     steps = [b - a for a, b in itertools.pairwise(pitches)]
     assert steps[0] == pytest.approx(10.0 * DT, rel=1e-9)  # rate-limited from the first climbing step
     assert max(steps) <= 10.0 * DT * (1 + 1e-9) and min(steps) >= -1e-12
-    gamma_c = K.path_time_constant_s(V0) * 9.0 / V0
+    gamma_c = (K.path_time_constant_s(V0) + K.pitch_lead_s) * 9.0 / V0
     assert pitches[-1] == pytest.approx(math.degrees(gamma_c + K.trim_alpha_rad(V0)), abs=1e-9)
     assert loop.counters["sat_pitch_rate"] > 5
 
@@ -121,7 +124,7 @@ def test_flight_path_rate_and_angle_limits() -> None:
     loop = AttitudeOuterLoop()
     loop.step(accel(0.0, up=30.0), airspeed_mps=V0, heading_deg=0.0, vh_mps=0.0)
     assert loop.last is not None and "flight_path_rate" in loop.last.saturated
-    gamma_c = K.path_time_constant_s(V0) * math.radians(10.0)
+    gamma_c = (K.path_time_constant_s(V0) + K.pitch_lead_s) * math.radians(10.0)
     assert loop.last.gamma_cmd_rad == pytest.approx(gamma_c)
     vh = V0 * math.sin(math.radians(20.0))
     for pitch_max, expected in ((20.0, 20.0 + math.degrees(K.trim_alpha_rad(V0, math.cos(math.radians(20.0))))),
@@ -253,7 +256,7 @@ def test_a_stamp_going_back_or_a_gap_restarts_the_memory() -> None:
     loop.step(accel(1.0), airspeed_mps=V0, heading_deg=0.0, vh_mps=0.0)
     for t in (0.5, 3.0):
         tgt = loop.step(accel(t, up=9.0), airspeed_mps=V0, heading_deg=0.0, vh_mps=0.0)
-        gamma_c = K.path_time_constant_s(V0) * 9.0 / V0
+        gamma_c = (K.path_time_constant_s(V0) + K.pitch_lead_s) * 9.0 / V0
         assert tgt.pitch_deg == pytest.approx(math.degrees(gamma_c + K.trim_alpha_rad(V0)))
         loop.step(accel(t + 0.1), airspeed_mps=V0, heading_deg=0.0, vh_mps=0.0)
     assert loop.counters["dt_resets"] == 2

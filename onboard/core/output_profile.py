@@ -28,13 +28,15 @@ so that, realised, h'' = ah: the paper's double integrator of Eq. 6 (h_i'' = T_i
 as the stand-in gives it. Then:
 
     roll      phi  = atan(a_lat / (g cos gamma))        (coordinated turn; atan(a_lat / g) level)
-              |phi| <= min(roll_limit, atan(V psi'_max / g))  (psi' = g tan(phi) / V <= 12 deg/s)
+              |phi| <= min(roll_limit, atan(V psi'_max / g))  (psi' = g tan(phi) / V <= 12 deg/s;
+              the leader's roll_limit 10 deg below the followers': their turn authority)
     lift      n = cos gamma / cos phi                   (load factor of the turn)
               C_L = n (W/S) / q,  q = rho V^2 / 2
               alpha = (C_L - C_L0) / C_La               (quasi-steady, linear lift; clamped)
     path      T_g = V (W/S) / (g q C_La)                (the lift model's flight-path time
                                                           constant: the horizon)
-              gamma_c = gamma + T_g g'_c                (clamped to +-flight_path_limit)
+              gamma_c = gamma + (T_g + tau_theta) g'_c  (clamped to +-flight_path_limit; tau_theta
+                                                        the lead for the pitch loop's lag)
     pitch     theta_c = gamma_c + alpha cos phi         (small alpha, no sideslip)
               theta moves to theta_c at most pitch_rate_limit (10 deg/s), inside
               [pitch_min, pitch_max]
@@ -115,7 +117,8 @@ class OuterLoopGains:
     the roll and pitch limits default to ArduPlane's parameters of the same meaning; the
     airframe model to the project's ~90 kg UAV (zenflock's choice)."""
 
-    roll_limit_deg: float = param(45.0, unit="deg", lo=1.0, hi=80.0, doc="largest bank commanded (ArduPlane ROLL_LIMIT_DEG default)")
+    roll_limit_deg: float = param(50.0, unit="deg", lo=1.0, hi=80.0, doc="largest bank commanded of a follower (zenflock_uav's ROLL_LIMIT_DEG: the paper's 12 deg/s at 56 m/s needs 50 deg)")
+    leader_roll_limit_deg: float = param(40.0, unit="deg", lo=1.0, hi=80.0, doc="largest bank commanded of the leader: 10 deg below the followers', the authority a follower on the outside of a turn needs to hold its slot (tuned on the default scenario's 60 deg turn: 9.5 m slot error with 45/45, 2.2 m with 40/50)")
     yaw_rate_limit_dps: float = param(12.0, unit="deg/s", lo=0.1, hi=90.0, doc="turn-rate limit: g tan(phi) / V never above it (paper)")
     pitch_rate_limit_dps: float = param(10.0, unit="deg/s", lo=0.1, hi=90.0, doc="rate limit of the pitch command and of the flight-path rate (paper)")
     flight_path_limit_deg: float = param(20.0, unit="deg", lo=1.0, hi=60.0, doc="largest flight-path angle commanded")
@@ -140,6 +143,7 @@ class OuterLoopGains:
     accel_integral_limit_mps2: float = param(2.0, unit="m/s^2", lo=0.0, hi=30.0, doc="a_I,max: clamp of the integral's acceleration")
     vertical_integral_gain_per_s: float = param(0.5, unit="1/s", lo=0.0, hi=10.0, doc="k_v of the vertical acceleration-error integral")
     vertical_integral_limit_mps2: float = param(2.0, unit="m/s^2", lo=0.0, hi=30.0, doc="a_v,max: clamp of the vertical integral's acceleration")
+    pitch_lead_s: float = param(0.6, unit="s", lo=0.0, hi=5.0, doc="tau_theta: lead added to T_g for the lag of the autopilot's pitch loop and of the airframe's alpha (tuned on the default scenario's climb: altitude consensus error 1.66 m without, 1.17 m with 0.6 s; 0.3 s 1.30 m, 0.8 s 1.61 m)")
     max_dt_s: float = param(1.0, unit="s", lo=0.001, hi=60.0, doc="a longer gap between steps restarts the rate limit and the integral")
 
     def __post_init__(self) -> None:
@@ -312,10 +316,11 @@ class AttitudeOuterLoop:
         return AttitudeTarget(stamp_s=t_s if math.isfinite(t_s) else 0.0, roll_deg=0.0, pitch_deg=math.degrees(pitch),
                               yaw_deg=self._yaw_deg, thrust=thrust)
 
-    def step(self, sp: AccelSetpoint, *, airspeed_mps: float, heading_deg: float, vh_mps: float) -> AttitudeTarget:
+    def step(self, sp: AccelSetpoint, *, airspeed_mps: float, heading_deg: float, vh_mps: float,
+             leader: bool = False) -> AttitudeTarget:
         """The attitude target for the law's setpoint sp (ENU m/s^2, stamped sp.stamp_s)
         given the airspeed (m/s), air-velocity heading (deg cw from north) and vertical
-        speed (m/s, up +) of the own estimate. Non-finite input, an airspeed below 1 m/s or
+        speed (m/s, up +) of the own estimate; `leader`: the leader's bank limit applies. Non-finite input, an airspeed below 1 m/s or
         a non-finite stamp give `safe_output` (counted in invalid_input)."""
         k = self.gains
         self.counters["steps"] += 1
@@ -361,7 +366,8 @@ class AttitudeOuterLoop:
             gdot = _clamp(gdot, -gdot_lim, gdot_lim)
 
         # phi = atan(a_lat / (g cos gamma)), |phi| <= min(roll limit, atan(V psi'_max / g))
-        phi_lim = min(math.radians(k.roll_limit_deg), math.atan(v * math.radians(k.yaw_rate_limit_dps) / G_MPS2))
+        roll_lim = k.leader_roll_limit_deg if leader else k.roll_limit_deg
+        phi_lim = min(math.radians(roll_lim), math.atan(v * math.radians(k.yaw_rate_limit_dps) / G_MPS2))
         phi = math.atan(a_lat / (G_MPS2 * cg))
         if abs(phi) > phi_lim:
             sat.add("roll")
@@ -372,7 +378,7 @@ class AttitudeOuterLoop:
         alpha = k.trim_alpha_rad(v, n)
         # gamma_c = gamma + T_g gamma'_c
         gam_lim = math.radians(k.flight_path_limit_deg)
-        gamma_cmd = gamma + k.path_time_constant_s(v) * gdot
+        gamma_cmd = gamma + (k.path_time_constant_s(v) + k.pitch_lead_s) * gdot
         if abs(gamma_cmd) > gam_lim:
             sat.add("flight_path")
             gamma_cmd = _clamp(gamma_cmd, -gam_lim, gam_lim)

@@ -103,6 +103,6 @@ class SetpointOutput:
         est = core.estimator
         own = core.own
         tgt = self.outer.step(sp, airspeed_mps=est.airspeed_mps, heading_deg=est.heading_deg,
-                              vh_mps=own.vh_mps if own is not None else math.nan)
+                              vh_mps=own.vh_mps if own is not None else math.nan, leader=core.is_leader)
         return codec.build_attitude_target(dataclasses.replace(tgt, stamp_s=stamp_s), target_system=self.uav_id,
                                            target_component=COMP_AUTOPILOT)
