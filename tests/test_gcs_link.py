@@ -15,6 +15,8 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
+import dataclasses
+import hashlib
 import os
 import socket
 import sys
@@ -28,6 +30,7 @@ from pymavlink.dialects.v20 import common as m
 from onboard.core.measurements import GpsFix
 from onboard.core.types import KinematicState
 from sim_bridge.gcs_link import (
+    STAND_IN_PLANE_MODES,
     GcsLink,
     GcsTelemetry,
     ReadOnlyPlane,
@@ -418,3 +421,172 @@ def test_scenario_parameters_are_valid_gcs_names() -> None:
     table = check_param_table(scenario_gcs_params(load_scenario("default")))
     assert (table["ZF_GAMMA0"], table["ZF_GAMMA1"], table["ZF_K_H"]) == (1.5, 3.0, 5.5)
     assert table["AIRSPEED_CRUISE"] == 56.0
+
+
+def test_stand_in_modes_map_to_arduplane_and_accepted_commands_are_reported() -> None:
+    """GIVEN the stand-in's modes THEN a GCS sees INITIALISING, GUIDED, CRUISE (the hold:
+    heading, altitude, airspeed held); GIVEN a link with on_accepted WHEN a GCS command is
+    taken by one autopilot and refused by a ReadOnlyPlane THEN on_accepted hears only the
+    first, with the system id and the command's name."""
+    from zenflock.mav.codec import VehicleMode
+
+    assert {k.name: PlaneMode(v).name for k, v in STAND_IN_PLANE_MODES.items()} == {
+        "BOOT": "INITIALISING", "OFFBOARD": "GUIDED", "HOLD": "CRUISE"}
+    heard: list[tuple[int, str]] = []
+    plane, ro = FakePlane(1), ReadOnlyPlane(lambda: STAND_IN_PLANE_MODES[VehicleMode.OFFBOARD])
+    link = make_link({1: plane, 2: ro}, None, on_accepted=lambda uid, what: heard.append((uid, what)))
+    for target in (1, 2):
+        link._accept(m.MAVLink_command_long_message(target, 1, m.MAV_CMD_DO_SET_MODE, 0, 1, 12, 0, 0, 0, 0, 0),
+                     (LO, 9))
+    assert heard == [(1, "DO_SET_MODE")]
+    assert plane.mode == PlaneMode.LOITER and ro.mode == PlaneMode.GUIDED
+    assert link.command_counters["DO_SET_MODE:refused"] == 1
+
+
+# ---------------------------------------------------------------- the passphrase and the bridge
+
+
+def test_keys_init_writes_the_gcs_passphrase_once_into_the_bridge_bundle(tmp_path: Path) -> None:
+    """GIVEN `zenflock keys init` (pki.init_keys) THEN DIR/gcs-mavlink.passphrase is one
+    URL-safe word of >= 128 bits (not 32 characters, which a key file reader would take for
+    a raw key), 0600, copied into DIR/bridge/ only; run again it is kept; a passphrase the
+    user put there is kept too, and copied."""
+    import re
+    import stat
+
+    from zenflock.security import pki
+    from zenflock.security.runtime import NetSecurity, gcs_passphrase
+
+    out = tmp_path / "k"
+    report = pki.init_keys(out, uav_ids=[1, 2])
+    path = out / pki.GCS_PASSPHRASE
+    text = path.read_text(encoding="ascii")
+    word = text.strip()
+    assert report.gcs_passphrase_created and text == word + "\n"
+    assert re.fullmatch(r"[A-Za-z0-9_-]{22,}", word) and len(word) != 32 and len(word) * 6 >= 128
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600
+    assert (out / "bridge" / pki.GCS_PASSPHRASE).read_text() == text
+    assert stat.S_IMODE((out / "bridge" / pki.GCS_PASSPHRASE).stat().st_mode) == 0o600
+    for ident in ("uav1", "uav2", "gcs", "observer", "replay", "router"):
+        assert not (out / ident / pki.GCS_PASSPHRASE).exists()
+    again = pki.init_keys(out, uav_ids=[1, 2])
+    assert not again.gcs_passphrase_created and path.read_text() == text
+    path.write_text("our-fleet-passphrase\n")
+    pki.init_keys(out, uav_ids=[1, 2])
+    assert (out / "bridge" / pki.GCS_PASSPHRASE).read_text() == "our-fleet-passphrase\n"
+    # the bridge's bundle alone is enough; the key is what MAVProxy derives from the word
+    got = gcs_passphrase(None, NetSecurity.secure(out / "bridge", "demo"))
+    assert got == ("our-fleet-passphrase", out / "bridge" / pki.GCS_PASSPHRASE)
+    assert gcs_signing_key(got[0]) == hashlib.sha256(b"our-fleet-passphrase").digest()
+    assert gcs_passphrase(None, NetSecurity.insecure("demo")) is None
+
+
+def test_gcs_passphrase_errors_name_the_file_and_keys_init(tmp_path: Path) -> None:
+    """GIVEN a secure key folder without the passphrase file THEN ConfigError on --keys
+    naming the file and `zenflock keys init`; a file with two words, non-ASCII or blank
+    given as --gcs-passphrase-file THEN ConfigError on that option."""
+    from zenflock.security import pki
+    from zenflock.security.runtime import NetSecurity, gcs_passphrase
+
+    pki.init_keys(tmp_path, uav_ids=[1])
+    (tmp_path / pki.GCS_PASSPHRASE).unlink()
+    with pytest.raises(ConfigError) as ei:
+        gcs_passphrase(None, NetSecurity.secure(tmp_path, "demo"))
+    assert ei.value.field == "--keys"
+    assert str(tmp_path / pki.GCS_PASSPHRASE) in str(ei.value) and "zenflock keys init" in str(ei.value)
+    (tmp_path / "bridge" / pki.GCS_PASSPHRASE).unlink()
+    with pytest.raises(ConfigError, match=r"bridge/gcs-mavlink\.passphrase.*zenflock keys init --out DIR"):
+        gcs_passphrase(None, NetSecurity.secure(tmp_path / "bridge", "demo"))
+    for bad in (b"two words\n", "pässword".encode(), b"  \n"):
+        f = tmp_path / "pass"
+        f.write_bytes(bad)
+        with pytest.raises(ConfigError) as ei:
+            gcs_passphrase(str(f), None)
+        assert ei.value.field == "--gcs-passphrase-file"
+
+
+def test_bridge_cli_gcs_options(tmp_path: Path) -> None:
+    """GIVEN the bridge's command line THEN a secure start without the passphrase file
+    exits 2 naming it and `zenflock keys init`; a --gcs-bind-port on the stream's own
+    destination or inside the vehicle ports exits 2 naming the option; with --insecure the
+    link is unsigned, with keys signed with sha256 of the passphrase; --gcs-bind-port given
+    is kept."""
+    import subprocess
+
+    from sim_bridge.__main__ import build_parser, options_from_args
+    from tests.helpers_procs import REPO_ROOT
+    from zenflock.security import pki
+
+    pki.init_keys(tmp_path, uav_ids=[1, 2, 3])
+    word = (tmp_path / pki.GCS_PASSPHRASE).read_text().strip()
+    p = build_parser()
+    secure = options_from_args(p.parse_args(["--scenario", "default", "--keys", str(tmp_path),
+                                             "--gcs-bind-port", "14549"]), p)
+    assert secure.gcs_signing_key == gcs_signing_key(word) and secure.gcs_bind_port == 14549
+    assert secure.gcs_passphrase_file == tmp_path / pki.GCS_PASSPHRASE
+    insecure = options_from_args(p.parse_args(["--scenario", "default", "--insecure"]), p)
+    assert insecure.gcs_signing_key is None and insecure.gcs_bind_port == 0
+
+    (tmp_path / pki.GCS_PASSPHRASE).unlink()
+    env = {k: v for k, v in os.environ.items() if k != "ZENFLOCK_KEYS"}
+    cases = [(["--keys", str(tmp_path)], [str(tmp_path / pki.GCS_PASSPHRASE), "zenflock keys init"]),
+             (["--insecure", "--gcs-bind-port", "14550"], ["--gcs-bind-port", "--gcs-port"]),
+             (["--insecure", "--gcs-bind-port", "14601"], ["--gcs-bind-port", "vehicle ports"]),
+             (["--insecure", "--gcs-bind-port", "80"], ["--gcs-bind-port"])]
+    for args, named in cases:
+        res = subprocess.run([sys.executable, "-m", "sim_bridge", "--scenario", "default", *args],
+                             capture_output=True, text=True, timeout=60, cwd=str(REPO_ROOT), env=env)
+        assert res.returncode == 2, (args, res.stderr)
+        assert all(n in res.stderr for n in named), (args, res.stderr)
+        assert "Traceback" not in res.stderr and "READY" not in res.stdout
+
+
+async def test_bridge_shows_the_stand_in_as_arduplane_with_world_telemetry() -> None:
+    """GIVEN the bridge's links opened for the default scenario (point mass), its geofence
+    shrunk to 9 m (UAV 1 at the origin inside, 2 and 3 at 10 m outside) WHEN nothing has
+    started THEN the GCS link shows every stand-in INITIALISING, refusing commands, with
+    the scenario's parameters; WHEN UAV 2 holds (the world's failsafe) THEN it shows CRUISE
+    and MAV_STATE_CRITICAL, UAV 1 flying its setpoints GUIDED; the telemetry is the world's
+    truth at the run time, inside_fence from the radius."""
+    from sim_bridge.__main__ import build_parser, options_from_args
+    from sim_bridge.bridge import Bridge
+    from tests.helpers_procs import free_port_offset
+    from zenflock.mav import ardupilot
+    from zenflock.mav.codec import VehicleMode
+
+    p = build_parser()
+    opts = options_from_args(p.parse_args(["--scenario", "default", "--insecure", "--port-offset",
+                                           str(free_port_offset()), "--gcs-port", str(free_udp_port())]), p)
+    sc = opts.scenario
+    opts = dataclasses.replace(opts, scenario=dataclasses.replace(sc, safety=dataclasses.replace(
+        sc.safety, geofence_radius_m=9.0)))
+    bridge = Bridge(opts)
+    await bridge._open_links()
+    try:
+        gcs = bridge.gcs
+        assert gcs is not None and not gcs.signing and gcs.bound_addr[1] > 0
+        assert {k: ap.mode for k, ap in gcs.autopilots.items()} == dict.fromkeys((1, 2, 3), PlaneMode.INITIALISING)
+        assert all(isinstance(ap, ReadOnlyPlane) for ap in gcs.autopilots.values())
+        assert dict(gcs.param_table(2)) == check_param_table(scenario_gcs_params(opts.scenario))
+        bridge.t_s = 3.0
+        bridge._set_mode(bridge.links[1], VehicleMode.OFFBOARD)
+        bridge.world.hold(2, "test")  # the failsafe: the bridge's on_mode sets HOLD
+        assert (gcs.autopilots[1].mode, gcs.autopilots[2].mode) == (PlaneMode.GUIDED, PlaneMode.CRUISE)
+        tel = {k: bridge._gcs_telemetry(k) for k in (1, 2, 3)}
+        assert all(t is not None for t in tel.values())
+        assert tel[1].state.stamp_s == 3.0 and tel[1].state.h_m == pytest.approx(600.0, abs=1.0)
+        assert (tel[1].inside_fence, tel[2].inside_fence, tel[3].inside_fence) == (True, False, False)
+        assert (tel[1].failsafe, tel[2].failsafe) == (False, True)
+        hb = gcs._build(2, m.MAVLINK_MSG_ID_HEARTBEAT, tel[2])
+        assert (hb.custom_mode, hb.system_status) == (PlaneMode.CRUISE, m.MAV_STATE_CRITICAL)
+        ss = gcs._build(3, m.MAVLINK_MSG_ID_SYS_STATUS, tel[3])
+        assert not ss.onboard_control_sensors_health & m.MAV_SYS_STATUS_GEOFENCE  # a breach, as MAVProxy reads it
+        replies = ardupilot.dispatch(m.MAVLink_command_long_message(1, 1, m.MAV_CMD_DO_SET_MODE, 0, 1, 12, 0, 0, 0,
+                                                                    0, 0), gcs.autopilots[1], gcs.origin, 3.0,
+                                     counters=collections.Counter())
+        assert replies[0].result == m.MAV_RESULT_FAILED and gcs.autopilots[1].mode == PlaneMode.GUIDED
+    finally:
+        for link in bridge.links.values():
+            link.endpoint.close()
+        if bridge.gcs is not None:
+            await bridge.gcs.aclose()
