@@ -276,12 +276,13 @@ def trace_of_harness(res: HarnessResult, *, plant: str) -> AltitudeTrace:
 def linear_trace(sc: Scenario, *, sample_dt_s: float) -> AltitudeTrace:
     """The scenario on the paper's linear model (sim_bridge.paper_vertical.simulate_vertical):
     its gains, graph, initial altitudes (level start) and offsets, its initial horizontal
-    positions frozen, CA on (Eq. 21)."""
+    positions frozen, CA on (Eq. 21). RK4 at 5 ms: 1/80 of the fastest time constant of
+    Eq. 27 with the paper's gains (0.42 s), a fifth of the 1 ms runs' cost."""
     uavs = sorted(sc.uavs, key=lambda u: u.id)
     ids = [u.id for u in uavs]
     xy = [(u.x_m, u.y_m) for u in uavs]
     run = simulate_vertical(
-        with_ca=True, params=sc.vertical, duration_s=sc.duration_s, sample_dt_s=sample_dt_s,
+        with_ca=True, params=sc.vertical, duration_s=sc.duration_s, dt_s=5e-3, sample_dt_s=sample_dt_s,
         h0=[u.h_m for u in uavs], vh0=[0.0] * len(uavs),
         offsets=[0.0 if u == sc.leader_id else float(sc.formation.altitude_offsets_m.get(u, 0.0)) for u in ids],
         graph=FormationGraph(sc.leader_id, ids, sc.edges), xy_m=xy,

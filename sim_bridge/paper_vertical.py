@@ -573,7 +573,8 @@ def plant_figures(
 
     Per follower (e_i of `consensus_error`, m): initial error, settling time into
     +-settle_band_m (s, None if never), overshoot before steady_from_s (m and % of the
-    initial error, with its time), largest and rms |e_i| from steady_from_s on; over all
+    initial error, with its time), largest |e_i| over the run (above the initial error
+    when the follower first moved away), largest and rms |e_i| from steady_from_s on; over all
     followers the largest steady |e| and whether it stays within paper_bound_m (Sec. VI-A:
     1.2 m). The leader's largest departure from its initial altitude (m; the paper's leader
     holds 600 m exactly). Per pair: smallest |h_i - h_j| (m) overall and from
@@ -598,6 +599,7 @@ def plant_figures(
             "overshoot_m": over,
             "overshoot_pct": 100.0 * over / abs(e0) if e0 != 0.0 else 0.0,
             "overshoot_at_s": over_t,
+            "max_abs_error_m": float(np.max(np.abs(ei))),
             "max_abs_error_steady_m": float(np.max(np.abs(ei[steady]))),
             "rms_error_steady_m": float(np.sqrt(np.mean(ei[steady] ** 2))),
         }
@@ -690,7 +692,6 @@ def plot_plants(
     y0, y1 = zip(*(axes[0, c].get_ylim() for c in range(n)), strict=True)
     for c in range(n):
         axes[0, c].set_ylim(min(y0), max(y1))
-    axes[0, 0].legend(loc="upper right", fontsize=8)
     followers = ref.follower_ids
     for col, uid in enumerate(followers):
         ax = axes[1, col]
@@ -706,7 +707,6 @@ def plot_plants(
         ax.set_ylabel("e (m)")
         ax.set_ylim(-1.5 * paper_bound_m, 1.5 * paper_bound_m)
         ax.grid(True, alpha=0.3)
-    axes[1, 0].legend(loc="lower right", fontsize=7)
     ax = axes[1, len(followers)] if len(followers) < n else None
     if ax is not None:
         i_id, j_id = close_pair(ref)
@@ -723,7 +723,9 @@ def plot_plants(
         ax.grid(True, alpha=0.3)
     for c in range(n):
         axes[1, c].set_xlabel("t (s)")
+    handles, labels = axes[1, 0].get_legend_handles_labels()  # the plants, then the bands
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 6), fontsize=8)
     fig.suptitle("Paper vertical scenario (Sec. VI-A) on three plants, same initial conditions")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0.0, 0.05, 1.0, 1.0))
     fig.savefig(path, dpi=110)
     plt.close(fig)
