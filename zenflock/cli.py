@@ -26,6 +26,7 @@ from zenflock.errors import ZenflockError
 from zenflock.launch import add_parser as add_up
 from zenflock.margin import add_parser as add_margin
 from zenflock.pipes import stdout_closed
+from zenflock.plants import add_parser as add_plants
 from zenflock.security.cli import add_parser as add_keys
 from zenflock.sweep import add_parser as add_sweep
 
@@ -71,7 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
     ss.set_defaults(func=_sim)
 
     # subcommands that live in their own modules register themselves
-    for add in (add_up, add_bench, add_margin, add_sweep, add_keys, add_campaign):
+    for add in (add_up, add_bench, add_margin, add_sweep, add_keys, add_campaign, add_plants):
         add(sub)
 
     sc = sub.add_parser("check", help="validate a scenario file")
