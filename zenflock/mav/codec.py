@@ -72,7 +72,9 @@ TYPE_MASK_ATTITUDE_THRUST = (
 _QUAT_NORM_TOL = 1e-3
 
 # The sensors the simulated autopilot reports in SYS_STATUS: present, enabled and healthy
-# are kept the same set (MAVProxy reads an all-zero set as a fence breach).
+# are kept the same set (MAVProxy's fence module says "fence breach" the first time a
+# SYS_STATUS health field lacks the GEOFENCE bit: the ArduPlane identity,
+# `ardupilot.build_plane_sys_status`, reports the fence present, enabled and healthy).
 SYS_STATUS_SENSORS = (
     mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO
     | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
