@@ -395,6 +395,7 @@ class GcsLink:
         self._packers: dict[int, mavlink2.MAVLink] = {}
         self._rx = self._new_parser()
         self._transport: asyncio.DatagramTransport | None = None
+        self._bound: Address | None = None
         self._protocol: _Protocol | None = None
         self._task: asyncio.Task[None] | None = None
         self._closed = False
@@ -413,11 +414,10 @@ class GcsLink:
 
     @property
     def bound_addr(self) -> Address:
-        """The (host, port) actually bound."""
-        if self._transport is None:
+        """The (host, port) actually bound (also after close: for the report)."""
+        if self._bound is None:
             raise ZenflockError("GCS link not open")
-        host, port = self._transport.get_extra_info("sockname")[:2]
-        return (host, port)
+        return self._bound
 
     async def open(self) -> GcsLink:
         if self._closed:
@@ -430,6 +430,8 @@ class GcsLink:
         except OSError as exc:
             raise MavlinkBindError(f"cannot bind GCS link UDP {self.local_addr}: {exc}") from exc
         self._transport, self._protocol = transport, protocol
+        host, port = transport.get_extra_info("sockname")[:2]
+        self._bound = (str(host), int(port))
         if self._key is None and not _is_loopback(self.local_addr[0]):
             log.warning("GCS link on %s:%d is unsigned: anyone who reaches it may command the vehicles "
                         "(give it a signing key, see sim_bridge/gcs_link.py)", *self.bound_addr)
@@ -465,7 +467,7 @@ class GcsLink:
         """Counters for bridge.json: link counters, command outcomes, the GCS peers."""
         now = self._wall()
         return {
-            "bound": list(self.bound_addr) if self._transport is not None else None,
+            "bound": list(self._bound) if self._bound is not None else None,
             "gcs_addr": list(self.gcs_addr) if self.gcs_addr else None,
             "signing": self.signing,
             "counters": dict(sorted(self.counters.items())),
