@@ -92,7 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="host of UAV k's agent, '{id}' replaced by k (e.g. 'uav{id}' for compose services; "
                         "default 127.0.0.1); names are re-resolved every second")
     p.add_argument("--gcs-host", default=LOOPBACK, metavar="HOST",
-                   help="host the combined GCS stream goes to (default 127.0.0.1)")
+                   help="host the GCS link streams every vehicle to (default 127.0.0.1)")
     p.add_argument("--loop-delay-ticks", type=_number(lo=0, integer=True), default=0, metavar="N",
                    help="lockstep delay model (models delay, not the network): hold sensor batches floor(N/2) "
                         "ticks and setpoints the rest")

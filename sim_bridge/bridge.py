@@ -9,10 +9,10 @@ Two parts, kept apart in the PX4 manner:
   sensors, transponders, wind, obstacles, faults and the `sim/cmd` actions, seeded and
   stepped in one order (its module docstring).
 - `Bridge` is the asyncio shell of docs/runtime.md: per UAV k a `MavlinkEndpoint` on
-  127.0.0.1:vehicle_port(k) -> agent_port(k) (system k, component 1), the combined GCS
-  stream, and a Zenoh peer publishing `sim/truth/<id>`, `sim/obstacle/<oid>`,
-  `sim/clock`, serving `sim/cmd`, watching `uav/*/alive` and holding a liveliness token
-  of its own on `zenflock/<swarm>/sim/alive`.
+  127.0.0.1:vehicle_port(k) -> agent_port(k) (system k, component 1), the two-way GCS
+  link (`sim_bridge.gcs_link`: every vehicle as an ArduPlane), and a Zenoh peer publishing
+  `sim/truth/<id>`, `sim/obstacle/<oid>`, `sim/clock`, serving `sim/cmd`, watching
+  `uav/*/alive` and holding a liveliness token of its own on `zenflock/<swarm>/sim/alive`.
 
 Containers (docker/): `mav_bind` (e.g. 0.0.0.0) is the address the vehicle ports bind,
 `agent_host` a template such as ``uav{id}`` naming the host of UAV k's agent, `gcs_host`
