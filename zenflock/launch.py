@@ -54,6 +54,7 @@ from zenflock.command_path import COMMAND_LEAD_S
 from zenflock.config import FaultSpec, Scenario, load_scenario
 from zenflock.errors import ConfigError, ZenflockError
 from zenflock.jsonio import write_json
+from zenflock.mav.ports import PortPlan
 from zenflock.net.zconfig import to_json5
 from zenflock.security import pki
 from zenflock.security import zenoh_secure as zs
@@ -251,6 +252,9 @@ class Run:
             self.security = NetSecurity.secure(keys_dir, sc.swarm)
             made = f"made {len(report.created)} certificates" if report.created else "kept"
             self._say(f"secure: mutual TLS + access control, signed MAVLink; keys in {keys_dir} ({made})")
+            self._say(f"GCS: mavproxy.py --master=udpin:127.0.0.1:{PortPlan(port_offset=o.port_offset).gcs_stream_port} "
+                      f"--target-system 1, then `signing key $(cat {keys_dir / pki.GCS_PASSPHRASE})` and "
+                      "`set allow_unsigned 0` (the GCS link is signed)")
         else:
             self.security = NetSecurity.insecure(sc.swarm)
             msg = insecure_warning("zenflock up") + " MAVLink links are unsigned."

@@ -55,6 +55,8 @@ def _init(ns: argparse.Namespace) -> int:
     for ident in report.kept:
         print(f"  kept    {ident}")
     print(f"  {'created' if report.mavlink_key_created else 'kept   '} mavlink.key (MAVLink 2 signing)")
+    print(f"  {'created' if report.gcs_passphrase_created else 'kept   '} {pki.GCS_PASSPHRASE} (the GCS link's "
+          "signing: MAVProxy `signing key <passphrase>`)")
     for path in report.permissions_fixed:
         print(f"  chmod 600 {path}")
     return 0
