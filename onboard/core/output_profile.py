@@ -143,7 +143,7 @@ class OuterLoopGains:
     accel_integral_limit_mps2: float = param(2.0, unit="m/s^2", lo=0.0, hi=30.0, doc="a_I,max: clamp of the integral's acceleration")
     vertical_integral_gain_per_s: float = param(0.5, unit="1/s", lo=0.0, hi=10.0, doc="k_v of the vertical acceleration-error integral")
     vertical_integral_limit_mps2: float = param(2.0, unit="m/s^2", lo=0.0, hi=30.0, doc="a_v,max: clamp of the vertical integral's acceleration")
-    pitch_lead_s: float = param(0.6, unit="s", lo=0.0, hi=5.0, doc="tau_theta: lead added to T_g for the lag of the autopilot's pitch loop and of the airframe's alpha (tuned on the default scenario's climb: altitude consensus error 1.66 m without, 1.17 m with 0.6 s; 0.3 s 1.30 m, 0.8 s 1.61 m)")
+    pitch_lead_s: float = param(0.45, unit="s", lo=0.0, hi=5.0, doc="tau_theta: lead added to T_g for the lag of the autopilot's pitch loop and of the airframe's alpha (tuned on the 6-DoF plant: the default scenario's climb leaves 1.66 / 1.30 / 1.18 / 1.17 m of altitude consensus error with 0 / 0.3 / 0.45 / 0.6 s, but the lead also passes the estimate's noise on to the pitch: the paper's vertical experiment hits the pitch-rate limit on 1 / 6 / 11 / 24 % of its ticks)")
     max_dt_s: float = param(1.0, unit="s", lo=0.001, hi=60.0, doc="a longer gap between steps restarts the rate limit and the integral")
 
     def __post_init__(self) -> None:
