@@ -363,6 +363,8 @@ def run_vertical_estimated(out: Path, res: HarnessResult | None = None) -> dict:
 
 def sim_main(ns: argparse.Namespace) -> int:
     sc = load_scenario(ns.scenario)
+    if getattr(ns, "plant", None) is not None:  # every UAV on that plant
+        sc = replace(sc, plant=ns.plant, uavs=tuple(replace(u, plant=None) for u in sc.uavs))
     out = Path(ns.out)
     out.mkdir(parents=True, exist_ok=True)
     last = [0.0]

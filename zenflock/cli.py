@@ -66,6 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
     ss = sub.add_parser("sim", help="run a scenario in the in-process harness (no network)")
     ss.add_argument("--scenario", default="default", help="shipped scenario name or TOML file")
     ss.add_argument("--avoidance", choices=("composite", "improved", "classic", "off"), default="composite")
+    ss.add_argument("--plant", choices=("point-mass", "jsbsim"), default=None,
+                    help="every UAV's plant (default: the scenario's; jsbsim: 6-DoF behind the ArduPlane-like autopilot)")
     ss.add_argument("--duration", type=float, default=None, help="seconds of simulated flight")
     ss.add_argument("--seed", type=int, default=None)
     ss.add_argument("--out", required=True, help="output folder")
