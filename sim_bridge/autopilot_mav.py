@@ -32,6 +32,19 @@ from zenflock.mav import ardupilot, codec
 __all__ = ["arduplane_sensor_messages", "autopilot_input", "sensor_messages", "system_time", "traffic_messages"]
 
 
+def _attitude_or_hud(world: World, uid: int, m: HeadingMeas | AirspeedMeas, truth: Any, st: Any, *,
+                     boot_s: float, origin: GeodeticOrigin) -> Any:
+    """ATTITUDE of a heading sample (roll and pitch of the airframe, the measured yaw, the
+    heading rate; time_boot_ms = boot_s) or VFR_HUD of an airspeed sample: the same in both
+    profiles."""
+    if isinstance(m, HeadingMeas):
+        roll, pitch = world.roll_pitch_rad(uid)
+        return codec.build_attitude(dataclasses.replace(m, stamp_s=boot_s), roll_rad=roll, pitch_rad=pitch,
+                                    yaw_rate_rps=math.radians(world.heading_rate_dps[uid]))
+    return codec.build_vfr_hud(m, groundspeed_mps=truth.ground_speed_mps, heading_deg=st.heading_deg,
+                               alt_m=origin.alt_m + truth.h_m, climb_mps=truth.vh_mps)
+
+
 def sensor_messages(world: World, uid: int, t_s: float, *, stamp_s: float, boot_s: float,
                     origin: GeodeticOrigin) -> tuple[list[Any], GpsFix | None]:
     """The sensor messages of uid due at run time t_s (s), stamped stamp_s (s: the run
@@ -48,15 +61,8 @@ def sensor_messages(world: World, uid: int, t_s: float, *, stamp_s: float, boot_
             batch.append(codec.build_hil_gps(last_gps, origin))
         elif isinstance(m, BaroAltitude):
             batch.append(codec.build_altitude(dataclasses.replace(m, stamp_s=stamp_s), origin))
-        elif isinstance(m, HeadingMeas):
-            roll, pitch = world.roll_pitch_rad(uid)
-            batch.append(codec.build_attitude(
-                dataclasses.replace(m, stamp_s=boot_s), roll_rad=roll, pitch_rad=pitch,
-                yaw_rate_rps=math.radians(world.heading_rate_dps[uid])))
-        elif isinstance(m, AirspeedMeas):
-            batch.append(codec.build_vfr_hud(
-                m, groundspeed_mps=truth.ground_speed_mps, heading_deg=st.heading_deg,
-                alt_m=origin.alt_m + truth.h_m, climb_mps=truth.vh_mps))
+        elif isinstance(m, HeadingMeas | AirspeedMeas):
+            batch.append(_attitude_or_hud(world, uid, m, truth, st, boot_s=boot_s, origin=origin))
     return batch, last_gps
 
 
@@ -96,15 +102,8 @@ def arduplane_sensor_messages(world: World, uid: int, t_s: float, *, stamp_s: fl
             batch.append(codec.build_global_position_int(KinematicState(
                 uav_id=uid, stamp_s=boot_s, x_m=fix.x_m, y_m=fix.y_m, h_m=m.h_m,
                 vx_mps=fix.vx_mps, vy_mps=fix.vy_mps, vh_mps=fix.vh_mps), origin))
-        elif isinstance(m, HeadingMeas):
-            roll, pitch = world.roll_pitch_rad(uid)
-            batch.append(codec.build_attitude(
-                dataclasses.replace(m, stamp_s=boot_s), roll_rad=roll, pitch_rad=pitch,
-                yaw_rate_rps=math.radians(world.heading_rate_dps[uid])))
-        elif isinstance(m, AirspeedMeas):
-            batch.append(codec.build_vfr_hud(
-                m, groundspeed_mps=truth.ground_speed_mps, heading_deg=st.heading_deg,
-                alt_m=origin.alt_m + truth.h_m, climb_mps=truth.vh_mps))
+        elif isinstance(m, HeadingMeas | AirspeedMeas):
+            batch.append(_attitude_or_hud(world, uid, m, truth, st, boot_s=boot_s, origin=origin))
     return batch, sent
 
 
