@@ -16,7 +16,7 @@ from onboard.core.output_profile import AttitudeTarget
 from onboard.core.types import KinematicState
 from zenflock.frames import GeodeticOrigin
 from zenflock.mav import ardupilot, codec
-from zenflock.mav.codec import ArduPlaneMode, AttitudeRateTarget, MavlinkError, VehicleMode
+from zenflock.mav.codec import ArduPlaneMode, MavlinkError, VehicleMode
 from zenflock.mav.ports import COMP_AUTOPILOT, COMP_ONBOARD
 
 ORIGIN = GeodeticOrigin(lat_deg=47.397742, lon_deg=8.545594, alt_m=488.0)
@@ -89,18 +89,18 @@ def test_arduplane_reads_the_mask_as_all_angles_and_throttle() -> None:
     inverted = codec.TYPE_MASK_ATTITUDE_THRUST ^ 0xFF
     assert inverted & 0b10000111 == 0b10000000
     assert inverted & 0b01000000
-    # the old rate form: mask 128 inverted is 0b01111111 -> attitude_mask 0b111, "partial":
-    # roll, pitch and yaw from its identity quaternion: wings level, zero pitch
-    assert (codec.TYPE_MASK_RATES_THRUST ^ 0xFF) & 0b10000111 == 0b00000111
+    # the rate form (mask 128, gone from the codec): inverted 0b01111111 -> attitude_mask
+    # 0b111, "partial": roll, pitch and yaw from its identity quaternion: wings level, zero pitch
+    assert (128 ^ 0xFF) & 0b10000111 == 0b00000111
 
 
-def test_rate_target_form_unchanged() -> None:
-    """GIVEN the body-rate form WHEN built and parsed THEN type_mask 128 and an
-    AttitudeRateTarget back, as before."""
-    rt = AttitudeRateTarget(stamp_s=1.0, roll_rate_dps=5.0, pitch_rate_dps=-2.0, yaw_rate_dps=1.0, thrust=0.5)
-    m = wire(codec.build_attitude_target(rt, target_system=3), compid=COMP_ONBOARD)
-    assert m.type_mask == 128
-    assert isinstance(codec.parse_attitude_target(m, own_system=3), AttitudeRateTarget)
+def test_rate_target_form_is_refused() -> None:
+    """GIVEN a SET_ATTITUDE_TARGET of the body-rate form (type_mask 128, identity quaternion)
+    WHEN the codec parses it THEN it is refused naming type_mask: ArduPlane would fly it as
+    wings level at zero pitch, so nothing in zenflock builds or takes it."""
+    m = mavlink2.MAVLink_set_attitude_target_message(1000, 3, 1, 128, [1.0, 0.0, 0.0, 0.0], 0.1, 0.0, 0.0, 0.5)
+    with pytest.raises(MavlinkError, match="type_mask"):
+        codec.parse_attitude_target(wire(m, compid=COMP_ONBOARD), own_system=3)
 
 
 @pytest.mark.parametrize(("field", "kw"), [

@@ -32,6 +32,7 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 
 from onboard.core.measurements import AirspeedMeas, BaroAltitude, GpsFix, HeadingMeas
+from onboard.core.output_profile import AttitudeTarget
 from onboard.core.types import AccelSetpoint
 from tests.strategies import SAMPLES, valid
 from zenflock import keys
@@ -40,7 +41,7 @@ from zenflock.config import Scenario, loads_scenario, scenario_from_dict, scenar
 from zenflock.errors import ConfigError, SchemaError
 from zenflock.frames import GeodeticOrigin
 from zenflock.mav import codec
-from zenflock.mav.codec import AttitudeRateTarget, MavlinkError
+from zenflock.mav.codec import MavlinkError
 from zenflock.mav.link import SignatureVerdict, SignatureVerifier
 
 FUZZ = settings(derandomize=True, max_examples=200, deadline=None,
@@ -321,8 +322,7 @@ def _valid_messages() -> dict[str, Any]:
         "SET_POSITION_TARGET_LOCAL_NED": codec.build_accel_setpoint(
             AccelSetpoint(stamp_s=1.0, ax_mps2=1.0, ay_mps2=2.0, ah_mps2=0.5), target_system=3),
         "SET_ATTITUDE_TARGET": codec.build_attitude_target(
-            AttitudeRateTarget(stamp_s=12.3, roll_rate_dps=-20.0, pitch_rate_dps=5.5, yaw_rate_dps=12.0,
-                               thrust=0.62), target_system=3),
+            AttitudeTarget(stamp_s=12.3, roll_deg=-20.0, pitch_deg=5.5, yaw_deg=12.0, thrust=0.62), target_system=3),
         "HIL_GPS": codec.build_hil_gps(
             GpsFix(stamp_s=1.0, x_m=10.0, y_m=-20.0, h_m=600.0, vx_mps=0.0, vy_mps=56.0, vh_mps=0.0,
                    hacc_m=1.2, vacc_m=2.5, sacc_mps=0.1), ORIGIN),

@@ -12,7 +12,7 @@ from onboard.core.types import AccelSetpoint, KinematicState
 from zenflock.errors import ConfigError, SchemaError
 from zenflock.frames import GeodeticOrigin
 from zenflock.mav import codec
-from zenflock.mav.codec import AttitudeRateTarget, MavlinkError, VehicleMode
+from zenflock.mav.codec import MavlinkError, VehicleMode
 from zenflock.mav.ports import COMP_AUTOPILOT, COMP_ONBOARD, PortPlan, system_id
 
 ORIGIN = GeodeticOrigin(lat_deg=47.397742, lon_deg=8.545594, alt_m=488.0)
@@ -138,28 +138,6 @@ def test_accel_setpoint_validation() -> None:
         )
     with pytest.raises(MavlinkError, match="mavpackettype"):
         codec.parse_accel_setpoint(wire(codec.build_agent_heartbeat()), own_system=3)
-
-
-def test_attitude_target_round_trip() -> None:
-    """GIVEN a body-rate + thrust target
-    WHEN SET_ATTITUDE_TARGET over the wire
-    THEN rates (deg/s) and thrust come back within float32 precision, type_mask 128."""
-    tgt = AttitudeRateTarget(
-        stamp_s=12.3, roll_rate_dps=-20.0, pitch_rate_dps=5.5, yaw_rate_dps=12.0, thrust=0.62
-    )
-    m = wire(codec.build_attitude_target(tgt, target_system=2), compid=COMP_ONBOARD)
-    assert m.type_mask == 128
-    back = codec.parse_attitude_target(m, own_system=2)
-    assert back.stamp_s == pytest.approx(12.3)
-    for f in ("roll_rate_dps", "pitch_rate_dps", "yaw_rate_dps", "thrust"):
-        assert getattr(back, f) == pytest.approx(getattr(tgt, f), rel=1e-6)
-    with pytest.raises(MavlinkError, match="thrust"):
-        codec.build_attitude_target(
-            AttitudeRateTarget(
-                stamp_s=0, roll_rate_dps=0, pitch_rate_dps=0, yaw_rate_dps=0, thrust=2
-            ),
-            target_system=2,
-        )
 
 
 # ------------------------------------------------------------------ sensors

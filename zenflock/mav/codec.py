@@ -59,8 +59,6 @@ G_MPS2 = 9.80665
 # POSITION_TARGET_TYPEMASK: position 1|2|4, velocity 8|16|32, yaw 1024, yaw rate 2048
 # ignored; acceleration (64|128|256) used; force (512) off.
 TYPE_MASK_ACCEL_ONLY = 3135
-# ATTITUDE_TARGET_TYPEMASK: attitude (quaternion) ignored; body rates and thrust used.
-TYPE_MASK_RATES_THRUST = mavlink2.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
 # ATTITUDE_TARGET_TYPEMASK: the three body rates ignored (1|2|4 = 7); quaternion and thrust
 # used. ArduPlane inverts it: attitude_mask = ~7 & 0b10000111 = 0b10000000, "all angles".
 TYPE_MASK_ATTITUDE_THRUST = (
@@ -209,20 +207,6 @@ class HeartbeatInfo:
     @property
     def armed(self) -> bool:
         return bool(self.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
-
-
-@dataclass(frozen=True, slots=True)
-class AttitudeRateTarget:
-    """Body-rate + thrust setpoint (SET_ATTITUDE_TARGET, attitude ignored): the path to a
-    real PX4/ArduPlane in SITL. Rates in the body frame FRD (deg/s): roll_rate_dps
-    (right wing down +), pitch_rate_dps (nose up +), yaw_rate_dps (nose right +);
-    thrust in [0, 1]; stamp_s: the run's clock (s)."""
-
-    stamp_s: float
-    roll_rate_dps: float
-    pitch_rate_dps: float
-    yaw_rate_dps: float
-    thrust: float
 
 
 # ---------------------------------------------------------------- helpers
@@ -446,42 +430,25 @@ def euler_from_quaternion(q: Iterable[float]) -> tuple[float, float, float]:
     return roll, pitch, yaw
 
 
-def _build_rate_target(target: AttitudeRateTarget, t: str) -> tuple[int, list[float], float, float, float]:
-    _finite(
-        t,
-        roll_rate_dps=target.roll_rate_dps,
-        pitch_rate_dps=target.pitch_rate_dps,
-        yaw_rate_dps=target.yaw_rate_dps,
-        thrust=target.thrust,
-    )
-    return (TYPE_MASK_RATES_THRUST, [1.0, 0.0, 0.0, 0.0], math.radians(target.roll_rate_dps),
-            math.radians(target.pitch_rate_dps), math.radians(target.yaw_rate_dps))
-
-
 def build_attitude_target(
-    target: AttitudeTarget | AttitudeRateTarget, *, target_system: int, target_component: int = COMP_AUTOPILOT
+    target: AttitudeTarget, *, target_system: int, target_component: int = COMP_AUTOPILOT
 ) -> MAVLinkMessage:
-    """An attitude or body-rate target -> SET_ATTITUDE_TARGET.
-
-    AttitudeTarget (the "arduplane" profile): q = `quaternion_from_euler(roll, pitch, yaw)`
-    (yaw = the heading; ArduPlane ignores it in fixed-wing flight), body rates 0,
-    type_mask TYPE_MASK_ATTITUDE_THRUST (7: the three body rates ignored, attitude and
-    thrust used). AttitudeRateTarget (PX4-style, kept for its tests): body rates, identity
-    quaternion, type_mask 128 (quaternion ignored); NOT for ArduPlane, which reads the
-    quaternion whatever the mask says of it and would fly wings level at zero pitch.
-    Thrust must be in [0, 1]; time_boot_ms = the target's stamp."""
+    """An attitude target (the "arduplane" profile) -> SET_ATTITUDE_TARGET: q =
+    `quaternion_from_euler(roll, pitch, yaw)` (yaw = the heading; ArduPlane ignores it in
+    fixed-wing flight), body rates 0, type_mask TYPE_MASK_ATTITUDE_THRUST (7: the three
+    body rates ignored, attitude and thrust used). No body-rate form: ArduPlane reads the
+    quaternion whatever the mask says of it (a rate target with type_mask 128 and the
+    identity quaternion flies wings level at zero pitch). Thrust must be in [0, 1];
+    time_boot_ms = the target's stamp."""
     t = "SET_ATTITUDE_TARGET"
-    if isinstance(target, AttitudeRateTarget):
-        mask, q, p_rate, q_rate, r_rate = _build_rate_target(target, t)
-    else:
-        _finite(t, roll_deg=target.roll_deg, pitch_deg=target.pitch_deg, yaw_deg=target.yaw_deg,
-                thrust=target.thrust)  # fmt: skip
-        if not -90.0 < target.pitch_deg < 90.0:
-            raise _fail(t, "pitch_deg", f"{target.pitch_deg} outside (-90, 90)")
-        mask = TYPE_MASK_ATTITUDE_THRUST
-        q = list(quaternion_from_euler(math.radians(target.roll_deg), math.radians(target.pitch_deg),
-                                       heading_deg_to_yaw_rad(target.yaw_deg)))
-        p_rate = q_rate = r_rate = 0.0
+    _finite(t, roll_deg=target.roll_deg, pitch_deg=target.pitch_deg, yaw_deg=target.yaw_deg,
+            thrust=target.thrust)  # fmt: skip
+    if not -90.0 < target.pitch_deg < 90.0:
+        raise _fail(t, "pitch_deg", f"{target.pitch_deg} outside (-90, 90)")
+    mask = TYPE_MASK_ATTITUDE_THRUST
+    q = list(quaternion_from_euler(math.radians(target.roll_deg), math.radians(target.pitch_deg),
+                                   heading_deg_to_yaw_rad(target.yaw_deg)))
+    p_rate = q_rate = r_rate = 0.0
     if not 0.0 <= target.thrust <= 1.0:
         raise _fail(t, "thrust", f"{target.thrust} outside [0, 1]")
     return mavlink2.MAVLink_set_attitude_target_message(
@@ -499,19 +466,15 @@ def build_attitude_target(
 
 def parse_attitude_target(
     msg: Any, *, own_system: int, own_component: int = COMP_AUTOPILOT
-) -> AttitudeTarget | AttitudeRateTarget:
-    """SET_ATTITUDE_TARGET -> AttitudeTarget (type_mask 7: the quaternion's Euler angles in
-    degrees, yaw as a heading in [0, 360), as ArduPlane reads them) or AttitudeRateTarget
-    (type_mask 128). Checks the target, the mask (one of the two), finiteness, a unit
-    quaternion (within 1e-3) and thrust in [0, 1]."""
+) -> AttitudeTarget:
+    """SET_ATTITUDE_TARGET (type_mask 7) -> AttitudeTarget: the quaternion's Euler angles in
+    degrees, yaw as a heading in [0, 360), as ArduPlane reads them. Checks the target, the
+    mask, finiteness, a unit quaternion (within 1e-3) and thrust in [0, 1]."""
     t = "SET_ATTITUDE_TARGET"
     _expect_type(msg, t)
     _check_target(msg, t, own_system, own_component)
-    if msg.type_mask not in (TYPE_MASK_RATES_THRUST, TYPE_MASK_ATTITUDE_THRUST):
-        raise _fail(
-            t, "type_mask", f"{msg.type_mask} is neither attitude + thrust ({TYPE_MASK_ATTITUDE_THRUST}) "
-                            f"nor rates + thrust ({TYPE_MASK_RATES_THRUST})"
-        )
+    if msg.type_mask != TYPE_MASK_ATTITUDE_THRUST:
+        raise _fail(t, "type_mask", f"{msg.type_mask} is not attitude + thrust ({TYPE_MASK_ATTITUDE_THRUST})")
     _finite(
         t,
         body_roll_rate=msg.body_roll_rate,
@@ -521,26 +484,18 @@ def parse_attitude_target(
     )
     if not 0.0 <= msg.thrust <= 1.0:
         raise _fail(t, "thrust", f"{msg.thrust} outside [0, 1]")
-    if msg.type_mask == TYPE_MASK_ATTITUDE_THRUST:
-        q = list(msg.q)
-        if len(q) != 4 or not all(math.isfinite(c) for c in q):
-            raise _fail(t, "q", f"not a finite quaternion: {q!r}")
-        norm = math.sqrt(sum(c * c for c in q))
-        if abs(norm - 1.0) > _QUAT_NORM_TOL:
-            raise _fail(t, "q", f"norm {norm:.6g} is not 1")
-        roll, pitch, yaw = euler_from_quaternion(c / norm for c in q)
-        return AttitudeTarget(
-            stamp_s=msg.time_boot_ms / 1000.0,
-            roll_deg=math.degrees(roll),
-            pitch_deg=math.degrees(pitch),
-            yaw_deg=yaw_rad_to_heading_deg(yaw),
-            thrust=msg.thrust,
-        )
-    return AttitudeRateTarget(
+    q = list(msg.q)
+    if len(q) != 4 or not all(math.isfinite(c) for c in q):
+        raise _fail(t, "q", f"not a finite quaternion: {q!r}")
+    norm = math.sqrt(sum(c * c for c in q))
+    if abs(norm - 1.0) > _QUAT_NORM_TOL:
+        raise _fail(t, "q", f"norm {norm:.6g} is not 1")
+    roll, pitch, yaw = euler_from_quaternion(c / norm for c in q)
+    return AttitudeTarget(
         stamp_s=msg.time_boot_ms / 1000.0,
-        roll_rate_dps=math.degrees(msg.body_roll_rate),
-        pitch_rate_dps=math.degrees(msg.body_pitch_rate),
-        yaw_rate_dps=math.degrees(msg.body_yaw_rate),
+        roll_deg=math.degrees(roll),
+        pitch_deg=math.degrees(pitch),
+        yaw_deg=yaw_rad_to_heading_deg(yaw),
         thrust=msg.thrust,
     )
 
