@@ -220,7 +220,11 @@ class OnboardAgent:
     # ------------------------------------------------------------------ MAVLink input
     def on_mavlink(self, msg: Any) -> None:
         """Sensor data and traffic from the autopilot stand-in -> the core, through the
-        one MAVLink input path (`zenflock.mav.sensor_input`, which the harness uses too)."""
+        one MAVLink input path (`zenflock.mav.sensor_input`, which the harness uses too);
+        the autopilot's COMMAND_ACKs to the setpoint output (a refused mode request)."""
+        if msg.get_type() == "COMMAND_ACK":
+            self.output.on_ack(msg)
+            return
         self.mav_in.feed(msg)
 
     def _mav_refused(self, key: str, text: str) -> None:

@@ -375,7 +375,8 @@ class Harness:
                     except SchemaError:
                         cmds, m = [], None  # not encodable: not sent (the agent counts it)
                     for c in cmds:  # mode requests, guided points: taken on receipt, before the tick's setpoint
-                        w.autopilot_message(uid, as_received(c), t)
+                        for reply in w.autopilot_message(uid, as_received(c), t):  # the acks, back at once
+                            self.outputs[uid].on_ack(as_received(reply))
                 m = self._setpoint_lines[uid].step(m)
                 if m is not None and d.mavlink_loss > 0.0 and self._loss_rng.random() < d.mavlink_loss:
                     m = None  # lost on the link: the autopilot keeps the previous one

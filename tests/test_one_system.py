@@ -118,9 +118,10 @@ async def test_harness_and_lockstep_processes_fly_the_same_truth(tmp_path: Path,
     assert not refused, refused
     due = [c for c in config.load_scenario(str(path)).commands if c.at_s - COMMAND_LEAD_S <= DURATION_S]
     assert len(h.replies) == len(due)
-    if plant == "jsbsim":  # hold, resume, rtl, resume: LOITER, GUIDED, RTL, GUIDED asked and taken
-        for uid in h.ids:
-            assert h.world.dispatched[uid]["DO_SET_MODE:accepted"] == 4, dict(h.world.dispatched[uid])
+    if plant == "jsbsim":  # GUIDED refused at tick 0 (INITIALISING), taken 1 s later; then hold, resume,
+        for uid in h.ids:    # rtl, resume: LOITER, GUIDED, RTL, GUIDED asked and taken
+            assert h.world.dispatched[uid]["DO_SET_MODE:refused"] == 1, dict(h.world.dispatched[uid])
+            assert h.world.dispatched[uid]["DO_SET_MODE:accepted"] == 5, dict(h.world.dispatched[uid])
             assert h.world.airframes[uid].autopilot.mode.name == "GUIDED"
     # the script acts, on its ticks: without it the truth is the same until the obstacle
     # added at 2 s can steer (2.02 s) and differs at the latest from the wind set at 4 s

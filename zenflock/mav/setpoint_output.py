@@ -16,9 +16,11 @@ the tick), the agent's time since start in realtime.
 The arduplane profile also keeps what ArduPlane decides on its own in agreement with the
 agent (`messages`):
 - the swarm's mode: each swarm mode command the core takes (hold, rtl, resume) asks the
-  autopilot for the matching mode once (MAV_CMD_DO_SET_MODE: hold -> LOITER, rtl -> RTL,
-  resume / formation -> GUIDED; and GUIDED at the first tick). Edge-triggered: a mode a
-  GCS sets on one vehicle stands until the swarm's next mode command; outside GUIDED the
+  autopilot for the matching mode (MAV_CMD_DO_SET_MODE: hold -> LOITER, rtl -> RTL,
+  resume / formation -> GUIDED; and GUIDED at the first tick), again every MODE_RETRY_S
+  while the autopilot refuses it (COMMAND_ACK not ACCEPTED: `on_ack`; an ArduPlane
+  still INITIALISING at the first tick). Edge-triggered otherwise: a mode a GCS sets on
+  one vehicle stands until the swarm's next mode command; outside GUIDED the
   autopilot refuses the attitude targets (ArduPlane flies its own LOITER / RTL), which
   keep coming once per tick so the lockstep bridge still closes each tick on them.
 - the guided point: every GUIDED_POINT_PERIOD_S in GUIDED, MAV_CMD_DO_REPOSITION to a
@@ -35,6 +37,8 @@ import dataclasses
 import math
 from typing import Any
 
+from pymavlink.dialects.v20 import common as mavlink2
+
 from onboard.core.output_profile import AttitudeOuterLoop, OuterLoopGains
 from onboard.core.types import AccelSetpoint
 from zenflock.frames import GeodeticOrigin
@@ -50,6 +54,7 @@ MODE_OF_SWARM = {"formation": codec.ArduPlaneMode.GUIDED, "hold": codec.ArduPlan
                  "rtl": codec.ArduPlaneMode.RTL}
 GUIDED_POINT_AHEAD_M = 2000.0  # m along the course: ~36 s of straight flight at 56 m/s
 GUIDED_POINT_PERIOD_S = 1.0
+MODE_RETRY_S = 1.0  # a refused mode request is asked again this long after it was sent
 
 
 class SetpointOutput:
@@ -64,6 +69,9 @@ class SetpointOutput:
         self.uav_id = uav_id
         self.outer = AttitudeOuterLoop(OuterLoopGains.for_airframe(airframe)) if profile == "arduplane" else None
         self._mode_asked: tuple[str, int] | None = None  # (core mode, its epoch) last asked for
+        self._mode_asked_t = -math.inf  # stamp of the last mode request (s)
+        self._mode_retry_at: float | None = None  # a refused request is asked again then (s)
+        self.mode_refusals = 0
         self._point_t = -math.inf  # stamp of the last guided point (s)
         self.mode_requests = 0
         self.guided_points = 0
@@ -75,10 +83,13 @@ class SetpointOutput:
         out: list[Any] = []
         if self.outer is not None:
             asked = (core.mode, core.mode_epoch)
-            if asked != self._mode_asked:
+            retry = self._mode_retry_at is not None and sp.stamp_s >= self._mode_retry_at - 1e-9
+            if asked != self._mode_asked or retry:
                 out.append(codec.build_mode_request(MODE_OF_SWARM.get(core.mode, codec.ArduPlaneMode.GUIDED),
                                                     target_system=self.uav_id))
                 self._mode_asked = asked
+                self._mode_asked_t = sp.stamp_s
+                self._mode_retry_at = None
                 self.mode_requests += 1
             own = core.own
             if (core.mode == "formation" and own is not None and own.valid
@@ -93,6 +104,16 @@ class SetpointOutput:
                     self.guided_points += 1
         out.append(self.message(core, sp, stamp_s=stamp_s))
         return out
+
+    def on_ack(self, msg: Any) -> None:
+        """A COMMAND_ACK from the autopilot: a refused mode request (anything but ACCEPTED,
+        e.g. FAILED while the autopilot is INITIALISING) is asked again MODE_RETRY_S after
+        it was sent, until taken; other acks are not acted on."""
+        if self.outer is None or getattr(msg, "command", None) != mavlink2.MAV_CMD_DO_SET_MODE:
+            return
+        if msg.result != mavlink2.MAV_RESULT_ACCEPTED:
+            self.mode_refusals += 1
+            self._mode_retry_at = self._mode_asked_t + MODE_RETRY_S
 
     def message(self, core: Any, sp: AccelSetpoint, *, stamp_s: float) -> Any:
         """The message carrying setpoint sp, stamped stamp_s (s). arduplane: the outer loop
