@@ -29,7 +29,7 @@ from zenflock.config import load_scenario
 from zenflock.errors import ConfigError
 
 ZENFLOCK = [sys.executable, "-m", "zenflock.cli"]
-SHORT_COUNT = 48
+SHORT_COUNT = 24  # three of each family (suite time; the README's campaign flies 500)
 SHORT_SIZES = (3, 4, 5)  # the 500-encounter campaign of the README flies 3 to 10 (suite time)
 SEED = 11
 

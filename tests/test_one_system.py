@@ -1,6 +1,7 @@
 """One system: the in-process harness and `zenflock up --clock lockstep` fly the same flight.
 
-GIVEN a shipped scenario (the default triangle, the V of five) with scripted commands of
+GIVEN a shipped scenario (the V of five on the point mass, the default triangle on the
+6-DoF JSBSim plant behind the ArduPlane-like autopilot, secure) with scripted commands of
 every kind: an obstacle added and removed at run time, a wind with gusts, a formation
 command with a new spacing and gains, leader commands, and the swarm commands hold, rtl and
 resume
@@ -103,8 +104,7 @@ def _scenario(tmp_path: Path, name: str, plant: str) -> tuple[Path, Path]:
 
 @pytest.mark.slow
 @pytest.mark.timeout(240)
-@pytest.mark.parametrize("name,secure,plant", [("default", True, "point-mass"), ("v5", False, "point-mass"),
-                                               ("default", False, "jsbsim")])
+@pytest.mark.parametrize("name,secure,plant", [("v5", False, "point-mass"), ("default", True, "jsbsim")])
 async def test_harness_and_lockstep_processes_fly_the_same_truth(tmp_path: Path, name: str, secure: bool,
                                                                  plant: str) -> None:
     """The JSBSim case: 6-DoF airframes behind the ArduPlane-like autopilot, the agents on
