@@ -46,7 +46,7 @@ from zenflock.mav import codec
 from zenflock.mav.link import MavlinkEndpoint
 from zenflock.mav.ports import COMP_AUTOPILOT, COMP_ONBOARD, PortPlan
 from zenflock.mav.sensor_input import PROFILES, SensorInput
-from zenflock.mav.setpoint_output import SetpointOutput
+from zenflock.mav.setpoint_output import SetpointOutput, arduplane_failsafe_delays
 from zenflock.net.node import ZenohNode
 from zenflock.params import SensorParams
 from zenflock.ratelimit import RateLimitedLog, TokenBucket
@@ -160,6 +160,7 @@ class OnboardAgent:
             wind=sc.wind, initial_command=sc.leader_command.to_core(), control_period_s=self.dt_s,
             neighbour_max_age_s=sc.neighbour_max_age_s, avoidance=opts.avoidance,  # type: ignore[arg-type]
             neighbour_delay_ticks=opts.neighbour_delay_ticks,
+            peer_failsafe_delay_s=arduplane_failsafe_delays(sc.autopilot_of, sc.uav_ids),
         )
         self.dropped: dict[str, int] = defaultdict(int)
         self.rejected: dict[str, int] = defaultdict(int)

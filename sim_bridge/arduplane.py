@@ -796,13 +796,22 @@ class ArduPlaneAutopilot:
             pitch_l1 = _clamp(st.pitch_rad, -math.radians(60.0), math.radians(60.0))
             nav_roll = math.atan(lat_acc / (GRAVITY_MSS * math.cos(pitch_l1)))
         nav_roll = _clamp(nav_roll, -roll_limit, roll_limit)
-        # TECS runs every loop (update_speed_height), whether or not its outputs are used
+        # TECS runs every loop (update_speed_height) while any of its outputs is used; while
+        # both pitch and throttle are forced it tracks the airframe instead (re-initialised
+        # each loop, zenflock's deviation), so the handover when they lapse is bumpless: an
+        # untracked TECS, wound up over the forced flight, dived 29 m below its demand when
+        # a climbing agent died (default scenario, leader lost at 22 s)
         load_factor = 1.0 / math.sqrt(max(math.cos(min(abs(nav_roll), math.radians(85.0))), 1e-6))
-        if not self._tecs.started:
+        both_forced = (guided and self._pitch.active(now, to) and p.TRIM_THROTTLE > 1.0
+                       and self._throttle.active(now, to))
+        if not self._tecs.started or both_forced:
             self._tecs.start(st.h_m, st.airspeed_mps, st.pitch_rad, tas_dem)
-        tecs_pitch, tecs_thr = self._tecs.update(
-            dt_s, h_m=st.h_m, climb_mps=st.vh_mps, tas_mps=st.airspeed_mps, vdot_mps2=vdot,
-            hgt_dem_m=self._nav_alt_m, tas_dem_mps=tas_dem, load_factor=load_factor, roll_rad=st.roll_rad)
+        if both_forced:
+            tecs_pitch, tecs_thr = st.pitch_rad, self._throttle.value / 100.0
+        else:
+            tecs_pitch, tecs_thr = self._tecs.update(
+                dt_s, h_m=st.h_m, climb_mps=st.vh_mps, tas_mps=st.airspeed_mps, vdot_mps2=vdot,
+                hgt_dem_m=self._nav_alt_m, tas_dem_mps=tas_dem, load_factor=load_factor, roll_rad=st.roll_rad)
         pmin, pmax = math.radians(p.PTCH_LIM_MIN_DEG), math.radians(p.PTCH_LIM_MAX_DEG)
         pitch_target = _clamp(self._pitch.value, pmin, pmax) if guided and self._pitch.active(now, to) else tecs_pitch
         # the paper's pitch-rate limit on the pitch demand, whatever its source

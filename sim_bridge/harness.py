@@ -59,7 +59,7 @@ from zenflock.evaluation import (
 from zenflock.frames import GeodeticOrigin
 from zenflock.mav.codec import as_received
 from zenflock.mav.sensor_input import SensorInput
-from zenflock.mav.setpoint_output import SetpointOutput
+from zenflock.mav.setpoint_output import SetpointOutput, arduplane_failsafe_delays
 
 Progress = Callable[[float, float], None]
 
@@ -183,6 +183,7 @@ class Harness:
                 initial_command=cmd0, control_period_s=self.dt_s,
                 neighbour_max_age_s=sc.neighbour_max_age_s, avoidance=avoidance,
                 neighbour_delay_ticks=self.delay.neighbour_ticks, predict_neighbours=self.delay.predict_neighbours,
+                peer_failsafe_delay_s=arduplane_failsafe_delays(self.world.autopilot_kind.__getitem__, self.ids),
             )
             self.agents[u.id] = core
             self.commands[u.id] = AgentCommands(core, scenario=sc, now_s=self._now, last_t=self._now)

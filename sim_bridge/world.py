@@ -202,9 +202,13 @@ class World:
 
     # ------------------------------------------------------------------ autopilots
     def hold(self, uid: int, reason: str) -> bool:
-        """uid's autopilot enters its hold (heading, altitude, airspeed); False if it holds already."""
+        """uid's autopilot enters its hold (heading, altitude, airspeed); False if it holds
+        already, and always for an ArduPlane-like autopilot: every reason the world has (a
+        lost or late agent, no setpoint, a broken agent link) is the companion's, which
+        ArduPlane does not watch; its forced attitude lapses on its own guided timeout and it
+        flies on to its guided point (the agent keeps that 2 km ahead on the course)."""
         ap = self.autopilots[uid]
-        if ap.failsafe:
+        if ap.failsafe or self.autopilot_kind[uid] == "arduplane":
             return False
         self.airframes[uid].hold()
         ap.failsafe, ap.failsafe_reason = True, reason

@@ -138,7 +138,9 @@ async def test_harness_and_lockstep_processes_fly_the_same_truth(tmp_path: Path,
     assert rc in (0, 1), run.log_tail()
     summary = run.summary()
     sent = [c for c in summary["commands"] if c["sent"]]
-    assert len(sent) == len(due) and all(c.get("accepted") for c in sent), summary["commands"]
+    assert len(sent) == len(due), summary["commands"]
+    refused_up = [c for c in sent if not c.get("accepted")]
+    assert not refused_up, refused_up  # with the reason each was not accepted
     bridge = run.read_json("bridge.json")
     assert bridge["deterministic"] is True, bridge.get("nondeterminism")
     # THEN: byte for byte

@@ -160,11 +160,15 @@ class AgentCore:
         avoidance: hz.Avoidance = "composite",
         neighbour_delay_ticks: int = 0,
         predict_neighbours: bool = True,
+        peer_failsafe_delay_s: dict[int, float] | None = None,
     ) -> None:
         """neighbour_delay_ticks: the lockstep delay model of issue 4 (it models delay, it is
         not the network): peers' states reach the law that many control ticks after they
         arrived; predict_neighbours: bridge a state's age by constant-velocity prediction
-        (the agent's delay compensation; off only to show the uncompensated law)."""
+        (the agent's delay compensation; off only to show the uncompensated law);
+        peer_failsafe_delay_s: per peer, how long its autopilot flies the last setpoint after
+        its agent falls silent (`LostLinkModel.failsafe_delay_s`; default 1 s, the stand-in;
+        an ArduPlane's forced attitude lapses after its GUIDED_TIMEOUT, 3 s)."""
         self.uav_id = uav_id
         self.graph = graph
         self.airframe = airframe
@@ -198,6 +202,8 @@ class AgentCore:
         # Silent peers' airframes (onboard.core.hazards) and the slot plan (onboard.core.slots).
         self.lost_policy = safety.lost_peer_policy
         self.lost_model = LostLinkModel(drift_mps=safety.lost_drift_mps)
+        self._peer_lost_models = {uid: LostLinkModel(drift_mps=safety.lost_drift_mps, failsafe_delay_s=d)
+                                  for uid, d in (peer_failsafe_delay_s or {}).items()}
         self.tracks: dict[int, AirframeTrack] = {}
         self.traffic: dict[int, TrafficReport] = {}
         self.slot_plan = SlotPlan(policy="min_travel" if self.lost_policy == "avoid" else "sorted")
@@ -260,7 +266,7 @@ class AgentCore:
             track = None
             if entry is not None:
                 track = AirframeTrack.from_state(entry.state, silent_since_s=entry.state.stamp_s,
-                                                 model=self.lost_model)
+                                                 model=self.lost_model_of(uav_id))
             rep = self.traffic.get(uav_id)
             if rep is not None:
                 if track is None:
@@ -303,14 +309,14 @@ class AgentCore:
         older than neighbour_max_age_s or invalid, in ascending id."""
         if self.lost_policy != "avoid":
             return []
-        out = [self.tracks[u].predict(t_s, self.lost_model) for u in sorted(self.tracks)]
+        out = [self.tracks[u].predict(t_s, self.lost_model_of(u)) for u in sorted(self.tracks)]
         for uid in sorted(self.neighbours.entries):
             st = self.neighbours.entries[uid].state
             if st.valid and t_s - st.stamp_s <= self.neighbours.max_age_s:
                 continue
             rep = self.traffic.get(uid)
             if st.valid:
-                tr = AirframeTrack.from_state(st, silent_since_s=st.stamp_s, model=self.lost_model)
+                tr = AirframeTrack.from_state(st, silent_since_s=st.stamp_s, model=self.lost_model_of(uid))
                 if rep is not None:
                     tr.correct(rep)
             elif rep is not None:
@@ -319,8 +325,13 @@ class AgentCore:
                 tr = AirframeTrack.from_report(rep)
             else:
                 continue
-            out.append(tr.predict(t_s, self.lost_model))
+            out.append(tr.predict(t_s, self.lost_model_of(uid)))
         return sorted(out, key=lambda h: h.state.uav_id)
+
+    def lost_model_of(self, uav_id: int) -> LostLinkModel:
+        """How peer uav_id's airframe is predicted once its agent is silent (its autopilot's
+        failsafe delay)."""
+        return self._peer_lost_models.get(uav_id, self.lost_model)
 
     def hazard_separation(self, cmd: LeaderCommand, own: KinematicState, hazards: list[Hazard],
                           members: Mapping[int, KinematicState]) -> LeaderCommand:

@@ -27,8 +27,10 @@ agent (`messages`):
   point GUIDED_POINT_AHEAD_M ahead on the estimated course at the estimated altitude.
   ArduPlane flies to its guided point once the forced attitude lapses (GUIDED_TIMEOUT,
   3 s): so an agent that dies leaves its airframe flying straight on and level, what
-  `onboard.core.hazards` predicts for a lost peer, instead of turning back to where
-  GUIDED was entered.
+  `onboard.core.hazards` predicts for a lost peer (with a failsafe delay of 3 s for an
+  ArduPlane peer, `arduplane_failsafe_delays`), instead of turning back to where GUIDED
+  was entered. Its altitude is where the last forced pitch takes the airframe by the
+  lapse (h + vh * 3 s), so a climb cut short is held where the prediction holds it.
 """
 
 from __future__ import annotations
@@ -46,12 +48,16 @@ from zenflock.mav import codec
 from zenflock.mav.ports import COMP_AUTOPILOT
 from zenflock.params import AirframeParams
 
-__all__ = ["GUIDED_POINT_AHEAD_M", "GUIDED_POINT_PERIOD_S", "MODE_OF_SWARM", "PROFILES", "SetpointOutput"]
+__all__ = ["ARDUPLANE_GUIDED_TIMEOUT_S", "GUIDED_POINT_AHEAD_M", "GUIDED_POINT_PERIOD_S", "MODE_OF_SWARM", "PROFILES", "SetpointOutput", "arduplane_failsafe_delays"]
 
 PROFILES = ("stand-in", "arduplane")
 #: the ArduPlane mode each swarm mode of the core asks for
 MODE_OF_SWARM = {"formation": codec.ArduPlaneMode.GUIDED, "hold": codec.ArduPlaneMode.LOITER,
                  "rtl": codec.ArduPlaneMode.RTL}
+#: ArduPlane's GUIDED_TIMEOUT (s): a forced attitude and throttle are flown this long after
+#: the last SET_ATTITUDE_TARGET; what a peer's lost-link prediction takes for an ArduPlane
+#: (`arduplane_failsafe_delays`) and where the guided point's altitude is taken
+ARDUPLANE_GUIDED_TIMEOUT_S = 3.0
 GUIDED_POINT_AHEAD_M = 2000.0  # m along the course: ~36 s of straight flight at 56 m/s
 GUIDED_POINT_PERIOD_S = 1.0
 MODE_RETRY_S = 1.0  # a refused mode request is asked again this long after it was sent
@@ -98,7 +104,8 @@ class SetpointOutput:
                 speed = math.hypot(vx, vy)
                 if math.isfinite(speed) and speed > 1.0:
                     k = GUIDED_POINT_AHEAD_M / speed
-                    out.append(codec.build_reposition(own.x_m + k * vx, own.y_m + k * vy, own.h_m, origin,
+                    h = own.h_m + own.vh_mps * ARDUPLANE_GUIDED_TIMEOUT_S  # where the forced pitch ends
+                    out.append(codec.build_reposition(own.x_m + k * vx, own.y_m + k * vy, h, origin,
                                                       target_system=self.uav_id))
                     self._point_t = sp.stamp_s
                     self.guided_points += 1
@@ -127,3 +134,10 @@ class SetpointOutput:
                               vh_mps=own.vh_mps if own is not None else math.nan, leader=core.is_leader)
         return codec.build_attitude_target(dataclasses.replace(tgt, stamp_s=stamp_s), target_system=self.uav_id,
                                            target_component=COMP_AUTOPILOT)
+
+
+def arduplane_failsafe_delays(autopilot_of: Any, uav_ids: Any) -> dict[int, float]:
+    """{peer: ARDUPLANE_GUIDED_TIMEOUT_S} for every UAV whose autopilot is an ArduPlane
+    (`autopilot_of(uid)` == "arduplane"): `AgentCore`'s peer_failsafe_delay_s (the others
+    keep the stand-in's 1 s)."""
+    return {u: ARDUPLANE_GUIDED_TIMEOUT_S for u in uav_ids if autopilot_of(u) == "arduplane"}
