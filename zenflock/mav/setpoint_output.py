@@ -30,7 +30,9 @@ agent (`messages`):
   `onboard.core.hazards` predicts for a lost peer (with a failsafe delay of 3 s for an
   ArduPlane peer, `arduplane_failsafe_delays`), instead of turning back to where GUIDED
   was entered. Its altitude is where the last forced pitch takes the airframe by the
-  lapse (h + vh * 3 s), so a climb cut short is held where the prediction holds it.
+  lapse (h + vh * 3 s), so a climb cut short is held where the prediction holds it
+  (refreshed every 0.2 s: at 1 s, a leader lost mid-climb settled 10 m below its
+  prediction and a follower passing under that overlapped it, tests/test_jsbsim_lost.py).
 """
 
 from __future__ import annotations
@@ -59,7 +61,7 @@ MODE_OF_SWARM = {"formation": codec.ArduPlaneMode.GUIDED, "hold": codec.ArduPlan
 #: (`arduplane_failsafe_delays`) and where the guided point's altitude is taken
 ARDUPLANE_GUIDED_TIMEOUT_S = 3.0
 GUIDED_POINT_AHEAD_M = 2000.0  # m along the course: ~36 s of straight flight at 56 m/s
-GUIDED_POINT_PERIOD_S = 1.0
+GUIDED_POINT_PERIOD_S = 0.2  # s: the guided altitude within ~1 m of where a climb cut short ends
 MODE_RETRY_S = 1.0  # a refused mode request is asked again this long after it was sent
 
 
