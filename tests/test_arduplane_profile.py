@@ -16,7 +16,7 @@ from typing import Any
 import pytest
 
 from onboard.agent import OnboardAgent, arduplane_stream_rates, build_parser, options_from_args
-from onboard.core.measurements import AirspeedMeas, BaroAltitude, GpsFix, HeadingMeas
+from onboard.core.measurements import AirspeedMeas, BaroAltitude, GpsFix, HeadingMeas, TrafficReport
 from onboard.core.output_profile import AttitudeTarget
 from onboard.core.types import KinematicState
 from sim_bridge.autopilot_mav import arduplane_sensor_messages, sensor_messages, system_time
@@ -332,3 +332,21 @@ def test_status_notes_an_arduplane_outside_guided() -> None:
         a.mav_in.received[m] += 1
     assert a._arduplane_notes() == []
     assert not math.isnan(a.status().stamp_s)
+
+
+@pytest.mark.parametrize("profile", ["stand-in", "arduplane"])
+def test_a_malformed_adsb_vehicle_is_counted_not_raised(profile: str) -> None:
+    """GIVEN an ADSB_VEHICLE whose flags lack the required validity bits WHEN either
+    profile's input takes it THEN it is refused and counted (mavlink_adsb_vehicle), nothing
+    raises, and a good one after it reaches the core (the arduplane path used to raise)."""
+    rep = TrafficReport(uav_id=3, stamp_s=0.0, x_m=10.0, y_m=200.0, h_m=600.0, vx_mps=0.0, vy_mps=56.0, vh_mps=0.0,
+                        pos_sigma_m=1.5, alt_sigma_m=3.0)
+    good = codec.as_received(codec.build_adsb_vehicle(rep, ORIGIN))
+    bad = codec.as_received(codec.build_adsb_vehicle(rep, ORIGIN))
+    bad.flags = 0
+    core = Core()
+    si = sensor_input(profile, core, lockstep=False)
+    si.feed(bad)
+    si.feed(good)
+    assert si.rejected["mavlink_adsb_vehicle"] == 1
+    assert [r.uav_id for r in core.traffic] == [3]

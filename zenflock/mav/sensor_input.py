@@ -91,6 +91,8 @@ class SensorInput:
         sens = self.sensors
         origin = self.origin
         try:
+            if self._tick_or_traffic(msg, t):
+                return
             if t == "HIL_GPS":
                 m: Any = codec.parse_hil_gps(msg, origin, sacc_mps=sens.gps_vel_sigma_mps)
             elif t == "ALTITUDE":
@@ -100,16 +102,6 @@ class SensorInput:
             elif t == "VFR_HUD":
                 stamp = self._pending_stamp if self.lockstep and self._pending_stamp is not None else self.now_s()
                 m = codec.parse_vfr_hud(msg, stamp_s=stamp, sigma_mps=sens.airspeed_sigma_mps)
-            elif t == "ADSB_VEHICLE":
-                self._on_adsb_vehicle(msg)
-                return
-            elif t == "SYSTEM_TIME":
-                if self.lockstep:
-                    tick_s = msg.time_boot_ms / 1000.0
-                    self._flush_traffic(tick_s)
-                    if self.on_tick is not None:
-                        self.on_tick(tick_s)
-                return
             else:
                 return
         except SchemaError as e:
@@ -162,17 +154,9 @@ class SensorInput:
             if t == "GPS_RAW_INT":
                 self._pending_gps = (msg, 0.0 if self.lockstep else self.now_s())  # realtime: its receipt
                 return
-        if t == "SYSTEM_TIME":
-            if self.lockstep:
-                tick_s = msg.time_boot_ms / 1000.0
-                self._flush_traffic(tick_s)
-                if self.on_tick is not None:
-                    self.on_tick(tick_s)
-            return
-        if t == "ADSB_VEHICLE":
-            self._on_adsb_vehicle(msg)
-            return
         try:
+            if self._tick_or_traffic(msg, t):
+                return
             if t == "ATTITUDE":
                 m: Any = codec.parse_attitude(msg, sigma_deg=sens.heading_sigma_deg)
             elif t == "VFR_HUD":
@@ -212,6 +196,22 @@ class SensorInput:
             self._measure(fix)
         else:  # stamped on the GPS_RAW_INT's receipt, not on its completion
             self.core.on_measurement(dataclasses.replace(fix, stamp_s=rx_s))
+
+    def _tick_or_traffic(self, msg: Any, t: str) -> bool:
+        """SYSTEM_TIME (lockstep: the batch's end, `on_tick`) and ADSB_VEHICLE, the same in
+        both profiles; True when msg was one of them. Raises SchemaError for a malformed one
+        (the caller counts it)."""
+        if t == "SYSTEM_TIME":
+            if self.lockstep:
+                tick_s = msg.time_boot_ms / 1000.0
+                self._flush_traffic(tick_s)
+                if self.on_tick is not None:
+                    self.on_tick(tick_s)
+            return True
+        if t == "ADSB_VEHICLE":
+            self._on_adsb_vehicle(msg)
+            return True
+        return False
 
     def _on_adsb_vehicle(self, msg: Any) -> None:
         """Another airframe's own broadcast, forwarded by our autopilot (ADSB_VEHICLE). It
