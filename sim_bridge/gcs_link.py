@@ -95,6 +95,7 @@ from zenflock.mav.link import (
     MavlinkBindError,
     SignatureVerdict,
     SignatureVerifier,
+    new_decoder,
     signing_key_from_passphrase,
     signing_timestamp_now,
 )
@@ -393,7 +394,7 @@ class GcsLink:
         self._verifier = SignatureVerifier(self._key) if self._key is not None else None
         self._schedule = _Schedule(stream_hz)
         self._packers: dict[int, mavlink2.MAVLink] = {}
-        self._rx = self._new_parser()
+        self._rx = new_decoder()
         self._transport: asyncio.DatagramTransport | None = None
         self._bound: Address | None = None
         self._protocol: _Protocol | None = None
@@ -605,11 +606,6 @@ class GcsLink:
 
     # ------------------------------------------------------------ receiving
 
-    @staticmethod
-    def _new_parser() -> mavlink2.MAVLink:
-        mav = mavlink2.MAVLink(None, srcSystem=0, srcComponent=0)
-        mav.robust_parsing = True
-        return mav
 
     def _on_datagram(self, data: bytes, addr: Address) -> None:
         """Never raises: malformed input and handler bugs are counted."""
@@ -617,11 +613,11 @@ class GcsLink:
             msgs = self._rx.parse_buffer(data) or []
         except Exception:
             self.counters["rx_bad_parse"] += 1
-            self._rx = self._new_parser()
+            self._rx = new_decoder()
             return
         if self._rx.buf_len() > 0:  # a datagram holds whole packets
             self.counters["rx_bad_parse"] += 1
-            self._rx = self._new_parser()
+            self._rx = new_decoder()
         for m in msgs:
             try:
                 self._accept(m, addr)

@@ -70,6 +70,14 @@ class MavlinkBindError(ZenflockError, OSError):
     """The endpoint's local UDP address could not be bound (in use, not local)."""
 
 
+def new_decoder() -> mavlink2.MAVLink:
+    """A robust pymavlink parser for received datagrams, without a key on purpose: the
+    signatures are checked by SignatureVerifier (the vehicle links and the GCS link)."""
+    mav = mavlink2.MAVLink(None, srcSystem=0, srcComponent=0)
+    mav.robust_parsing = True
+    return mav
+
+
 def signing_timestamp_now() -> int:
     """MAVLink 2 signing timestamp for the current wall-clock time (10 us units since
     2015-01-01 00:00 UTC)."""
@@ -243,7 +251,7 @@ class MavlinkEndpoint:
         self._closed = False
         self._file = _DatagramFile(self)
         self._packers: dict[tuple[int, int], mavlink2.MAVLink] = {}
-        self._rx = self._new_decoder()
+        self._rx = new_decoder()
         self.counters: dict[str, int] = dict.fromkeys(COUNTER_NAMES, 0)
         self.last_heartbeat_s: float | None = None
         self.last_heartbeat: Any = None
@@ -364,12 +372,6 @@ class MavlinkEndpoint:
 
     # ------------------------------------------------------------ receiving
 
-    @staticmethod
-    def _new_decoder() -> mavlink2.MAVLink:
-        # no key here on purpose: signatures are checked by SignatureVerifier
-        mav = mavlink2.MAVLink(None, srcSystem=0, srcComponent=0)
-        mav.robust_parsing = True
-        return mav
 
     def _on_datagram(self, data: bytes, addr: Address) -> None:
         """Never raises: malformed input is counted."""
@@ -377,12 +379,12 @@ class MavlinkEndpoint:
             msgs = self._rx.parse_buffer(data) or []
         except Exception:  # pymavlink may raise on odd input
             self.counters["rx_bad_parse"] += 1
-            self._rx = self._new_decoder()
+            self._rx = new_decoder()
             return
         if self._rx.buf_len() > 0:
             # a datagram holds whole packets; a truncated tail must not join the next one
             self.counters["rx_bad_parse"] += 1
-            self._rx = self._new_decoder()
+            self._rx = new_decoder()
         for m in msgs:
             try:
                 self._accept(m)
