@@ -93,14 +93,185 @@ def test_window_loop_stats_counts_missed_ticks() -> None:
 def test_runner_table_and_goals_on_quick_doc(tmp_path) -> None:
     doc = {"machine": {"cpu_model": "x", "cores": 2}, "control_step": {"10": micro.control_step(10, iterations=10)},
            "control_step_us_p50": {}, "harness_rtf": {"3": 60.0}, "realtime_max_agents_20hz": 12,
-           "agent_rss_mb": 120.0, "agent_pss_mb": 40.0, "errors": {}}
+           "agent_rss_mb": 120.0, "agent_pss_mb": 40.0, "errors": {},
+           "memory_floor_mb": {"agent_imports": {"rss_mb": 101.0, "pss_mb": 37.5}}}
     doc["control_step_us_p50"] = {"10": doc["control_step"]["10"]["p50_us"]}
-    g = runner.goals(doc)
-    assert g["harness_rtf@3"]["met"] is True and g["realtime_max_agents_20hz"]["met"] is False
-    assert g["agent_pss_mb"]["met"] is True and g["lockstep_rtf@3"]["met"] is None
+    doc["goals"] = g = runner.goals(doc)
+    # THEN issue 15's goals: harness 3 >= 100 (60 misses), 30 agents, PSS <= 40 MB
+    assert set(g) == set(runner.GOALS)
+    assert g["harness_rtf@3"]["met"] is False and g["realtime_max_agents_20hz"]["met"] is False
+    assert g["agent_pss_mb"]["met"] is True and g["agent_rss_mb"]["met"] is False and g["lockstep_rtf@3"]["met"] is None
+    # AND each figure is shown beside the floor measured for it
+    assert g["agent_pss_mb"]["floor"] == 37.5 and "37.5" in g["agent_pss_mb"]["floor_text"]
     text = runner.table(doc)
     assert "control step, 10 neighbours" in text
+    line = next(ln for ln in text.splitlines() if "(agent_rss_mb)" in ln)
+    assert "<= 110" in line and "120.0 MB" in line and "MISSED" in line and "101.0 MB" in line
     json.dumps(jsonable(doc), allow_nan=False)
+
+
+def _fake_harness(rtf_by_n: dict[int, float], kind: str | None = None):  # type: ignore[no-untyped-def]
+    def run(n: int, duration_s: float) -> dict[str, object]:
+        r: dict[str, object] = {"uavs": n, "sim_s": duration_s, "ticks": round(duration_s * 50) + 1,
+                                "rtf": rtf_by_n[n], "us_per_uav_tick": 20000.0 / rtf_by_n[n] / n,
+                                "wall_s": duration_s / rtf_by_n[n]}
+        if kind:
+            r["kind"] = kind
+        return r
+    return run
+
+
+def test_harness_goals_are_judged_on_the_best_of_exact_and_array(monkeypatch) -> None:
+    # GIVEN an exact harness at 0.8x / 0.004x and an array harness at 6x / 0.3x for 100 / 1000 UAVs
+    monkeypatch.setattr(sim, "harness_rtf", _fake_harness({3: 120.0, 100: 0.8, 1000: 0.004}))
+    monkeypatch.setattr(sim, "array_harness_rtf", _fake_harness({3: 90.0, 100: 6.0, 1000: 0.3}, "array"),
+                        raising=False)
+    sizes = runner.Sizes(harness=((3, 1.0), (100, 0.1), (1000, 0.02)), harness_array=((3, 1.0), (100, 1.0), (1000, 1.0)))
+    out: dict[str, object] = {}
+    errors: dict[str, str] = {}
+    runner._harness_part(out, sizes, errors)
+    # THEN the best per N names its harness, and the goals are judged on it
+    assert errors == {}
+    assert out["harness_best_kind"] == {"3": "exact", "100": "array", "1000": "array"}
+    assert out["harness_array_rtf"] == {"3": 90.0, "100": 6.0, "1000": 0.3}
+    g = runner.goals(out)
+    assert g["harness_rtf@3"]["met"] is True and g["harness_best_rtf@100"]["met"] is True
+    assert g["harness_best_rtf@1000"]["met"] is False and "array" in g["harness_best_rtf@1000"]["measured"]
+    # AND the growth of both harnesses is fitted (us per tick = 20 ms / rtf)
+    from zenflock.bench import growth
+
+    gr = growth.growth(out)
+    assert gr["harness_exact_us_per_tick"]["points"] == 3 and "b" in gr["harness_array_us_per_tick"]
+
+
+def test_without_the_array_harness_its_section_fails_clearly(monkeypatch) -> None:
+    # GIVEN zenflock.bench.sim without array_harness_rtf
+    monkeypatch.setattr(sim, "harness_rtf", _fake_harness({3: 50.0, 10: 20.0}))
+    monkeypatch.delattr(sim, "array_harness_rtf", raising=False)
+    sizes = runner.Sizes(harness=((3, 0.1), (10, 0.1)), harness_array=((3, 0.1), (100, 0.1)))
+    out: dict[str, object] = {"errors": {}}
+    errors: dict[str, str] = out["errors"]  # type: ignore[assignment]
+    # WHEN the harness part runs THEN no crash: the exact figures are there, the array
+    # section's error names the missing function, its figures are MISSING with that error
+    runner._harness_part(out, sizes, errors)
+    assert out["harness_rtf"] == {"3": 50.0, "10": 20.0} and out["harness_array_rtf"] == {}
+    assert "array_harness_rtf does not exist" in errors["harness, array"]
+    assert out["harness_best_kind"] == {"3": "exact", "10": "exact"}
+    miss = runner.missing_figures(out, sizes, parts=("harness",))
+    assert set(miss) == {"harness_array_rtf@3", "harness_array_rtf@100", "growth_exponent@harness_array_us_per_tick",
+                         "growth_exponent@harness_exact_us_per_tick"}
+    assert "array_harness_rtf does not exist" in miss["harness_array_rtf@100"]
+
+
+def test_mesh_runs_interleave_and_report_medians(monkeypatch) -> None:
+    # GIVEN 5 plain / 5 secure mesh runs whose latency drifts up run by run
+    calls: list[bool] = []
+
+    def fake(*, rounds: int, block: int, secure: bool) -> dict[str, object]:
+        calls.append(secure)
+        i = (len(calls) - 1) // 2  # the pair index (drift)
+        raw = 100.0 + 10 * i + (5.0 if secure else 0.0)
+        m = (220.0 if not secure else 231.0) + 20 * i
+        return {"mesh_latency_us_p50": m, "mesh_latency_us_p99": 2 * m, "raw_zenoh_latency_us_p50": raw,
+                "raw_zenoh_blocking_latency_us_p50": raw / 2, "udp_async_latency_us_p50": 20.0,
+                "mesh_latency_ratio_vs_raw": m / raw, "mesh_latency_ratio_vs_raw_blocking": 2 * m / raw,
+                "detail": {"i": i}}
+
+    monkeypatch.setattr(mesh, "run", fake)
+    out: dict[str, object] = {}
+    errors: dict[str, str] = {}
+    runner._mesh_part(out, runner.Sizes(mesh_repeats=5), errors)
+    # THEN plain and secure alternate, and each figure is the median of its runs
+    assert calls == [False, True] * 5 and errors == {}
+    assert out["mesh_latency_us_p50"] == pytest.approx(220.0 + 20 * 2)
+    ratios = [(231.0 + 20 * i) / (220.0 + 20 * i) for i in range(5)]
+    assert out["mesh_latency_secure_vs_insecure"] == pytest.approx(sorted(ratios)[2])
+    assert out["raw_zenoh_secure_vs_insecure"] == pytest.approx(sorted((105 + 10 * i) / (100 + 10 * i)
+                                                                       for i in range(5))[2])
+    assert len(out["mesh_runs"]["secure"]) == 5 and out["mesh_runs"]["repeats"] == 5  # type: ignore[index]
+    g = runner.goals(out)
+    assert g["mesh_latency_secure_vs_insecure"]["met"] is True and "median of 5" in g["mesh_latency_ratio_vs_raw"]["measured"]
+    assert g["mesh_latency_ratio_vs_raw"]["floor"] == pytest.approx(out["raw_zenoh_latency_us_p50"])
+
+
+def _fake_lockstep(rtfs: dict[tuple[int, bool], list[float]]):  # type: ignore[no-untyped-def]
+    seen: list[tuple[int, bool]] = []
+
+    def run(n: int, *, duration_s: float, workdir: object, secure: bool = True) -> dict[str, object]:
+        k = sum(1 for x in seen if x == (n, secure))
+        seen.append((n, secure))
+        rtf = rtfs[(n, secure)][k]
+        ticks = round(duration_s * 50)
+        wall = duration_s / rtf
+        return {"uavs": n, "clock": "lockstep", "secure": secure, "rtf": rtf, "ticks": ticks, "bridge_wall_s": wall,
+                "cpu": {"cpu_ms_per_tick": 3.0 * n ** 1.2, "cores": 2, "machine_busy_cores": 1.5},
+                "memory": {"rss_mb": 100.0, "pss_mb": 30.0}}
+    return run, seen
+
+
+def test_lockstep_repeats_are_interleaved_and_their_median_is_the_figure(monkeypatch, tmp_path) -> None:
+    # GIVEN 5 secure and 5 insecure runs of 3 agents, one of 10 agents each
+    run, seen = _fake_lockstep({(3, True): [3.0, 9.0, 4.0, 5.0, 1.0], (3, False): [3.2, 9.5, 4.0, 5.0, 1.0],
+                                (10, True): [0.7], (10, False): [0.8]})
+    monkeypatch.setattr(swarm, "lockstep", run)
+    sizes = runner.Sizes(lockstep=((3, 10.0), (10, 4.0)), lockstep_insecure=((3, 10.0), (10, 4.0)),
+                         lockstep_repeats=((3, 5),), realtime_steps=())
+    out: dict[str, object] = {}
+    errors: dict[str, str] = {}
+    runner.swarm_part(out, sizes, errors, workdir=tmp_path)
+    # THEN secure and insecure alternate; the figure is the median, the pair ratio the median of pairs
+    assert seen == [(3, True), (3, False)] * 5 + [(10, True), (10, False)]
+    assert out["lockstep_rtf"] == {"3": 4.0, "10": 0.7}
+    assert out["lockstep_rtf_secure_vs_insecure"]["3"] == pytest.approx(  # type: ignore[index]
+        sorted([3.0 / 3.2, 9.0 / 9.5, 1.0, 1.0, 1.0])[2])
+    assert out["lockstep"]["3"]["repeats"]["rtf"] == [1.0, 3.0, 4.0, 5.0, 9.0]  # type: ignore[index]
+    # AND the CPU bound beside it: 2 cores x 20 ms per tick / CPU per tick
+    g = runner.goals(out)
+    cpu3 = 3.0 * 3 ** 1.2
+    assert g["lockstep_rtf@3"]["floor"] == pytest.approx(2 * 20.0 / cpu3) and "median of 5" in g["lockstep_rtf@3"]["measured"]
+    assert "run 1 of 5" in runner.expected_figures(out, sizes, parts=("swarm",))["lockstep_rtf@3"]
+
+
+def _fake_realtime(miss_by_n: dict[int, float]):  # type: ignore[no-untyped-def]
+    flown: list[int] = []
+
+    def run(n: int, *, duration_s: float, workdir: object, secure: bool = True) -> dict[str, object]:
+        flown.append(n)
+        busy = min(2.0, 0.07 * n)
+        return {"uavs": n, "clock": "realtime", "secure": True, "sustained": miss_by_n[n] < 0.01,
+                "window": {"miss_rate": miss_by_n[n], "agents_reporting": n, "min_rate_hz": 19.5,
+                           "per_agent": {"2": {}}},
+                "cpu": {"agents_cores": 0.06 * n, "machine_busy_cores": busy, "cores": 2, "agent_core_mean": 0.06},
+                "contacts": 0, "min_distance_m": 9.2, "overlap_time_s": 0.0, "separation_ok": True,
+                "memory": {"rss_mb": 100.0, "pss_mb": 30.0}}
+    return run, flown
+
+
+def test_realtime_goal_run_is_flown_after_a_search_that_stopped_below_it(monkeypatch, tmp_path) -> None:
+    # GIVEN a search 5, 10, 15 that misses at 10, and the goal of 30 agents
+    run, flown = _fake_realtime({5: 0.0, 10: 0.05, 15: 0.2, 30: 0.4})
+    monkeypatch.setattr(swarm, "realtime", run)
+    sizes = runner.Sizes(lockstep=(), lockstep_insecure=(), realtime_steps=(5, 10, 15), realtime_goal_agents=30)
+    out: dict[str, object] = {}
+    errors: dict[str, str] = {}
+    runner.swarm_part(out, sizes, errors, workdir=tmp_path)
+    # THEN the search stops at 10, the 30-agent run is flown and carries its row
+    assert flown == [5, 10, 30] and out["realtime_max_agents_20hz"] == 5
+    row = out["realtime"]["runs"]["30"]["row"]  # type: ignore[index]
+    assert row["in_search"] is False and row["miss_rate"] == 0.4 and row["contacts"] == 0
+    assert row["min_distance_m"] == 9.2 and row["cores_per_agent"] == pytest.approx(0.06)
+    assert row["agent_cpu_ms_per_s"] == pytest.approx(60.0)
+    assert "per_agent" not in out["realtime"]["runs"]["30"]["window"]  # type: ignore[index]
+    assert out["realtime_at_goal"]["agents"] == 30  # type: ignore[index]
+    text = runner.table({**out, "goals": runner.goals(out)})
+    assert "realtime 30 agents at 20 Hz (goal run)" in text and "contacts 0, min sep 9.2 m" in text
+    # AND the budget: with room for one small run besides the goal run's, the search yields to the goal
+    run, flown = _fake_realtime({5: 0.0, 10: 0.0, 15: 0.0, 30: 0.0})
+    monkeypatch.setattr(swarm, "realtime", run)
+    budget = runner._realtime_cost_s(sizes, 5) + runner._realtime_cost_s(sizes, 30) + 5.0
+    out = {}
+    runner.swarm_part(out, sizes, errors, workdir=tmp_path, budget_s=budget)
+    assert flown == [5, 30] and out["realtime"]["stopped_by_budget"] is True  # type: ignore[index]
 
 
 def test_cli_has_bench() -> None:
@@ -125,8 +296,8 @@ def _pos(v: object) -> bool:
 def test_whole_swarm_figures_secure_lockstep_insecure_pair_and_realtime(tmp_path) -> None:
     """The swarm part of `make bench` for real, at small sizes (about 30 s on 2 cores)."""
     # GIVEN lockstep 3 agents secure (the default), the same --insecure, realtime 3 agents 4 s
-    sizes = runner.Sizes(lockstep=((3, 3.0),), lockstep_insecure=((3, 3.0),), realtime_steps=(3,),
-                         realtime_duration_s=4.0)
+    sizes = runner.Sizes(lockstep=((3, 3.0),), lockstep_insecure=((3, 3.0),), lockstep_repeats=(), realtime_steps=(3,),
+                         realtime_duration_s=4.0, realtime_goal_agents=0)
     # WHEN the bench's own code runs them
     doc = runner.run_all(sizes, budget_s=600.0, workdir=tmp_path, parts=("swarm",))
     # THEN no section failed and every figure of these sizes is there and finite
@@ -178,7 +349,8 @@ def test_failed_swarm_sections_are_missing_figures_and_exit_1(tmp_path, monkeypa
 
     monkeypatch.setattr(swarm, "lockstep", broken)
     monkeypatch.setattr(swarm, "realtime", broken)
-    sizes = runner.Sizes(lockstep=((3, 1.0),), lockstep_insecure=((3, 1.0),), realtime_steps=(3,))
+    sizes = runner.Sizes(lockstep=((3, 1.0),), lockstep_insecure=((3, 1.0),), lockstep_repeats=(), realtime_steps=(3,),
+                         realtime_goal_agents=0)
     # WHEN the swarm part runs
     doc = runner.run_all(sizes, budget_s=600.0, workdir=tmp_path, parts=("swarm",))
     # THEN each figure is named missing with the error of the section that should make it
@@ -202,7 +374,7 @@ def test_failed_swarm_sections_are_missing_figures_and_exit_1(tmp_path, monkeypa
 
 def test_missing_figures_flags_non_finite_and_accepts_a_complete_quick_doc() -> None:
     doc = {"harness_rtf": {"3": float("nan")}, "memory_floor_mb": {}, "errors": {}}
-    sizes = runner.Sizes(harness=((3, 0.1),))
+    sizes = runner.Sizes(harness=((3, 0.1),), harness_array=())
     miss = runner.missing_figures(doc, sizes, parts=("harness", "memory"))
     assert "not a finite number" in miss["harness_rtf@3"] and "absent" in miss["memory_floor_mb"]
     doc = {"harness_rtf": {"3": 40.0}, "memory_floor_mb": {"python": {"rss_mb": 9.0}}, "errors": {}}
@@ -213,6 +385,10 @@ def test_missing_figures_flags_non_finite_and_accepts_a_complete_quick_doc() -> 
 
 
 def test_lockstep_plan_pairs_each_insecure_run_after_its_secure_run() -> None:
-    assert runner.lockstep_plan(runner.FULL)[:4] == [(3, 10.0, True), (3, 10.0, False), (10, 4.0, True),
-                                                     (10, 4.0, False)]
-    assert runner.lockstep_plan(runner.Sizes(lockstep=(), lockstep_insecure=((5, 1.0),))) == [(5, 1.0, False)]
+    plan = runner.lockstep_plan(runner.FULL)
+    # the 5 repeats of 3 agents alternate secure / --insecure, then 10 agents' pair, then 20 and 30 secure
+    assert plan[:12] == [(3, 10.0, True, i // 2, 5) if k % 2 == 0 else (3, 10.0, False, i // 2, 5)
+                         for k, i in enumerate(range(10))] + [(10, 4.0, True, 0, 1), (10, 4.0, False, 0, 1)]
+    assert [(p.n, p.secure) for p in plan[12:]] == [(20, True), (30, True)]
+    assert plan[1].section == "lockstep 3 agents, insecure, run 1 of 5" and plan[10].section == "lockstep 10 agents"
+    assert runner.lockstep_plan(runner.Sizes(lockstep=(), lockstep_insecure=((5, 1.0),))) == [(5, 1.0, False, 0, 1)]

@@ -13,7 +13,9 @@ MAVLink port offset, and stops all of it, also on error. Plots are not drawn.
   agent's status queryable (loop ticks, overruns, mean period): a tick is missed when
   its computation overran the period (`loop.overruns`) or when the loop ran fewer ticks
   than 20 Hz asks (it skips ahead when far behind). Separation: no contact and no time
-  with two safe-region cylinders overlapping (`summary.json` pairs).
+  with two safe-region cylinders overlapping (`summary.json` pairs). Each run carries the
+  CPU per agent: `cpu.agent_core_mean` (cores, CPU s per wall s) and
+  `cpu.agent_cpu_ms_per_s` (ms of CPU per agent per wall second), over the window.
 - `memory`: RSS / PSS / USS of each agent from /proc/<pid>/smaps_rollup during the run,
   and `memory_floor()`: the same for bare interpreters importing parts of the agent's
   stack, and for processes forked from one preloaded parent (a forkserver prototype).
@@ -239,6 +241,9 @@ async def fly(sc: Scenario, scenario_arg: str, *, clock: str, duration_s: float,
         "ground_station_cores": cores.get("bench"),
         "cores": os.cpu_count(),
     }
+    # per agent: cores (CPU s per wall s) and ms of CPU per agent per wall second
+    res["cpu"]["agent_cpu_ms_per_s"] = (res["cpu"]["agent_core_mean"] * 1e3
+                                        if res["cpu"]["agent_core_mean"] is not None else None)
     ours = sum(cores.values())
     res["cpu"]["other_cores"] = cpu.cores_busy - ours if cpu.cores_busy == cpu.cores_busy else None
     if res["ticks"] and res["bridge_wall_s"] and not realtime_window:
