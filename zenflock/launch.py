@@ -53,8 +53,16 @@ from zenflock import messages as msgs
 from zenflock.command_path import COMMAND_LEAD_S
 from zenflock.config import FaultSpec, Scenario, load_scenario
 from zenflock.errors import ConfigError, ZenflockError
+from zenflock.forkserver import READY_PREFIX as FORKSERVER_READY
+from zenflock.forkserver import (
+    ForkedProcess,
+    ForkRefusedError,
+    ForkServerClient,
+    command_room,
+    set_child_subreaper,
+)
 from zenflock.jsonio import write_json
-from zenflock.mav.ports import PortPlan
+from zenflock.mav.ports import UAV_ID_MAX, PortPlan
 from zenflock.net.zconfig import to_json5
 from zenflock.security import pki
 from zenflock.security import zenoh_secure as zs
@@ -63,7 +71,11 @@ from zenflock.security.runtime import NetSecurity, check_endpoints, default_rout
 log = logging.getLogger("zenflock.up")
 
 SHIPPED_BY_COUNT = {3: "default", 5: "v5", 10: "v10"}
-#: Scripted commands leave this many seconds of run time before they are due.
+#: ``--uavs N`` not shipped: a V of N is generated; at least 3 (a V), at most the MAVLink ids.
+UAVS_MIN = 3
+#: Setting this environment variable to 0 (or passing --no-fork-server) launches every
+#: agent as its own interpreter (exec), as before the fork server.
+FORK_SERVER_ENV = "ZENFLOCK_FORK_SERVER"
 
 
 @dataclasses.dataclass
@@ -71,7 +83,8 @@ class Child:
     """A process of the run, its log file and the line it printed when ready."""
 
     name: str
-    proc: asyncio.subprocess.Process
+    #: the process: started by exec, or forked by the fork server and adopted (same use)
+    proc: asyncio.subprocess.Process | ForkedProcess
     log_path: Path
     ready_line: str = ""
     _pump: asyncio.Task[None] | None = None
@@ -82,15 +95,26 @@ class Child:
 
 
 async def spawn(name: str, argv: list[str], *, logs: Path, ready_prefix: str | None, timeout_s: float,
-                env: dict[str, str] | None = None) -> Child:
+                env: dict[str, str] | None = None, via: ForkServerClient | None = None,
+                pass_fds: tuple[int, ...] = ()) -> Child:
     """Start a child process with stderr into logs/<name>.log and wait (bounded) for the
-    stdout line starting with ready_prefix; the rest of stdout goes to the log too."""
+    stdout line starting with ready_prefix; the rest of stdout goes to the log too.
+
+    `via`: fork it from that fork server (argv a ``python -m MODULE`` line it runs) instead
+    of exec: the same session, stdout, stderr, environment and command line, a child of
+    this process all the same."""
     log_path = logs / f"{name}.log"
     fh = log_path.open("ab")
     full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
-    proc = await asyncio.create_subprocess_exec(*argv, stdout=asyncio.subprocess.PIPE, stderr=fh, env=full_env,
-                                                start_new_session=True)
-    fh.close()
+    proc: asyncio.subprocess.Process | ForkedProcess
+    try:
+        if via is not None:
+            proc = await via.start(argv, env=full_env, stderr_fd=fh.fileno())
+        else:
+            proc = await asyncio.create_subprocess_exec(*argv, stdout=asyncio.subprocess.PIPE, stderr=fh,
+                                                        env=full_env, start_new_session=True, pass_fds=pass_fds)
+    finally:
+        fh.close()
     child = Child(name=name, proc=proc, log_path=log_path)
     assert proc.stdout is not None
 
@@ -201,6 +225,9 @@ class UpOptions:
     secure: bool = True
     #: the faults of scenario.faults that came from --kill-agent (the rest are the file's)
     cli_faults: tuple[FaultSpec, ...] = ()
+    #: fork the agents from one preloaded fork server (zenflock.forkserver) when it works;
+    #: False = every agent its own interpreter (--no-fork-server)
+    fork_server: bool = True
 
 
 class Run:
@@ -221,6 +248,13 @@ class Run:
         #: (run time, leader) whenever the ground-station view's leader changed (fallback
         #: of `leader_timeline` when run.mcap has no agent states)
         self.leader_seen: list[tuple[float, int]] = []
+        #: the fork server of the agents (not one of `children`: no process of the run's summary)
+        self.forkserver: Child | None = None
+        self.forkserver_client: ForkServerClient | None = None
+        self._subreaper_before: bool | None = None
+        self._forking: asyncio.Task[None] | None = None
+        #: summary.json `agent_launch`: how the agents were started
+        self.agent_launch: dict[str, Any] = {"mode": "exec", "reason": "fork server off (--no-fork-server)"}
 
     def _py(self, module: str, *args: str) -> list[str]:
         return [sys.executable, "-m", module, *args]
@@ -269,9 +303,22 @@ class Run:
                             + to_json5(settings), encoding="utf-8")
         self.client_json, self.gcs_json = client_json.resolve(), gcs_json.resolve()
         scen_arg = o.scenario_arg
+        agent_common = ["--scenario", scen_arg, "--swarm", sc.swarm, "--clock", o.clock, "--router", o.router,
+                        "--port-offset", str(o.port_offset), "--lockstep-timeout", str(o.lockstep_timeout_s),
+                        "--out", str(o.out), *security, *o.extra_agent_args]
+        agent_argvs = {u: self._py("onboard", "--uav", str(u), *agent_common,
+                                   *(self.net.agent_args(u) if self.net else ())) for u in sc.uav_ids}
+        # the fork server imports the agent's modules while the others start
+        forking = asyncio.create_task(self._start_fork_server(list(agent_argvs.values()))) if o.fork_server else None
+        self._forking = forking
         self._say(f"router {o.router}")
-        self.children["router"] = await spawn("router", self.router_argv(), logs=self.logs,
-                                              ready_prefix="ROUTER READY", timeout_s=20)
+        try:
+            self.children["router"] = await spawn("router", self.router_argv(), logs=self.logs,
+                                                  ready_prefix="ROUTER READY", timeout_s=20)
+        except BaseException:
+            if forking is not None:
+                await asyncio.gather(forking, return_exceptions=True)
+            raise
         if self.net is not None:
             self._say(f"link shaper: {o.net}")
             shaper = await spawn("shaper", self._py("zenflock.netem.shaper", *self.net.shaper_args(o.out)),
@@ -293,15 +340,54 @@ class Run:
         self._say("bridge")
         self.children["bridge"] = await spawn("bridge", self._py("sim_bridge", *bridge_args), logs=self.logs,
                                               ready_prefix="BRIDGE READY", timeout_s=30)
-        agent_common = ["--scenario", scen_arg, "--swarm", sc.swarm, "--clock", o.clock, "--router", o.router,
-                        "--port-offset", str(o.port_offset), "--lockstep-timeout", str(o.lockstep_timeout_s),
-                        "--out", str(o.out), *security, *o.extra_agent_args]
-        self._say(f"{len(sc.uav_ids)} agents: {', '.join(str(u) for u in sc.uav_ids)}")
-        starts = [spawn(f"agent{u}", self._py("onboard", "--uav", str(u), *agent_common,
-                                              *(self.net.agent_args(u) if self.net else ())), logs=self.logs,
-                        ready_prefix="AGENT READY", timeout_s=60) for u in sc.uav_ids]
+        if forking is not None:
+            await forking
+        how = (f"forked from fork server pid {self.forkserver.proc.pid}" if self.forkserver_client is not None
+               and self.forkserver is not None else "exec")
+        self._say(f"{len(sc.uav_ids)} agents ({how}): {', '.join(str(u) for u in sc.uav_ids)}")
+        starts = [self._spawn_agent(u, argv) for u, argv in agent_argvs.items()]
         for u, child in zip(sc.uav_ids, await asyncio.gather(*starts), strict=True):
             self.children[f"agent{u}"] = child
+
+    async def _start_fork_server(self, agent_argvs: list[list[str]]) -> None:
+        """Start the agents' fork server (zenflock.forkserver) and wait for it; on any
+        failure the agents are exec'd as before, and `agent_launch` says why."""
+        prev = set_child_subreaper(True)
+        if prev is None:
+            self.agent_launch = {"mode": "exec", "reason": "this process cannot be a child subreaper (prctl)"}
+            log.warning("fork server not used: %s", self.agent_launch["reason"])
+            return
+        self._subreaper_before = prev
+        ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        try:
+            argv = self._py("zenflock.forkserver", "--fd", str(theirs.fileno()), "--preload", "onboard.agent",
+                            "--cmdline-room", "." * command_room(agent_argvs))
+            self.forkserver = await spawn("forkserver", argv, logs=self.logs, ready_prefix=FORKSERVER_READY,
+                                          timeout_s=60, pass_fds=(theirs.fileno(),))
+        except (ZenflockError, OSError) as e:
+            ours.close()
+            self.agent_launch = {"mode": "exec", "reason": f"fork server did not start: {e}"}
+            log.warning("fork server not used (agents exec'd): %s", e)
+            self._say(f"fork server not used (agents exec'd): {e}")
+            return
+        finally:
+            theirs.close()
+        self.forkserver_client = ForkServerClient(ours, server_pid=self.forkserver.proc.pid)
+        self.agent_launch = {"mode": "fork server", "server_pid": self.forkserver.proc.pid,
+                             "ready": self.forkserver.ready_line, "exec_fallbacks": {}}
+
+    async def _spawn_agent(self, uav: int, argv: list[str]) -> Child:
+        """Agent `uav`: forked by the fork server if there is one, exec'd otherwise (also
+        when the server refuses this request: the refusal is logged and in `agent_launch`)."""
+        kw: dict[str, Any] = {"logs": self.logs, "ready_prefix": "AGENT READY", "timeout_s": 60}
+        via = self.forkserver_client
+        if via is not None and self.forkserver is not None and self.forkserver.running:
+            try:
+                return await spawn(f"agent{uav}", argv, via=via, **kw)
+            except ForkRefusedError as e:
+                log.warning("agent %d exec'd: %s", uav, e)
+                self.agent_launch.setdefault("exec_fallbacks", {})[str(uav)] = str(e)
+        return await spawn(f"agent{uav}", argv, **kw)
 
     def _say(self, text: str) -> None:
         if not self.o.quiet:
@@ -436,6 +522,15 @@ class Run:
         agents = [n for n in self.children if n.startswith("agent")]
         results = await asyncio.gather(*(stop_child(self.children[n]) for n in agents))
         codes.update(dict(zip(agents, results, strict=True)))
+        if self._forking is not None:  # a start that failed while the server was starting
+            await asyncio.gather(self._forking, return_exceptions=True)
+        if self.forkserver_client is not None:
+            self.forkserver_client.close()  # EOF: the server ends
+        if self.forkserver is not None:
+            self.agent_launch["server_exit_code"] = await stop_child(self.forkserver)
+        if self._subreaper_before is not None:
+            set_child_subreaper(self._subreaper_before)
+            self._subreaper_before = None
         for name in ("bridge", "recorder", "router", "shaper"):
             if name in self.children:
                 codes[name] = await stop_child(self.children[name])
@@ -677,6 +772,7 @@ def summarise(opts: UpOptions, run: Run, codes: dict[str, int | None]) -> dict[s
         "lost_airframes": lost_airframes,
         "zenoh_security": _security_summary(opts, agents, bridge),
         "exit_codes": codes,
+        "agent_launch": run.agent_launch,
         # non-zero exit codes other than the planned kills (informational: the verdict is
         # the safety criteria's)
         "unplanned_exits": {n: c for n, c in codes.items() if c not in (0, None) and n not in run.planned_kills},
@@ -739,8 +835,9 @@ async def up(opts: UpOptions) -> int:
 
 def add_parser(sub: Any) -> None:
     p = sub.add_parser("up", help="the main job: router, bridge, agents and ground commands as local processes")
-    p.add_argument("--uavs", type=int, choices=sorted(SHIPPED_BY_COUNT), default=None,
-                   help="shipped scenario by size: 3 (default), 5 or 10 UAVs")
+    p.add_argument("--uavs", type=int, default=None, metavar="N",
+                   help=f"size of the swarm: the shipped scenario of 3 (default), 5 or 10 UAVs; any other N "
+                        f"({UAVS_MIN}..{UAV_ID_MAX}) flies a generated V of N (written to OUT/scenario.toml)")
     p.add_argument("--scenario", default=None, help="shipped scenario name or TOML file (overrides --uavs)")
     p.add_argument("--clock", choices=("realtime", "lockstep"), default=None, help="default: the scenario's")
     p.add_argument("--duration", type=float, default=None, help="seconds of flight (default: the scenario's)")
@@ -761,6 +858,10 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--kill-agent", action="append", default=[], metavar="K@T",
                    help="fault agent_lost: SIGKILL UAV K's agent at run time T s, never restarted (its airframe "
                         "holds); repeatable, added to the scenario's [[fault]]s")
+    p.add_argument("--no-fork-server", action="store_true",
+                   help="start every agent as its own interpreter (exec) instead of forking them from one "
+                        "preloaded fork server (python -m zenflock.forkserver: the default, shares numpy/scipy/"
+                        f"zenoh/pymavlink pages between the agents); also {FORK_SERVER_ENV}=0")
     p.add_argument("--insecure", action="store_true",
                    help="INSECURE, for debugging: plain tcp/ Zenoh without TLS or access control, unsigned "
                         "MAVLink (secure is the default, keys in OUT/keys)")
@@ -821,8 +922,33 @@ def with_plant(sc: Scenario, plant: str, out: Path) -> tuple[Scenario, str]:
     return loads_scenario(path.read_text(encoding="utf-8"), source=str(path), default_name=sc.name), str(path)
 
 
+def generated_v(n: int, out: Path, *, clock: str | None) -> str:
+    """A V formation of n UAVs (zenflock.bench.scenarios, straight and level, the demo
+    swarm) written to OUT/scenario.toml for every process to load; its path. n outside
+    UAVS_MIN..UAV_ID_MAX (a V needs 3; MAVLink system ids and the port plan stop at 254)
+    is a ConfigError naming --uavs."""
+    from zenflock.bench.scenarios import to_toml, v_dict
+
+    if not UAVS_MIN <= n <= UAV_ID_MAX:
+        raise ConfigError("--uavs", f"{n}: a formation of {UAVS_MIN}..{UAV_ID_MAX} UAVs (MAVLink system ids and "
+                                    f"their UDP ports stop at {UAV_ID_MAX}), or a shipped size "
+                                    f"{sorted(SHIPPED_BY_COUNT)}")
+    d = v_dict(n, clock=clock or "lockstep", duration_s=60.0, swarm="demo")
+    d["name"] = f"v{n}_generated"
+    d["description"] = f"V of {n} UAVs generated by zenflock up --uavs {n}, straight and level at 600 m"
+    out.mkdir(parents=True, exist_ok=True)
+    path = (out / "scenario.toml").resolve()
+    path.write_text(to_toml(d), encoding="utf-8")
+    return str(path)
+
+
 def up_main(ns: argparse.Namespace) -> int:
-    name = ns.scenario or SHIPPED_BY_COUNT[ns.uavs or 3]
+    if ns.uavs is not None and ns.scenario is None and ns.uavs not in SHIPPED_BY_COUNT:
+        name = generated_v(ns.uavs, Path(ns.out), clock=ns.clock)
+        print(f"[up] --uavs {ns.uavs}: no shipped scenario of {ns.uavs} UAVs; generated a V of {ns.uavs} "
+              f"in {name}", flush=True)
+    else:
+        name = ns.scenario or SHIPPED_BY_COUNT[ns.uavs or 3]
     sc = load_scenario(name)
     if ns.uavs is not None and ns.scenario is not None and len(sc.uav_ids) != ns.uavs:
         raise ConfigError("--uavs", f"scenario {name!r} has {len(sc.uav_ids)} UAVs, not {ns.uavs}")
@@ -842,5 +968,6 @@ def up_main(ns: argparse.Namespace) -> int:
     opts = UpOptions(scenario=sc, scenario_arg=arg, clock=ns.clock or sc.clock, duration_s=duration_s,
                      out=Path(ns.out).resolve(), router=router, port_offset=ns.port_offset, seed=ns.seed,
                      lockstep_timeout_s=ns.lockstep_timeout, quiet=ns.quiet, net=ns.net,
-                     secure=secure, cli_faults=cli_faults)
+                     secure=secure, cli_faults=cli_faults,
+                     fork_server=not (ns.no_fork_server or os.environ.get(FORK_SERVER_ENV, "1").strip() == "0"))
     return asyncio.run(up(opts))
