@@ -1,0 +1,663 @@
+"""Array harness: every UAV of a point-mass scenario stepped at once as numpy arrays.
+
+A fast path for large N, beside the exact harness (`sim_bridge.harness.Harness`, one
+`AgentCore` per UAV, the bridge's MAVLink and Zenoh payloads in between), which stays the
+reference of the one-system equivalence test. This one flies the same law on the same
+point-mass plant in the same lockstep order, with arrays of shape (N, ...) instead of
+objects, and the vertical APF and the neighbour repulsion coupled only through the pairs a
+spatial grid finds (`grid_pairs`), so a tick costs O(N), not O(N^2).
+
+Frame: local ENU (x east, y north, h up), metres, m/s, m/s^2; headings degrees clockwise
+from north; t in seconds of simulated time. UAV arrays are in ascending id (index n is the
+n-th smallest id), which is the order the exact path sums in.
+
+Tick k at t_k = k dt (the exact harness' order):
+1. the scripted commands due at t_k (leader and formation commands, effective at at_s);
+2. truth (ground velocity = air velocity + the current wind); the sensors due at t_k
+   (GPS, baro, airspeed on their own schedules k / rate from t = 0);
+3. the own-state Kalman filter of every UAV (onboard.core.estimator's equations, batched);
+4. the decisions (every UAV reads every other's estimate stamped t_k: lockstep, no
+   latency, as the exact harness publishes each tick):
+   * vertical, follower i: Eq. 20, T_i/m = f_form_i + f_ca_i, with the consensus term of
+     Eqs. 18/19/21, f_form_i = -sum_j a_ij [gamma0 (hh_i - hh_j) + gamma1 (vh_i - vh_j)],
+     hh = h - d (over i's graph neighbours and the leader, to which every follower is
+     linked, as `FlightController.step` links one whose configured leader is not a
+     neighbour), and the improved APF of Eqs. 9-14,
+     f_ca_i = 2/(N_all-1) sum_{j != i} -dU_ij/dh_i (`vertical_apf.pair_force_unchecked`),
+     clipped to +-max_accel;
+   * horizontal, follower: slot tracking (`horizontal.slot_accel`, the slot of
+     `slots.slot_offset` by sorted follower id), the follower's radial last-resort obstacle
+     field, the neighbour repulsion (Khatib form inside neighbour_margin_m while
+     |dh| <= Dh), saturated to max_lateral_accel;
+   * the leader (one UAV): the very `FlightController` of onboard.core on its estimate
+     (altitude hold on its command, course keeping, the footprint obstacle field), with
+     the geofence of `AgentCore.effective_command`;
+5. the setpoints latched by the autopilot stand-ins, the wind stepped, the airframes
+   integrated (`sim_bridge.plant.Airframe.step`'s sub-steps, limits and integration,
+   vectorised).
+
+Pairs. Under the default overlap test "and" (params.vertical.overlap_test, Eq. 9: the
+safe-region cylinders overlap when |dh| <= Dh AND l <= 2r) a pair further apart than 2r
+horizontally has U_ij = 0, and the neighbour repulsion vanishes beyond neighbour_margin_m;
+so only pairs within R = max(2r, neighbour_margin_m) couple. With square cells of side
+c >= R, |x_i - x_j| <= R <= c gives |floor(x_i/c) - floor(x_j/c)| <= 1 (and so for y):
+every such pair lies in the same or an adjacent cell, and searching the 3 x 3 cells round
+each UAV finds all of them. The grid is exact, not an approximation. Under the literal
+"or" a pair at any horizontal distance couples while |dh| <= Dh, so no grid can bound it:
+that reading takes the all-pairs path (O(N^2), as the exact harness).
+
+Deviations from the exact path (stated, measured in tests/test_array_harness.py):
+* no MAVLink or JSON in between: the exact path's sensor messages carry lat/lon in 1e-7
+  deg (~1 cm), altitude in mm, velocity in cm/s and setpoints in float32; here every value
+  stays float64 (the GPS accuracy fields are rounded to cm as HIL_GPS carries them);
+* the sensor noise has the same model and rates but its own random stream (one seeded
+  Generator for all UAVs), so a noisy run is statistically, not sample by sample, the
+  exact one; the heading sensor is not drawn (nothing in the law reads it: a state's
+  heading is its course over ground);
+* the Kalman filter's covariance P (7, 7) is one for all UAVs: the filter is linear, every
+  UAV starts at the same fix time with the same R and takes its measurements on the same
+  schedule, so P, and the gain K, do not depend on the data and are the same for every
+  UAV (the states x are (N, 7));
+* refused with a ValueError naming the feature, rather than flown differently: a JSBSim
+  plant (`plant`), faults (lost agents), swarm and sim commands, a GPS dropout at t = 0,
+  a delay model; the autopilot's hold (failsafe) is never entered, as every UAV commands
+  every tick.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.common import Q_discrete_white_noise
+
+from onboard.core import horizontal as hz
+from onboard.core.controller import FlightController
+from onboard.core.estimator import DIM_X, IDX_B, OwnStateEstimator
+from onboard.core.graph import FormationGraph
+from onboard.core.slots import slot_offset
+from onboard.core.types import KinematicState, LeaderCommand, Obstacle
+from sim_bridge.harness import HarnessResult
+from sim_bridge.plant import MAX_SUBSTEP_S
+from sim_bridge.sensors import SCHEDULE_EPS_S
+from sim_bridge.wind import WindModel
+from zenflock import messages as msgs
+from zenflock.config import Scenario
+from zenflock.errors import CommandRejectedError
+from zenflock.evaluation import Trajectories
+from zenflock.validate import validate_formation_command, validate_leader_command
+
+__all__ = ["ArrayHarness", "all_pairs", "grid_pairs", "pair_radius_m"]
+
+Progress = Callable[[float, float], None]
+_EPS = 1e-9
+_LEADER_TURN_TAU_S = 0.2  # onboard.core.agent_core.LEADER_TURN_TAU_S
+_AIRSPEED_TAU_S = 0.2  # OwnStateEstimator's airspeed_tau_s default
+_H_GPS = np.hstack([np.eye(6), np.zeros((6, 1))])
+_H_BARO = np.array([[0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]])
+#: the half of the 3 x 3 neighbourhood that visits every unordered pair of cells once
+_HALF_NEIGHBOURHOOD = ((0, 0), (1, -1), (1, 0), (1, 1), (0, 1))
+
+
+# ---------------------------------------------------------------------------- pairs
+def grid_pairs(xy_m: np.ndarray, radius_m: float, *, cell_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Every pair (i, j), i < j, of the points xy_m (N, 2) (m, ENU) whose horizontal
+    distance hypot(dx, dy) is <= radius_m, by a uniform grid of square cells of side
+    cell_m (default radius_m; must be >= radius_m, see the module docstring for why the
+    3 x 3 cells round a point then hold every partner). Returns (i, j), int arrays of the
+    same length, sorted by (i, j). Cost O(N + pairs) after an O(N log N) sort."""
+    xy = np.asarray(xy_m, dtype=float)
+    n = xy.shape[0]
+    c = float(radius_m if cell_m is None else cell_m)
+    if not (math.isfinite(c) and c > 0.0 and c >= radius_m):
+        raise ValueError(f"grid_pairs: cell_m must be finite, > 0 and >= radius_m ({radius_m}), got {c}")
+    if n < 2:
+        empty = np.zeros(0, dtype=np.intp)
+        return empty, empty
+    if not np.all(np.isfinite(xy)):
+        raise ValueError("grid_pairs: non-finite position")
+    cell = np.floor(xy / c).astype(np.int64)
+    cell -= cell.min(axis=0) - 1  # cells from 1: a neighbour's cy - 1 >= 0
+    width = int(cell[:, 1].max()) + 2  # cy + 1 < width: keys of different cells never alias
+    key = cell[:, 0] * width + cell[:, 1]
+    order = np.argsort(key, kind="stable")
+    skey = key[order]
+    offs = np.array([dx * width + dy for dx, dy in _HALF_NEIGHBOURHOOD], dtype=np.int64)
+    target = (key[:, None] + offs[None, :]).ravel()  # (N * 5,) cells to search, point-major
+    lo = np.searchsorted(skey, target, side="left")
+    hi = np.searchsorted(skey, target, side="right")
+    counts = hi - lo
+    total = int(counts.sum())
+    if total == 0:
+        empty = np.zeros(0, dtype=np.intp)
+        return empty, empty
+    src = np.repeat(np.arange(target.size), counts)  # which (point, offset) each candidate comes from
+    start = np.cumsum(counts) - counts
+    j = order[lo[src] + (np.arange(total) - start[src])]
+    i = src // len(offs)
+    same_cell = (src % len(offs)) == 0
+    keep = np.where(same_cell, j > i, True)
+    i, j = i[keep], j[keep]
+    d = np.hypot(xy[i, 0] - xy[j, 0], xy[i, 1] - xy[j, 1])
+    near = d <= radius_m
+    i, j = i[near], j[near]
+    a, b = np.minimum(i, j), np.maximum(i, j)
+    srt = np.lexsort((b, a))
+    return a[srt], b[srt]
+
+
+def all_pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every pair (i, j), i < j, of n points: the literal "or" reading's path (O(N^2))."""
+    return np.triu_indices(n, 1)
+
+
+def pair_radius_m(scenario: Scenario) -> float:
+    """Horizontal distance (m) beyond which two UAVs do not couple under the "and" test:
+    max(2r, neighbour_margin_m) (Eq. 9's 2r, the neighbour repulsion's margin)."""
+    return max(2.0 * scenario.vertical.safe_radius_m, scenario.guidance.neighbour_margin_m)
+
+
+# ---------------------------------------------------------------------------- the run
+@dataclass
+class _Schedule:
+    """Due instants k / rate_hz, k = 0, 1, ... (`sim_bridge.sensors`' schedule: at most
+    one sample per call, within SCHEDULE_EPS_S)."""
+
+    rate_hz: float
+    k: int = 0
+
+    def due(self, t_s: float) -> bool:
+        if self.k / self.rate_hz > t_s + SCHEDULE_EPS_S:
+            return False
+        k_last = math.floor((t_s + SCHEDULE_EPS_S) * self.rate_hz)
+        while (k_last + 1) / self.rate_hz <= t_s + SCHEDULE_EPS_S:
+            k_last += 1
+        while k_last / self.rate_hz > t_s + SCHEDULE_EPS_S:
+            k_last -= 1
+        self.k = k_last + 1
+        return True
+
+
+def _refuse_unsupported(sc: Scenario) -> None:
+    for u in sc.uavs:
+        plant, _ = sc.plant_of(u.id)
+        if plant != "point-mass":
+            raise ValueError(f"ArrayHarness: plant {plant!r} of UAV {u.id} is not supported (plant: only "
+                             f"'point-mass'; fly it with sim_bridge.harness.Harness)")
+    if sc.faults:
+        raise ValueError(f"ArrayHarness: faults ({', '.join(f.kind for f in sc.faults)}) are not supported")
+    for c in sc.commands:
+        if c.kind not in ("leader", "formation"):
+            raise ValueError(f"ArrayHarness: scripted {c.kind!r} commands (at {c.at_s:g} s) are not supported "
+                             f"(only leader and formation commands)")
+    if any(a <= 0.0 <= b for a, b in sc.sensors.gps_dropouts_s):
+        raise ValueError("ArrayHarness: sensors.gps_dropouts_s covering t = 0 is not supported "
+                         "(every filter must start on the fix at t = 0)")
+
+
+class ArrayHarness:
+    """Runs a point-mass scenario with all UAVs as arrays (module docstring).
+
+    avoidance: the law, as `Harness`'s ("composite", "improved", "classic", "off");
+    seed: the sensor noise and gust streams (default the scenario's); sample_every: keep
+    every n-th tick, as `Harness`."""
+
+    def __init__(self, scenario: Scenario, *, avoidance: hz.Avoidance = "composite", seed: int | None = None,
+                 sample_every: int = 5) -> None:
+        _refuse_unsupported(scenario)
+        sc = scenario
+        self.scenario = sc
+        self.avoidance = avoidance
+        self.seed = sc.seed if seed is None else seed
+        self.sample_every = max(1, sample_every)
+        self.dt_s = 1.0 / sc.control_rate_hz
+        self.ids = list(sc.uav_ids)
+        n = len(self.ids)
+        self.n = n
+        self.graph = FormationGraph(sc.leader_id, self.ids, sc.edges if sc.edges is not None else
+                                    FormationGraph.complete(self.ids, sc.leader_id).edges)
+        self.leader_id = sc.leader_id
+        index = {u: k for k, u in enumerate(self.ids)}
+        self.li = index[self.leader_id]
+        self.followers = [u for u in self.ids if u != self.leader_id]
+        self.fi = np.array([index[u] for u in self.followers], dtype=np.intp)  # follower rows
+        # follower-follower edges (rows); every follower is also linked to the leader
+        fe = [(index[a], index[b]) for a, b in sorted(self.graph.edges)
+              if a != self.leader_id and b != self.leader_id]
+        self.ea = np.array([a for a, _ in fe], dtype=np.intp)
+        self.eb = np.array([b for _, b in fe], dtype=np.intp)
+        self.formation = sc.formation
+        self.vertical = sc.vertical
+        self.controller = FlightController(uav_id=self.leader_id, graph=self.graph, vertical=sc.vertical,
+                                           formation=sc.formation, guidance=sc.guidance, safety=sc.safety,
+                                           avoidance=avoidance)
+        self.command = LeaderCommand(sc.leader_command.altitude_m, sc.leader_command.heading_deg,
+                                     sc.leader_command.airspeed_mps, sc.leader_command.waypoint)
+        self.geofence_active = False
+        self.geofence_breaches = 0
+        self._set_slots()
+        # plant state (N,): position, airspeed, heading psi (rad), flight-path gamma (rad)
+        af = sc.airframe
+        specs = sorted(sc.uavs, key=lambda u: u.id)
+        self.pos = np.array([[u.x_m, u.y_m, u.h_m] for u in specs], dtype=float)
+        self.v = np.clip(np.array([u.airspeed_mps for u in specs], dtype=float), af.airspeed_min_mps,
+                         af.airspeed_max_mps)
+        self.psi = np.radians(np.array([u.heading_deg for u in specs], dtype=float))
+        self.gamma = np.zeros(n)
+        self.sp = np.zeros((n, 3))  # the autopilots' latched setpoints (m/s^2 ENU)
+        # sensors, wind: one seeded stream each
+        ss = np.random.SeedSequence([int(self.seed), 0xA77A])
+        wind_ss, sens_ss = ss.spawn(2)
+        self.wind = WindModel(sc.wind, np.random.default_rng(wind_ss))
+        self.rng = np.random.default_rng(sens_ss)
+        s = sc.sensors
+        self._gps = _Schedule(s.gps_rate_hz)
+        self._baro = _Schedule(s.baro_rate_hz)
+        self._airspeed = _Schedule(s.baro_rate_hz)
+        self.baro_bias = np.zeros(n)
+        self._baro_bias_t: float | None = None
+        # own-state filter: x (N, 7), one P (7, 7) (module docstring)
+        est = OwnStateEstimator.for_models(s, sc.wind)
+        self._q_a, self._q_b = est.accel_psd_m2ps3, est.baro_drift_psd_m2ps
+        self._sigma_b0, self._max_pos_sigma = est.baro_bias_sigma0_m, est.max_pos_sigma_m
+        self.x = np.zeros((n, DIM_X))
+        self.P = np.zeros((DIM_X, DIM_X))
+        self.initialised = False
+        self._est_t: float | None = None
+        self._model_dt: float | None = None
+        self.airspeed_est = np.full(n, np.nan)
+        self._airspeed_t = 0.0
+        self._leader_heading: tuple[float, float] | None = None
+        self.leader_turn_rate_dps = 0.0
+        self.script = sorted(sc.commands, key=lambda c: c.at_s)
+        self.replies: list[tuple[float, str, bool, str]] = []  # (at_s, kind, accepted, reason)
+        self.obstacles = [(ob.appear_s, ob.to_obstacle()) for ob in sorted(sc.obstacles, key=lambda o: o.oid)]
+        self.counters = {"ticks": 0, "pairs_max": 0, "geofence_breaches": 0}
+        self._setup_pairs()
+
+    # ------------------------------------------------------------------ configuration
+    def _set_slots(self) -> None:
+        """Slot (along_m, right_m) of every follower: canonical slot k for the k-th smallest
+        follower id (`slots.slot_offset`, the agents' common start plan)."""
+        sp = self.formation.spacing_m
+        offs = np.array([slot_offset(k, sp) for k in range(len(self.followers))], dtype=float).reshape(-1, 2)
+        self.slot_along, self.slot_right = offs[:, 0], offs[:, 1]
+        # Eq. 19's d_i of every UAV (the leader's is 0)
+        d = np.zeros(self.n)
+        for k, u in enumerate(self.ids):
+            if u != self.leader_id:
+                d[k] = self.controller.offset_of(u, self.leader_id)
+        self.d = d
+
+    def _setup_pairs(self) -> None:
+        v = self.vertical
+        self.literal_or = v.overlap_test == "or"
+        self.pair_radius = pair_radius_m(dataclasses.replace(self.scenario, vertical=v))
+
+    # ------------------------------------------------------------------ commands
+    def _apply_script(self, t: float) -> None:
+        """The scripted commands effective at t (at_s <= t), as the command path applies
+        them: checked (a refused one is recorded, not applied), unset fields kept."""
+        sc = self.scenario
+        while self.script and self.script[0].at_s <= t + _EPS:
+            c = self.script.pop(0)
+            try:
+                if c.kind == "leader":
+                    validate_leader_command(c.message, safety=sc.safety, airframe=sc.airframe)
+                    self.command = c.message.applied_to(self.command)
+                else:
+                    m = c.message
+                    validate_formation_command(m, uav_ids=sc.uav_ids, safety=sc.safety)
+                    self._formation(m)
+            except CommandRejectedError as e:
+                self.replies.append((c.at_s, c.kind, False, str(e)))
+                continue
+            self.replies.append((c.at_s, c.kind, True, ""))
+
+    def _formation(self, m: msgs.FormationCommand) -> None:
+        """`AgentCore.set_formation` on every agent at once."""
+        f = dataclasses.replace(self.formation, shape=m.shape, spacing_m=m.spacing_m)
+        if m.altitude_offsets_m is not None:
+            f = dataclasses.replace(f, altitude_offsets_m=dict(m.altitude_offsets_m))
+        v = self.vertical
+        g = m.gains
+        if g is not None:
+            v = dataclasses.replace(v, gamma0=v.gamma0 if g.gamma0 is None else g.gamma0,
+                                    gamma1=v.gamma1 if g.gamma1 is None else g.gamma1,
+                                    k_h=v.k_h if g.k_h is None else g.k_h)
+        self.formation, self.vertical = f, v
+        self.controller.formation, self.controller.vertical = f, v
+        self._set_slots()
+        self._setup_pairs()
+
+    # ------------------------------------------------------------------ estimation
+    def _model(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """F (7, 7), B (7, 3), Q (7, 7) of `OwnStateEstimator._model` for a step of dt (s)."""
+        if self._model_dt is None or abs(dt - self._model_dt) > 1e-9 * dt:
+            F = np.eye(DIM_X)
+            F[0:3, 3:6] = dt * np.eye(3)
+            B = np.zeros((DIM_X, 3))
+            B[0:3, :] = 0.5 * dt * dt * np.eye(3)
+            B[3:6, :] = dt * np.eye(3)
+            Q = np.zeros((DIM_X, DIM_X))
+            # Q_kin = G G^T (q_a / dt), order [x y h vx vy vh]
+            Q[0:6, 0:6] = Q_discrete_white_noise(dim=2, dt=dt, var=self._q_a / dt, block_size=3, order_by_dim=False)
+            # Q_b = q_b dt
+            Q[IDX_B, IDX_B] = self._q_b * dt
+            self._F, self._FT, self._BT, self._Q, self._model_dt = F, F.T.copy(), B.T.copy(), Q, dt
+        return self._F, self._BT, self._Q
+
+    def _update(self, z: np.ndarray, H: np.ndarray, R: np.ndarray) -> None:
+        """Kalman update of every UAV with z (N, m), H (m, 7), R (m, m) (filterpy's form):
+        y = z - H x ; S = H P H^T + R ; K = P H^T S^-1 ; x = x + K y ;
+        P = (I - K H) P (I - K H)^T + K R K^T  (P and K shared, module docstring)."""
+        P = self.P
+        PHT = P @ H.T
+        S = H @ PHT + R
+        K = PHT @ np.linalg.inv(S)
+        self.x += (z - self.x @ H.T) @ K.T
+        I_KH = np.eye(DIM_X) - K @ H
+        self.P = I_KH @ P @ I_KH.T + K @ R @ K.T
+
+    def _estimate(self, t: float, truth_pos: np.ndarray, truth_vel: np.ndarray) -> None:
+        """Predict every filter to t with its last setpoint, then the measurements due at
+        t (GPS, baro: onboard.core.estimator; airspeed: its low-pass)."""
+        s = self.scenario.sensors
+        n = self.n
+        if self._est_t is not None and t > self._est_t and self.initialised:
+            F, BT, Q = self._model(t - self._est_t)
+            # x = F x + B u ;  P = F P F^T + Q
+            self.x = self.x @ self._FT + self.sp_cmd @ BT
+            self.P = F @ self.P @ self._FT + Q
+        self._est_t = t if self._est_t is None else max(self._est_t, t)
+        if self._gps.due(t) and not any(a <= t <= b for a, b in s.gps_dropouts_s):
+            noise = self.rng.standard_normal((n, 6))
+            sig = np.array([s.gps_pos_sigma_m, s.gps_pos_sigma_m, s.gps_alt_sigma_m,
+                            s.gps_vel_sigma_mps, s.gps_vel_sigma_mps, s.gps_vel_sigma_mps])
+            z = np.hstack([truth_pos, truth_vel]) + noise * sig
+            hacc, vacc = round(s.gps_pos_sigma_m * 100.0) / 100.0, round(s.gps_alt_sigma_m * 100.0) / 100.0
+            sacc = s.gps_vel_sigma_mps
+            if hacc > 0.0 and vacc > 0.0 and sacc > 0.0:  # else refused, as update_gps does
+                r = np.array([hacc, hacc, vacc, sacc, sacc, sacc]) ** 2
+                if not self.initialised:
+                    # x0 = [z_gps, 0] ;  P0 = diag(R_gps, sigma_b0^2)
+                    self.x[:, :6] = z
+                    self.P = np.diag([*r, self._sigma_b0**2])
+                    self.initialised = True
+                else:
+                    self._update(z, _H_GPS, np.diag(r))
+        if self._baro.due(t):
+            noise = self.rng.standard_normal((n, 2))
+            if self._baro_bias_t is not None:
+                # b_{k+1} = b_k + q sqrt(dt) n   (random walk)
+                self.baro_bias += s.baro_drift_sigma_m_per_sqrt_s * math.sqrt(max(0.0, t - self._baro_bias_t)) * noise[:, 0]
+            self._baro_bias_t = t
+            if self.initialised and s.baro_sigma_m > 0.0:
+                z = (truth_pos[:, 2] + self.baro_bias + s.baro_sigma_m * noise[:, 1])[:, None]
+                self._update(z, _H_BARO, np.array([[s.baro_sigma_m**2]]))
+        if self._airspeed.due(t):
+            tas = self.v + s.airspeed_sigma_mps * self.rng.standard_normal(n)
+            if np.isnan(self.airspeed_est[0]):
+                self.airspeed_est = tas
+            else:
+                alpha = 1.0 - math.exp(-max(0.0, t - self._airspeed_t) / _AIRSPEED_TAU_S)
+                self.airspeed_est = self.airspeed_est + alpha * (tas - self.airspeed_est)
+            self._airspeed_t = t
+
+    @property
+    def valid(self) -> bool:
+        """The estimates' validity (`OwnStateEstimator.valid`; one P for all)."""
+        return self.initialised and math.sqrt(max(self.P[0, 0], self.P[1, 1])) <= self._max_pos_sigma
+
+    # ------------------------------------------------------------------ decisions
+    def _leader_command(self, own: KinematicState) -> LeaderCommand:
+        """`AgentCore.effective_command` of the leader in formation mode: the command, or
+        home (the origin) while the geofence is active (on beyond 90 %, off inside 80 % of
+        the radius)."""
+        r = math.hypot(own.x_m, own.y_m)
+        limit = self.scenario.safety.geofence_radius_m
+        if r > 0.9 * limit and not self.geofence_active:
+            self.geofence_active = True
+            self.counters["geofence_breaches"] += 1
+        elif r < 0.8 * limit:
+            self.geofence_active = False
+        if self.geofence_active:
+            c = self.command
+            return LeaderCommand(c.altitude_m, c.heading_deg, c.airspeed_mps, waypoint=(0.0, 0.0))
+        return self.command
+
+    def _track_leader_turn(self, leader: KinematicState) -> None:
+        """The followers' low-passed turn rate of the leader (deg/s), `AgentCore._track_leader_turn`
+        (every follower sees the same leader state, so one value serves them all)."""
+        if leader.ground_speed_mps < 1.0:
+            return
+        if self._leader_heading is not None:
+            t0, h0 = self._leader_heading
+            dt = leader.stamp_s - t0
+            if dt > 1e-6:
+                rate = hz.wrap_deg(leader.heading_deg - h0) / dt
+                alpha = min(1.0, dt / _LEADER_TURN_TAU_S)
+                self.leader_turn_rate_dps += alpha * (rate - self.leader_turn_rate_dps)
+        self._leader_heading = (leader.stamp_s, leader.heading_deg)
+
+    def _pairs(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.literal_or:
+            return all_pairs(self.n)
+        return grid_pairs(xy, self.pair_radius)
+
+    def _decide(self, t: float, live_obs: list[Obstacle]) -> tuple[np.ndarray, np.ndarray]:
+        """Setpoints (N, 3) m/s^2 ENU of every UAV from the estimates at t, and f_ca (N,)."""
+        sc = self.scenario
+        g, v, sf = sc.guidance, self.vertical, sc.safety
+        x = self.x
+        n = self.n
+        valid = self.valid
+        li = self.li
+        out = np.zeros((n, 3))
+        fca = np.zeros(n)
+        lx = x[li]
+        leader = KinematicState(self.leader_id, t, float(lx[0]), float(lx[1]), float(lx[2]), float(lx[3]),
+                                float(lx[4]), float(lx[5]), valid=valid)
+        if valid:
+            self._track_leader_turn(leader)
+        # ---- the leader: the core's own controller (peers unused by a leader without hazards)
+        lo = self.controller.step(
+            t_s=t, own=leader, peers={}, leader_id=self.leader_id, command=self._leader_command(leader),
+            obstacles=live_obs, live_followers=self.followers,
+            airspeed_mps=float(self.airspeed_est[li]) if not math.isnan(self.airspeed_est[li]) else None,
+        )
+        out[li] = (lo.setpoint.ax_mps2, lo.setpoint.ay_mps2, lo.setpoint.ah_mps2)
+        if not self.followers:
+            return out, fca
+        if not valid:
+            # no valid leader state (never after the first fix): not modelled
+            raise ValueError("ArrayHarness: the estimates are not valid (no GPS fix yet)")
+        fi = self.fi
+        px, py, ph, vx, vy, vh = x[:, 0], x[:, 1], x[:, 2], x[:, 3], x[:, 4], x[:, 5]
+        # ---- vertical: Eqs. 18/19/21 over the graph and the leader link
+        hh = ph - self.d
+        e_pos = hh[fi] - hh[li]
+        e_vel = vh[fi] - vh[li]
+        if self.ea.size:
+            dp = hh[self.ea] - hh[self.eb]
+            dv = vh[self.ea] - vh[self.eb]
+            e_pos = e_pos + (np.bincount(self.ea, dp, n) - np.bincount(self.eb, dp, n))[fi]
+            e_vel = e_vel + (np.bincount(self.ea, dv, n) - np.bincount(self.eb, dv, n))[fi]
+        ah = -(v.gamma0 * e_pos + v.gamma1 * e_vel)
+        # ---- pairs (grid under "and", all pairs under "or")
+        pi, pj = self._pairs(x[:, :2])
+        self.counters["pairs_max"] = max(self.counters["pairs_max"], int(pi.size))
+        ddx, ddy = px[pi] - px[pj], py[pi] - py[pj]
+        dh = ph[pi] - ph[pj]
+        dist = np.hypot(ddx, ddy)
+        if self.avoidance == "composite" and pi.size:
+            # Eq. 9's overlap test, then -dU_ij/dh_i of Eq. 13 (pair_force_unchecked); i < j
+            # by index = by id, so at dh == 0 i (the smaller id) goes down, j up
+            vert = np.abs(dh) <= v.safe_height_m
+            horiz = dist <= 2.0 * v.safe_radius_m
+            on = (vert | horiz) if self.literal_or else (vert & horiz)
+            s1 = np.abs(dh[on]) + 1.0
+            mag = v.k_h * (1.0 / s1 - 1.0 / (v.safe_height_m + 1.0)) / (s1 * s1)
+            f = np.where(dh[on] > 0.0, mag, -mag)
+            f_all = np.bincount(pi[on], f, n) - np.bincount(pj[on], f, n)
+            # Eq. 13 with Eqs. 10-12: U_ij counted in U_i and U_j, each over N_all - 1
+            f_ca = 2.0 / (n - 1) * f_all[fi]
+            fca[fi] = f_ca
+            ah = ah + f_ca
+        ah = np.clip(ah, -v.max_accel_mps2, v.max_accel_mps2)
+        # ---- horizontal: slot tracking (horizontal.slot_accel)
+        (fx, fy), (rx_, ry_) = hz.forward_right(leader.heading_deg)
+        rx = self.slot_along * fx + self.slot_right * rx_
+        ry = self.slot_along * fy + self.slot_right * ry_
+        w = -math.radians(self.leader_turn_rate_dps)
+        vsx = leader.vx_mps - w * ry
+        vsy = leader.vy_mps + w * rx
+        ax = g.slot_kp * (leader.x_m + rx - px[fi]) + g.slot_kd * (vsx - vx[fi]) - w * vsy
+        ay = g.slot_kp * (leader.y_m + ry - py[fi]) + g.slot_kd * (vsy - vy[fi]) + w * vsx
+        # ---- the follower's radial last-resort obstacle field (horizontal.classic_obstacle_accel)
+        if self.avoidance != "off":
+            for ob in live_obs:
+                ox, oy = px[fi] - ob.x_m, py[fi] - ob.y_m
+                d = np.hypot(ox, oy)
+                hf = ph[fi]
+                sensed = ((d - ob.radius_m <= sf.sensing_range_m) & (ob.base_m - v.safe_height_m <= hf)
+                          & (hf <= ob.top_m + v.safe_height_m))
+                rho = d - ob.radius_m
+                rho0 = g.follower_obstacle_influence_m
+                rr = np.maximum(rho, 1.0)
+                mag = np.where(sensed & (rho < rho0) & (d >= _EPS), g.obstacle_gain * (1.0 / rr - 1.0 / rho0) / (rr * rr), 0.0)
+                dd = np.maximum(d, _EPS)
+                ax = ax + mag * ox / dd
+                ay = ay + mag * oy / dd
+            # ---- neighbour repulsion (horizontal.neighbour_accel), followers only
+            if pi.size:
+                near = (np.abs(dh) <= v.safe_height_m) & (dist < g.neighbour_margin_m)
+                if near.any():
+                    a, b, dxn, dyn, dn = pi[near], pj[near], ddx[near], ddy[near], dist[near]
+                    rho = np.maximum(dn, 0.5)
+                    mag = g.neighbour_gain * (1.0 / rho - 1.0 / g.neighbour_margin_m) / (rho * rho)
+                    coincident = dn < _EPS
+                    # coincident: the larger id (b) is pushed east, a west
+                    ux = np.where(coincident, -1.0, dxn / np.where(coincident, 1.0, dn))
+                    uy = np.where(coincident, 0.0, dyn / np.where(coincident, 1.0, dn))
+                    nx = np.bincount(a, mag * ux, n) - np.bincount(b, mag * ux, n)
+                    ny = np.bincount(a, mag * uy, n) - np.bincount(b, mag * uy, n)
+                    ax = ax + nx[fi]
+                    ay = ay + ny[fi]
+        # saturate (horizontal.saturate)
+        norm = np.hypot(ax, ay)
+        scale = np.where(norm > g.max_lateral_accel_mps2, g.max_lateral_accel_mps2 / np.maximum(norm, _EPS), 1.0)
+        out[fi, 0] = ax * scale
+        out[fi, 1] = ay * scale
+        out[fi, 2] = ah
+        return out, fca
+
+    # ------------------------------------------------------------------ plant
+    def _air_velocity(self) -> np.ndarray:
+        cg = np.cos(self.gamma)
+        return np.stack([self.v * cg * np.sin(self.psi), self.v * cg * np.cos(self.psi), self.v * np.sin(self.gamma)],
+                        axis=1)
+
+    def _step_plant(self, dt_s: float, wind: np.ndarray) -> None:
+        """`Airframe.step` of every airframe: sub-steps <= MAX_SUBSTEP_S, the stand-in's
+        rates (Vdot = a . u_a, psi' = a . n / (V cos g), g' = (ah - Vdot sin g) / (V cos g),
+        each clamped; the airspeed and flight-path envelopes), semi-implicit Euler on
+        (V, psi, gamma), trapezoidal position with the wind held."""
+        p = self.scenario.airframe
+        nsub = max(1, math.ceil(dt_s / MAX_SUBSTEP_S - 1e-9))
+        h = dt_s / nsub
+        glim = math.radians(p.flight_path_limit_deg)
+        yaw_lim, pitch_lim = math.radians(p.yaw_rate_limit_dps), math.radians(p.pitch_rate_limit_dps)
+        along, vmin, vmax = p.accel_along_limit_mps2, p.airspeed_min_mps, p.airspeed_max_mps
+        ax, ay, ah = self.sp[:, 0], self.sp[:, 1], self.sp[:, 2]
+        v, psi, gam = self.v, self.psi, self.gamma
+        cg, sg, sp, cp = np.cos(gam), np.sin(gam), np.sin(psi), np.cos(psi)
+        vax, vay, vah = v * cg * sp, v * cg * cp, v * sg
+        pos = self.pos
+        we, wn, wu = (float(c) for c in wind)
+        two_pi = 2.0 * math.pi
+        for _ in range(nsub):
+            vcg = np.maximum(v * cg, 1e-3)
+            # Vdot = a . u_a ;  psi' = a . n / (V cos g)
+            vdot = np.clip((ax * sp + ay * cp) * cg + ah * sg, -along, along)
+            vdot = np.where(((v >= vmax) & (vdot > 0.0)) | ((v <= vmin) & (vdot < 0.0)), 0.0, vdot)
+            psi_dot = np.clip((ax * cp - ay * sp) / vcg, -yaw_lim, yaw_lim)
+            # gamma' = (ah - Vdot sin g) / (V cos g)   (h'' = ah, Eq. 6)
+            gd = np.clip((ah - vdot * sg) / vcg, -pitch_lim, pitch_lim)
+            gd = np.where(((gam >= glim) & (gd > 0.0)) | ((gam <= -glim) & (gd < 0.0)), 0.0, gd)
+            v = np.clip(v + vdot * h, vmin, vmax)
+            psi = np.mod(psi + psi_dot * h, two_pi)
+            gam = np.clip(gam + gd * h, -glim, glim)
+            cg, sg, sp, cp = np.cos(gam), np.sin(gam), np.sin(psi), np.cos(psi)
+            bx, by, bh = v * cg * sp, v * cg * cp, v * sg
+            # trapezoidal position: exact for constant acceleration
+            pos[:, 0] += (0.5 * (vax + bx) + we) * h
+            pos[:, 1] += (0.5 * (vay + by) + wn) * h
+            pos[:, 2] += (0.5 * (vah + bh) + wu) * h
+            vax, vay, vah = bx, by, bh
+        self.v, self.psi, self.gamma = v, psi, gam
+
+    # ------------------------------------------------------------------ run
+    def _live_obstacles(self, t: float) -> list[Obstacle]:
+        return [ob.at(t) for t0, ob in self.obstacles if t >= t0 - _EPS]
+
+    def run(self, duration_s: float | None = None, *, progress: Progress | None = None) -> HarnessResult:
+        """Simulate duration_s (default: the scenario's) and return the sampled result in
+        `Harness.run`'s form (truth (T, N, 3) positions and velocities, estimates, the
+        setpoints, f_ca; no theorem monitors; counters of the whole swarm under key 0)."""
+        sc = self.scenario
+        dur = sc.duration_s if duration_s is None else duration_s
+        steps = round(dur / self.dt_s)
+        n = self.n
+        n_samples = steps // self.sample_every + 1
+        t_arr = np.zeros(n_samples)
+        pos = np.zeros((n_samples, n, 3))
+        vel = np.zeros((n_samples, n, 3))
+        epos = np.zeros((n_samples, n, 3))
+        evel = np.zeros((n_samples, n, 3))
+        ecov = np.zeros((n_samples, n, 7))
+        acc = np.zeros((n_samples, n, 3))
+        fca = np.zeros((n_samples, n))
+        obs_series: dict[str, list[Obstacle | None]] = {ob.oid: [None] * n_samples for _, ob in self.obstacles}
+        self.sp_cmd = np.zeros((n, 3))
+        sample = 0
+        for k in range(steps + 1):
+            t = k * self.dt_s
+            self._apply_script(t)
+            live_obs = self._live_obstacles(t)
+            wind = self.wind.current()
+            truth_vel = self._air_velocity() + wind
+            self._estimate(t, self.pos, truth_vel)
+            cmd, f_ca = self._decide(t, live_obs)
+            self.sp_cmd = cmd
+            self.counters["ticks"] += 1
+            if k % self.sample_every == 0:
+                t_arr[sample] = t
+                pos[sample] = self.pos
+                vel[sample] = truth_vel
+                epos[sample] = self.x[:, 0:3]
+                evel[sample] = self.x[:, 3:6]
+                ecov[sample] = np.diag(self.P)
+                acc[sample] = cmd
+                fca[sample] = f_ca
+                for ob in live_obs:
+                    obs_series[ob.oid][sample] = ob
+                sample += 1
+                if progress is not None:
+                    progress(t, dur)
+            if k == steps:
+                break
+            # the autopilot stand-in latches the setpoint (non-finite reads as 0)
+            self.sp = np.where(np.isfinite(cmd), cmd, 0.0)
+            self._step_plant(self.dt_s, self.wind.step(self.dt_s))
+        tr = Trajectories(t_s=t_arr[:sample], ids=list(self.ids), pos_m=pos[:sample], vel_mps=vel[:sample],
+                          leader_id=np.full(sample, self.leader_id, dtype=int),
+                          obstacles={k: v[:sample] for k, v in obs_series.items()})
+        return HarnessResult(
+            scenario=sc, avoidance=self.avoidance, truth=tr, est_pos_m=epos[:sample], est_vel_mps=evel[:sample],
+            est_cov=ecov[:sample], accel_cmd=acc[:sample], f_ca=fca[:sample],
+            counters={0: dict(self.counters)}, lost_at_s={},
+        )
