@@ -270,9 +270,11 @@ def main(argv: list[str] | None = None) -> int:
           f"import_s={time.monotonic() - t0:.2f} native_threads={native_threads()}", flush=True)
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
     try:
-        return serve(sock, preloaded=modules, started_by=started_by)
+        code = serve(sock, preloaded=modules, started_by=started_by)
     except KeyboardInterrupt:
-        return 0
+        code = 0
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # done: a late SIGINT does not change the code
+    return code
 
 
 # ---------------------------------------------------------------------- requester side
@@ -360,16 +362,17 @@ class ForkedProcess:
 class ForkServerClient:
     """The requester's end of a fork server's socket (`zenflock up`)."""
 
-    def __init__(self, sock: socket.socket, *, server_pid: int) -> None:
+    def __init__(self, sock: socket.socket, *, server_pid: int, entries: dict[str, str] | None = None) -> None:
         self.sock = sock
         self.server_pid = server_pid
+        #: ``python -m MODULE`` -> "module:function" the server runs for it (default ENTRIES)
+        self.entries = dict(ENTRIES if entries is None else entries)
         self._lock = asyncio.Lock()
 
-    @staticmethod
-    def accepts(argv: Sequence[str]) -> str | None:
+    def accepts(self, argv: Sequence[str]) -> str | None:
         """The entry of a ``python -m MODULE ...`` command line the server can run, else None."""
-        if len(argv) >= 3 and argv[0] == sys.executable and argv[1] == "-m" and argv[2] in ENTRIES:
-            return ENTRIES[argv[2]]
+        if len(argv) >= 3 and argv[0] == sys.executable and argv[1] == "-m" and argv[2] in self.entries:
+            return self.entries[argv[2]]
         return None
 
     def _request(self, req: dict[str, Any], fds: list[int]) -> dict[str, Any]:
@@ -386,7 +389,8 @@ class ForkServerClient:
         pipe read here and stderr to stderr_fd; the adopted process."""
         entry = self.accepts(argv)
         if entry is None:
-            raise ForkRefusedError(f"the fork server runs only python -m {'|'.join(ENTRIES)}, not {list(argv[:3])}")
+            raise ForkRefusedError(f"the fork server runs only python -m {'|'.join(self.entries)}, "
+                                   f"not {list(argv[:3])}")
         loop = asyncio.get_running_loop()
         r, w = os.pipe()
         try:

@@ -170,6 +170,36 @@ async def stop_child(child: Child, *, sig: int = signal.SIGINT, grace_s: float =
     return child.proc.returncode
 
 
+async def start_fork_server(*, logs: Path, preload: tuple[str, ...], cmdline_room: int = 4096,
+                            entries: dict[str, str] | None = None, timeout_s: float = 60.0,
+                            env: dict[str, str] | None = None) -> tuple[Child, ForkServerClient]:
+    """`python -m zenflock.forkserver` (logs/forkserver.log) importing `preload`, ready;
+    the child and the client that asks it for processes (`spawn(..., via=client)`). The
+    caller must be a child subreaper (`set_child_subreaper`) to adopt what it forks."""
+    ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    try:
+        argv = [sys.executable, "-m", "zenflock.forkserver", "--fd", str(theirs.fileno()),
+                *(a for m in preload for a in ("--preload", m)), "--cmdline-room", "." * cmdline_room]
+        server = await spawn("forkserver", argv, logs=logs, ready_prefix=FORKSERVER_READY, timeout_s=timeout_s,
+                             pass_fds=(theirs.fileno(),), env=env)
+    except BaseException:
+        ours.close()
+        raise
+    finally:
+        theirs.close()
+    return server, ForkServerClient(ours, server_pid=server.proc.pid, entries=entries)
+
+
+async def stop_fork_server(server: Child, client: ForkServerClient | None, *, grace_s: float = 5.0) -> int | None:
+    """Close the server's socket (at EOF it ends, exit 0), then `stop_child` if it has not
+    ended within grace_s; its exit code."""
+    if client is not None:
+        client.close()
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(server.proc.wait(), timeout=grace_s)
+    return await stop_child(server, grace_s=grace_s)
+
+
 def endpoint_port_free(endpoint: str) -> bool:
     """Whether the host:port of a tcp/ or tls/ endpoint can be bound here."""
     try:
@@ -358,21 +388,14 @@ class Run:
             log.warning("fork server not used: %s", self.agent_launch["reason"])
             return
         self._subreaper_before = prev
-        ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         try:
-            argv = self._py("zenflock.forkserver", "--fd", str(theirs.fileno()), "--preload", "onboard.agent",
-                            "--cmdline-room", "." * command_room(agent_argvs))
-            self.forkserver = await spawn("forkserver", argv, logs=self.logs, ready_prefix=FORKSERVER_READY,
-                                          timeout_s=60, pass_fds=(theirs.fileno(),))
+            self.forkserver, self.forkserver_client = await start_fork_server(
+                logs=self.logs, preload=("onboard.agent",), cmdline_room=command_room(agent_argvs))
         except (ZenflockError, OSError) as e:
-            ours.close()
             self.agent_launch = {"mode": "exec", "reason": f"fork server did not start: {e}"}
             log.warning("fork server not used (agents exec'd): %s", e)
             self._say(f"fork server not used (agents exec'd): {e}")
             return
-        finally:
-            theirs.close()
-        self.forkserver_client = ForkServerClient(ours, server_pid=self.forkserver.proc.pid)
         self.agent_launch = {"mode": "fork server", "server_pid": self.forkserver.proc.pid,
                              "ready": self.forkserver.ready_line, "exec_fallbacks": {}}
 
@@ -524,10 +547,8 @@ class Run:
         codes.update(dict(zip(agents, results, strict=True)))
         if self._forking is not None:  # a start that failed while the server was starting
             await asyncio.gather(self._forking, return_exceptions=True)
-        if self.forkserver_client is not None:
-            self.forkserver_client.close()  # EOF: the server ends
         if self.forkserver is not None:
-            self.agent_launch["server_exit_code"] = await stop_child(self.forkserver)
+            self.agent_launch["server_exit_code"] = await stop_fork_server(self.forkserver, self.forkserver_client)
         if self._subreaper_before is not None:
             set_child_subreaper(self._subreaper_before)
             self._subreaper_before = None
