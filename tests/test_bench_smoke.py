@@ -161,6 +161,7 @@ def test_without_the_array_harness_its_section_fails_clearly(monkeypatch) -> Non
     assert set(miss) == {"harness_array_rtf@3", "harness_array_rtf@100", "growth_exponent@harness_array_us_per_tick",
                          "growth_exponent@harness_exact_us_per_tick"}
     assert "array_harness_rtf does not exist" in miss["harness_array_rtf@100"]
+    assert "section 'harness, array' failed" in miss["growth_exponent@harness_array_us_per_tick"]
 
 
 def test_mesh_runs_interleave_and_report_medians(monkeypatch) -> None:
