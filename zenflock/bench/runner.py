@@ -81,6 +81,8 @@ class Sizes:
     #: agents of the realtime goal: flown even when the search stopped below it (0: never)
     realtime_goal_agents: int = 30
     memory_forked: int = 3
+    #: the bare-interpreter import sets of the memory floor (`swarm._FLOOR_SETS`; () = all)
+    memory_sets: tuple[str, ...] = ()
     #: lockstep runs repeated with --insecure (plain tcp/, no ACL, unsigned MAVLink), each
     #: right after the secure run of its size: the cost of security
     lockstep_insecure: tuple[tuple[int, float], ...] = ((3, 10.0), (10, 4.0))
@@ -90,7 +92,7 @@ FULL = Sizes()
 QUICK = Sizes(control_neighbours=(2, 5), control_iterations=50, estimator_steps=50, message_iterations=50,
               mesh_rounds=40, mesh_block=20, mesh_repeats=1, harness=((3, 0.2), (10, 0.1)),
               harness_array=((3, 0.2), (10, 0.1)), lockstep=(), lockstep_repeats=(), realtime_steps=(),
-              realtime_goal_agents=0, memory_forked=1, lockstep_insecure=())
+              realtime_goal_agents=0, memory_forked=1, memory_sets=("python", "agent_imports"), lockstep_insecure=())
 
 #: issue 15's table: figure key -> (comparison, goal, what it is)
 GOALS: dict[str, tuple[str, float, str]] = {
@@ -159,8 +161,9 @@ def run_all(sizes: Sizes, *, budget_s: float, workdir: Path, partial: Path | Non
             from zenflock.bench import swarm
 
             # 6b. memory floor
-            out["memory_floor_mb"] = _section("memory floor", lambda: swarm.memory_floor(forked=sizes.memory_forked),
-                                              errors)
+            sets = {"sets": sizes.memory_sets} if sizes.memory_sets else {}
+            out["memory_floor_mb"] = _section("memory floor", lambda: swarm.memory_floor(forked=sizes.memory_forked,
+                                                                                         **sets), errors)
         if "swarm" in parts:
             swarm_part(out, sizes, errors, workdir=workdir, t_start=t_start, budget_s=budget_s)
     finally:
@@ -479,10 +482,11 @@ def _realtime_row(r: dict[str, Any], *, in_search: bool) -> None:
                 "in_search": in_search}
 
 
-#: growth series the sizes can promise a fit for (>= 2 sizes): series -> (part, Sizes field)
-_GROWTH_EXPECTED = {"lockstep_cpu_ms_per_tick": ("swarm", "lockstep"),
-                    "harness_exact_us_per_tick": ("harness", "harness"),
-                    "harness_array_us_per_tick": ("harness", "harness_array")}
+#: growth series the sizes can promise a fit for (>= 2 sizes): series -> (part, Sizes field,
+#: the section its points come from, None: the first lockstep run's)
+_GROWTH_EXPECTED = {"lockstep_cpu_ms_per_tick": ("swarm", "lockstep", None),
+                    "harness_exact_us_per_tick": ("harness", "harness", "harness"),
+                    "harness_array_us_per_tick": ("harness", "harness_array", "harness, array")}
 
 
 def expected_figures(doc: dict[str, Any], sizes: Sizes, *, parts: tuple[str, ...] = PARTS) -> dict[str, str]:
@@ -532,7 +536,7 @@ def expected_figures(doc: dict[str, Any], sizes: Sizes, *, parts: tuple[str, ...
             first = (lockstep_section(sizes.lockstep[0][0], secure=True, runs=max(1, reps.get(sizes.lockstep[0][0], 1)))
                      if sizes.lockstep else realtime_section(sizes.realtime_steps[0]))
             exp["agent_rss_mb"] = exp["agent_pss_mb"] = first
-    for name, (part, field) in _GROWTH_EXPECTED.items():
+    for name, (part, field, _source) in _GROWTH_EXPECTED.items():
         if part in parts and len({n for n, _ in getattr(sizes, field)}) >= 2:
             exp[f"growth_exponent@{name}"] = "growth"
     return exp
@@ -561,8 +565,13 @@ def missing_figures(doc: dict[str, Any], sizes: Sizes, *, parts: tuple[str, ...]
             elif key == "realtime_at_goal" and rt.get("goal_run_skipped"):
                 err = rt["goal_run_skipped"]
         if section == "growth" and err is None:
-            row = (doc.get("growth") or {}).get(key.split("@", 1)[1]) or {}
-            err = row.get("error")
+            name = key.split("@", 1)[1]
+            source = _GROWTH_EXPECTED[name][2] or lockstep_section(
+                sizes.lockstep[0][0], secure=True, runs=max(1, dict(sizes.lockstep_repeats).get(sizes.lockstep[0][0], 1)))
+            fit_error = ((doc.get("growth") or {}).get(name) or {}).get("error", "no fit")
+            src_err = errors.get(source)
+            out[key] = f"{why}: no fit ({fit_error})" + (f"; section '{source}' failed: {src_err}" if src_err else "")
+            continue
         out[key] = f"{why}: section '{section}' " + (f"failed: {err}" if err else "did not produce it")
     return out
 
@@ -604,6 +613,10 @@ def _harness_law_bound(doc: dict[str, Any], n: str) -> tuple[float | None, str]:
     return bound, f"exact path's law alone {bound:.3g}x ({n} x {step:.0f} us control step per {tick_s * 1e3:.0f} ms tick)"
 
 
+def _of_runs(k: int, what: str = "runs") -> str:
+    return f"median of {k} {what}" if k > 1 else f"{k} {what.split()[-1][:-1]}"
+
+
 def _goal_detail(doc: dict[str, Any], key: str) -> tuple[str, float | None, str]:
     """(measured text, floor value, floor text) of one goal."""
     v = _figure(doc, key)
@@ -614,9 +627,9 @@ def _goal_detail(doc: dict[str, Any], key: str) -> tuple[str, float | None, str]
                 f"estimate {_f(r.get('estimate_p50_us'))} + control {_f(r.get('control_p50_us'))} us; "
                 f"a numpy KF predict+update alone {_f(e.get('numpy_us_p50'))} us")
     if key == "mesh_latency_ratio_vs_raw":
-        runs = (doc.get("mesh_runs") or {}).get("repeats")
+        runs = len([x for x in (doc.get("mesh_runs") or {}).get("plain") or [] if x])
         return (f"{_f(v, '.2f')} ({_f(doc.get('mesh_latency_us_p50'), '.0f')} / "
-                f"{_f(doc.get('raw_zenoh_latency_us_p50'), '.0f')} us; median of {runs} runs)",
+                f"{_f(doc.get('raw_zenoh_latency_us_p50'), '.0f')} us; {_of_runs(runs)})",
                 doc.get("raw_zenoh_latency_us_p50"),
                 f"raw zenoh asyncio {_f(doc.get('raw_zenoh_latency_us_p50'), '.0f')} us, blocking "
                 f"{_f(doc.get('raw_zenoh_blocking_latency_us_p50'), '.0f')} us, raw UDP "
@@ -624,7 +637,7 @@ def _goal_detail(doc: dict[str, Any], key: str) -> tuple[str, float | None, str]
     if key == "mesh_latency_secure_vs_insecure":
         runs = len([x for x in (doc.get("mesh_runs") or {}).get("secure") or [] if x])
         return (f"{_f(v, '.2f')} ({_f(doc.get('mesh_latency_secure_us_p50'), '.0f')} / "
-                f"{_f(doc.get('mesh_latency_us_p50'), '.0f')} us; median of {runs} interleaved pairs)",
+                f"{_f(doc.get('mesh_latency_us_p50'), '.0f')} us; {_of_runs(runs, 'interleaved pairs')})",
                 doc.get("raw_zenoh_secure_vs_insecure"),
                 f"raw zenoh mTLS / tcp {_f(doc.get('raw_zenoh_secure_vs_insecure'), '.2f')} "
                 f"({_f((doc.get('mesh_secure') or {}).get('raw_zenoh_latency_us_p50'), '.0f')} / "
@@ -694,6 +707,8 @@ def goals(doc: dict[str, Any]) -> dict[str, Any]:
             measured, floor, floor_text = _goal_detail(doc, key)
         except Exception as e:  # a half-filled document still gets its goals judged
             measured, floor, floor_text = _f(v, ".3g"), None, f"(floor not computed: {type(e).__name__}: {e})"
+        if not _num(v):
+            measured = "-"
         out[key] = {"what": what, "value": v, "goal": f"{op} {target:g}", "met": met, "measured": measured,
                     "floor": floor, "floor_text": floor_text}
     return out
