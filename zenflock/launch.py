@@ -15,6 +15,14 @@ init`, idempotent: a later run keeps them); every Zenoh link is mutual TLS with 
 access control at every node, every MAVLink link signed with DIR/keys/mavlink.key.
 ``--insecure`` (debugging) runs plain tcp/, unsigned, and says so.
 
+Agents are forked from one fork server (`zenflock.forkserver`: the agent's modules imported
+once, their pages shared between the agents) unless ``--no-fork-server`` or
+``ZENFLOCK_FORK_SERVER=0``; `up` makes itself a child subreaper, so each forked agent is its
+child (own session, the agent's command line, stdout, log and exit code, signals at its
+pid), as an exec'd one is. If the server cannot start, the agents are exec'd; summary.json
+`agent_launch` says which and why. ``--uavs N`` without a shipped scenario of N flies a
+generated V of N (OUT/scenario.toml).
+
 Scripted commands are real ground-station commands (Zenoh queries to the agents). So that a
 lockstep run stays deterministic, each is sent ahead of its time with `effective_s` = its
 `at_s`, and the agents execute it on the first tick at or after that time.
