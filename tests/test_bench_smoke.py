@@ -231,6 +231,8 @@ def test_lockstep_repeats_are_interleaved_and_their_median_is_the_figure(monkeyp
     cpu3 = 3.0 * 3 ** 1.2
     assert g["lockstep_rtf@3"]["floor"] == pytest.approx(2 * 20.0 / cpu3) and "median of 5" in g["lockstep_rtf@3"]["measured"]
     assert "run 1 of 5" in runner.expected_figures(out, sizes, parts=("swarm",))["lockstep_rtf@3"]
+    text = runner.table({**out, "goals": g})
+    assert "median of 5: 1, 3, 4, 5, 9" in text and "median of 5 pairs" in text and "CPU bound" in text
 
 
 def _fake_realtime(miss_by_n: dict[int, float]):  # type: ignore[no-untyped-def]

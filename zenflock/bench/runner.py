@@ -680,8 +680,9 @@ def _goal_detail(doc: dict[str, Any], key: str) -> tuple[str, float | None, str]
         arr = (doc.get("harness_array_rtf") or {}).get(n)
         which = (doc.get("harness_best_kind") or {}).get(n)
         bound, text = _harness_law_bound(doc, n)
-        arr_txt = _f(arr, ".3g") + "x" if arr is not None else "n/a"
-        return (f"{_f(v, '.3g')}x {which or ''} (exact {_f(ex, '.3g')}x, array {arr_txt})", bound,
+        ex_txt = _f(ex, ".3g") + "x" if ex is not None else "not run"
+        arr_txt = _f(arr, ".3g") + "x" if arr is not None else "not run"
+        return (f"{_f(v, '.3g')}x {which or ''} (exact {ex_txt}, array {arr_txt})", bound,
                 text if bound is not None else "-")
     if key in ("agent_rss_mb", "agent_pss_mb"):
         kind = key.split("_")[1]
