@@ -266,8 +266,13 @@ def test_realtime_goal_run_is_flown_after_a_search_that_stopped_below_it(monkeyp
     assert row["agent_cpu_ms_per_s"] == pytest.approx(60.0)
     assert "per_agent" not in out["realtime"]["runs"]["30"]["window"]  # type: ignore[index]
     assert out["realtime_at_goal"]["agents"] == 30  # type: ignore[index]
-    text = runner.table({**out, "goals": runner.goals(out)})
+    g = runner.goals(out)
+    text = runner.table({**out, "goals": g})
     assert "realtime 30 agents at 20 Hz (goal run)" in text and "contacts 0, min sep 9.2 m" in text
+    # AND beside the figure the CPU bound of the largest run that did not saturate the machine (10:
+    # 0.6 cores for 10 agents -> 2 cores hold ~33), the 30-agent run (2.0 of 2 cores busy) not used
+    assert g["realtime_max_agents_20hz"]["floor"] == pytest.approx(10 * 2 / 0.6)
+    assert "goal run 30: 40.00 % missed, contacts 0" in g["realtime_max_agents_20hz"]["measured"]
     # AND the budget: with room for one small run besides the goal run's, the search yields to the goal
     run, flown = _fake_realtime({5: 0.0, 10: 0.0, 15: 0.0, 30: 0.0})
     monkeypatch.setattr(swarm, "realtime", run)

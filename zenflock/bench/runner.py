@@ -659,17 +659,28 @@ def _goal_detail(doc: dict[str, Any], key: str) -> tuple[str, float | None, str]
         if g:
             measured += (f"; goal run {g['agents']}: {_f(100 * g['miss_rate'] if _num(g.get('miss_rate')) else None, '.2f')}"
                          f" % missed, contacts {g.get('contacts')}")
-        # CPU bound: agents the machine's cores hold at the busy cores per agent of the largest run not saturated
+        # CPU bound: the agents the machine's cores would hold at the CPU the run's own
+        # processes (agents, bridge, router, recorder, ground station) used per agent, from
+        # the largest run whose machine was not saturated (growth.SATURATED_FRACTION)
+        from zenflock.bench.growth import SATURATED_FRACTION
+
+        def own_cores(c: dict[str, Any]) -> float:
+            return sum(c.get(k) or 0.0 for k in ("agents_cores", "bridge_cores", "router_cores", "recorder_cores",
+                                                 "ground_station_cores"))
+
         cand = [r for r in runs.values() if _num((r.get("cpu") or {}).get("machine_busy_cores"))
-                and r["cpu"]["machine_busy_cores"] < 0.9 * ((r.get("cpu") or {}).get("cores") or 1)]
+                and r["cpu"]["machine_busy_cores"] < SATURATED_FRACTION * (r["cpu"].get("cores") or 1)
+                and own_cores(r["cpu"]) > 0]
         if not cand:
-            return measured, None, "-"
+            return measured, None, "- (every realtime run saturated the machine, or none ran)" if runs else "-"
         r = max(cand, key=lambda r: r["uavs"])
         c = r["cpu"]
-        bound = r["uavs"] * c["cores"] / c["machine_busy_cores"]
-        return (measured, bound, f"CPU bound ~{bound:.0f} agents ({r['uavs']} agents kept "
-                f"{c['machine_busy_cores']:.2f} of {c['cores']} cores busy, agents "
-                f"{_f(1e3 * c['agents_cores'] / r['uavs'] if _num(c.get('agents_cores')) else None, '.0f')} ms CPU per agent per s)")
+        ours = own_cores(c)
+        bound = r["uavs"] * c["cores"] / ours
+        return (measured, bound, f"CPU bound ~{bound:.0f} agents ({r['uavs']} agents: the run's processes "
+                f"{ours:.2f} cores, machine {c['machine_busy_cores']:.2f} of {c['cores']} busy; agents "
+                f"{_f(1e3 * c['agents_cores'] / r['uavs'] if _num(c.get('agents_cores')) else None, '.0f')} ms CPU "
+                "per agent per s)")
     if key == "harness_rtf@3":
         bound, text = _harness_law_bound(doc, "3")
         arr = (doc.get("harness_array_rtf") or {}).get("3")
