@@ -35,7 +35,7 @@ from typing import Any
 from onboard.core.agent_core import AgentCore
 from onboard.core.delay import ClockOffsetEstimator, TwoWayClockOffset
 from onboard.core.graph import FormationGraph
-from zenflock import keys
+from zenflock import aio, keys
 from zenflock import messages as msgs
 from zenflock.agent_io import own_state_message, peer_input
 from zenflock.command_path import AgentCommands
@@ -884,7 +884,7 @@ def main(argv: list[str] | None = None) -> int:
                         format=f"%(asctime)s %(levelname)s uav{ns.uav} %(name)s: %(message)s")
     try:
         opts = options_from_args(ns)
-        return asyncio.run(OnboardAgent(opts).run())
+        return aio.run(OnboardAgent(opts).run())
     except ZenflockError as e:
         print(f"zenflock-agent: error: {e}", file=sys.stderr)
         return 2

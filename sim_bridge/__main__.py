@@ -9,7 +9,6 @@ session or a UDP port cannot be opened. See `sim_bridge.bridge` for the protocol
 from __future__ import annotations
 
 import argparse
-import asyncio
 import logging
 import math
 import sys
@@ -18,6 +17,7 @@ from pathlib import Path
 
 from sim_bridge.bridge import LOOPBACK, Bridge, BridgeOptions
 from sim_bridge.gcs_link import gcs_signing_key
+from zenflock import aio
 from zenflock.config import load_scenario
 from zenflock.errors import ConfigError, SchemaError
 from zenflock.keys import validate_swarm
@@ -183,7 +183,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"zenflock-bridge: error: {exc}", file=sys.stderr)
         return 2
     try:
-        return asyncio.run(bridge.run())
+        return aio.run(bridge.run())
     except KeyboardInterrupt:  # a second Ctrl-C while closing
         return 0
 

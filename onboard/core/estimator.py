@@ -177,10 +177,20 @@ class OwnStateEstimator:
             return False
         u = None
         if accel_enu is not None:
-            u = np.asarray(accel_enu, dtype=float).reshape(3, 1)
-            if not np.all(np.isfinite(u)):
+            if isinstance(accel_enu, tuple) and len(accel_enu) == 3:
+                # the agent's own (ax, ay, ah): checked as floats, no array round-trip
+                try:
+                    finite = all(map(math.isfinite, accel_enu))
+                except TypeError:
+                    finite = False
+                if finite:
+                    u = np.array(accel_enu, dtype=float).reshape(3, 1)
+            else:
+                u = np.asarray(accel_enu, dtype=float).reshape(3, 1)
+                if not np.all(np.isfinite(u)):
+                    u = None
+            if u is None:
                 self.rejected["accel"] += 1
-                u = None
         if not self._initialised:
             return False
         F, B, Q = self._model(float(dt_s))
@@ -289,7 +299,12 @@ class OwnStateEstimator:
     @property
     def valid(self) -> bool:
         """False before the first GPS fix or when the position sigma exceeds max_pos_sigma_m."""
-        return self._initialised and self.pos_sigma_m <= self.max_pos_sigma_m and bool(np.all(np.isfinite(self.kf.x)))
+        if not self._initialised:
+            return False
+        P = self.kf.P
+        if not max(P[0, 0], P[1, 1]) <= self.max_pos_sigma_m**2:  # a NaN variance too
+            return False
+        return all(map(math.isfinite, self.kf.x.ravel().tolist()))
 
     @property
     def x(self) -> np.ndarray:
@@ -303,7 +318,7 @@ class OwnStateEstimator:
 
     def covariance_diag(self) -> tuple[float, ...]:
         """Diagonal of P: variances of [x, y, h, vx, vy, vh, b_baro] (m^2, m^2/s^2)."""
-        return tuple(float(v) for v in np.diag(self.kf.P))
+        return tuple(np.diag(self.kf.P).tolist())
 
     @property
     def heading_deg(self) -> float:
@@ -323,15 +338,5 @@ class OwnStateEstimator:
 
     def state(self, uav_id: int, stamp_s: float) -> KinematicState:
         """The estimate as a KinematicState stamped stamp_s (valid as `valid`)."""
-        x = self.kf.x.ravel()
-        return KinematicState(
-            uav_id=uav_id,
-            stamp_s=stamp_s,
-            x_m=float(x[0]),
-            y_m=float(x[1]),
-            h_m=float(x[2]),
-            vx_mps=float(x[3]),
-            vy_mps=float(x[4]),
-            vh_mps=float(x[5]),
-            valid=self.valid,
-        )
+        x = self.kf.x.ravel().tolist()
+        return KinematicState(uav_id, stamp_s, x[0], x[1], x[2], x[3], x[4], x[5], self.valid)

@@ -19,13 +19,20 @@ class _Finite:
 
     def is_finite(self) -> bool:
         """True when every numeric field is a finite number."""
-        for f in fields(self):  # type: ignore[arg-type]
-            v = getattr(self, f.name)
+        names = _FIELD_NAMES.get(type(self))
+        if names is None:
+            names = _FIELD_NAMES[type(self)] = tuple(f.name for f in fields(self))  # type: ignore[arg-type]
+        for name in names:
+            v = getattr(self, name)
             if isinstance(v, bool):
                 continue
             if not isinstance(v, float | int) or not math.isfinite(v):
                 return False
         return True
+
+
+#: field names per measurement class (dataclasses.fields() is slow to call on every check)
+_FIELD_NAMES: dict[type, tuple[str, ...]] = {}
 
 
 @dataclass(frozen=True, slots=True)

@@ -45,17 +45,9 @@ class KinematicState:
     def predicted(self, t_s: float) -> KinematicState:
         """Constant-velocity prediction to time t_s (bridges short gaps of a neighbour)."""
         dt = t_s - self.stamp_s
-        return KinematicState(
-            uav_id=self.uav_id,
-            stamp_s=t_s,
-            x_m=self.x_m + self.vx_mps * dt,
-            y_m=self.y_m + self.vy_mps * dt,
-            h_m=self.h_m + self.vh_mps * dt,
-            vx_mps=self.vx_mps,
-            vy_mps=self.vy_mps,
-            vh_mps=self.vh_mps,
-            valid=self.valid,
-        )
+        # positional: called for every neighbour on every tick (a keyword call costs ~25 % more)
+        return KinematicState(self.uav_id, t_s, self.x_m + self.vx_mps * dt, self.y_m + self.vy_mps * dt,
+                              self.h_m + self.vh_mps * dt, self.vx_mps, self.vy_mps, self.vh_mps, self.valid)
 
 
 #: The kinematic field block (every UAV state carries it: the wire's State and Truth, the
