@@ -227,6 +227,21 @@ async def test_subscription_queue_from_foreign_thread() -> None:
         await sub.get()
 
 
+async def test_burst_from_a_thread_is_handed_over_in_batches() -> None:
+    """GIVEN a Subscription fed 200 items from another thread while the loop is busy
+    WHEN the loop runs again THEN every item arrives in order, in fewer loop hand-offs
+    than items (one wake-up per burst, not per sample: issue 15)."""
+    loop = asyncio.get_running_loop()
+    sub: Subscription[int] = Subscription(loop, "k", maxsize=1000, convert=int)
+    th = threading.Thread(target=lambda: [sub._on_zenoh(i) for i in range(200)])
+    th.start()
+    th.join(5)  # the loop does not run meanwhile: the whole burst is pending
+    while sub.received < 200:
+        await asyncio.sleep(0.001)
+    assert sub.drain() == list(range(200))
+    assert 1 <= sub.handoffs < 200
+
+
 def test_callback_after_loop_closed_is_counted_not_raised() -> None:
     """GIVEN a Subscription whose loop has been closed WHEN zenoh delivers a sample
     THEN nothing is raised into zenoh's thread and it is counted as a late callback."""

@@ -149,6 +149,9 @@ class Subscription(Generic[T]):
         self._loop = loop
         self._convert = convert
         self._items: collections.deque[T] = collections.deque()
+        self._inbox: collections.deque[T] = collections.deque()  # zenoh threads -> loop
+        self._flush_pending = False
+        self.handoffs = 0  # loop wake-ups that delivered `received` items
         self._waiters: collections.deque[asyncio.Future[None]] = collections.deque()
         self._closed = False
         self._counters = counters or _Counters()
@@ -166,13 +169,32 @@ class Subscription(Generic[T]):
         self.push_threadsafe(item)
 
     def push_threadsafe(self, item: T) -> None:
-        """Hand `item` to the loop from any thread (counted if the loop is gone)."""
+        """Hand `item` to the loop from any thread (counted if the loop is gone).
+
+        Samples that arrive while a hand-off is already pending ride with it: one loop
+        wake-up (a write to the loop's self-pipe, a Handle) per batch, not per sample
+        (issue 15: the states of N-1 neighbours arrive in bursts). The inbox is a deque
+        (append/popleft are atomic); the flag is cleared on the loop before the inbox is
+        drained, so a sample appended after the drain schedules the next hand-off."""
+        self._inbox.append(item)
+        if self._flush_pending:
+            return
+        self._flush_pending = True
         try:
-            self._loop.call_soon_threadsafe(self._push, item)
+            self._loop.call_soon_threadsafe(self._flush)
         except RuntimeError:  # loop closed: nobody left to deliver to
-            self._counters.add("late_callbacks")
+            self._flush_pending = False
+            self._counters.add("late_callbacks", len(self._inbox))
+            self._inbox.clear()
 
     # -- loop side ----------------------------------------------------------------
+    def _flush(self) -> None:
+        self._flush_pending = False
+        self.handoffs += 1
+        inbox = self._inbox
+        while inbox:
+            self._push(inbox.popleft())
+
     def _push(self, item: T) -> None:
         if self._closed:
             return
