@@ -100,6 +100,10 @@ _H_GPS = np.hstack([np.eye(6), np.zeros((6, 1))])
 _H_BARO = np.array([[0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]])
 #: the half of the 3 x 3 neighbourhood that visits every unordered pair of cells once
 _HALF_NEIGHBOURHOOD = ((0, 0), (1, -1), (1, 0), (1, 1), (0, 1))
+#: below this many UAVs every pair is a candidate (fewer array operations than the grid's)
+GRID_MIN_UAVS = 48
+#: up to this many UAVs the plant is integrated on Python floats, UAV by UAV
+SCALAR_PLANT_MAX_UAVS = 12
 
 
 # ---------------------------------------------------------------------------- pairs
@@ -296,6 +300,7 @@ class ArrayHarness:
         v = self.vertical
         self.literal_or = v.overlap_test == "or"
         self.pair_radius = pair_radius_m(dataclasses.replace(self.scenario, vertical=v))
+        self._all_pairs = all_pairs(self.n) if (self.literal_or or self.n < GRID_MIN_UAVS) else None
 
     # ------------------------------------------------------------------ commands
     def _apply_script(self, t: float) -> None:
@@ -444,8 +449,11 @@ class ArrayHarness:
         self._leader_heading = (leader.stamp_s, leader.heading_deg)
 
     def _pairs(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if self.literal_or:
-            return all_pairs(self.n)
+        """Candidate pairs (i < j) of the tick: all pairs under "or" and for a small swarm
+        (below GRID_MIN_UAVS the grid costs more than it saves; the force terms test every
+        pair's distance anyway), else the grid's pairs within the coupling radius."""
+        if self.literal_or or self.n < GRID_MIN_UAVS:
+            return self._all_pairs
         return grid_pairs(xy, self.pair_radius)
 
     def _decide(self, t: float, live_obs: list[Obstacle]) -> tuple[np.ndarray, np.ndarray]:
@@ -507,7 +515,7 @@ class ArrayHarness:
             f_ca = 2.0 / (n - 1) * f_all[fi]
             fca[fi] = f_ca
             ah = ah + f_ca
-        ah = np.clip(ah, -v.max_accel_mps2, v.max_accel_mps2)
+        ah = np.minimum(np.maximum(ah, -v.max_accel_mps2), v.max_accel_mps2)
         # ---- horizontal: slot tracking (horizontal.slot_accel)
         (fx, fy), (rx_, ry_) = hz.forward_right(leader.heading_deg)
         rx = self.slot_along * fx + self.slot_right * rx_
@@ -519,16 +527,18 @@ class ArrayHarness:
         ay = g.slot_kp * (leader.y_m + ry - py[fi]) + g.slot_kd * (vsy - vy[fi]) + w * vsx
         # ---- the follower's radial last-resort obstacle field (horizontal.classic_obstacle_accel)
         if self.avoidance != "off":
+            rho0 = g.follower_obstacle_influence_m
             for ob in live_obs:
                 ox, oy = px[fi] - ob.x_m, py[fi] - ob.y_m
                 d = np.hypot(ox, oy)
-                hf = ph[fi]
-                sensed = ((d - ob.radius_m <= sf.sensing_range_m) & (ob.base_m - v.safe_height_m <= hf)
-                          & (hf <= ob.top_m + v.safe_height_m))
                 rho = d - ob.radius_m
-                rho0 = g.follower_obstacle_influence_m
+                act = (rho < rho0) & (rho <= sf.sensing_range_m)  # Khatib's field is 0 beyond rho0
+                if not act.any():
+                    continue
+                hf = ph[fi]
+                act &= (ob.base_m - v.safe_height_m <= hf) & (hf <= ob.top_m + v.safe_height_m) & (d >= _EPS)
                 rr = np.maximum(rho, 1.0)
-                mag = np.where(sensed & (rho < rho0) & (d >= _EPS), g.obstacle_gain * (1.0 / rr - 1.0 / rho0) / (rr * rr), 0.0)
+                mag = act * (g.obstacle_gain * (1.0 / rr - 1.0 / rho0) / (rr * rr))
                 dd = np.maximum(d, _EPS)
                 ax = ax + mag * ox / dd
                 ay = ay + mag * oy / dd
@@ -549,7 +559,7 @@ class ArrayHarness:
                     ay = ay + ny[fi]
         # saturate (horizontal.saturate)
         norm = np.hypot(ax, ay)
-        scale = np.where(norm > g.max_lateral_accel_mps2, g.max_lateral_accel_mps2 / np.maximum(norm, _EPS), 1.0)
+        scale = np.minimum(1.0, g.max_lateral_accel_mps2 / np.maximum(norm, _EPS))
         out[fi, 0] = ax * scale
         out[fi, 1] = ay * scale
         out[fi, 2] = ah
@@ -562,7 +572,61 @@ class ArrayHarness:
                         axis=1)
 
     def _step_plant(self, dt_s: float, wind: np.ndarray) -> None:
-        """`Airframe.step` of every airframe: sub-steps <= MAX_SUBSTEP_S, the stand-in's
+        """`Airframe.step` of every airframe (`_step_plant_scalar` below SCALAR_PLANT_MAX_UAVS,
+        where a loop over Python floats costs less than the array operations)."""
+        if self.n <= SCALAR_PLANT_MAX_UAVS:
+            self._step_plant_scalar(dt_s, wind)
+        else:
+            self._step_plant_array(dt_s, wind)
+
+    def _step_plant_scalar(self, dt_s: float, wind: np.ndarray) -> None:
+        """`_step_plant_array`'s integration, one UAV after the other on Python floats
+        (`Airframe.step`'s very loop)."""
+        p = self.scenario.airframe
+        nsub = max(1, math.ceil(dt_s / MAX_SUBSTEP_S - 1e-9))
+        h = dt_s / nsub
+        glim = math.radians(p.flight_path_limit_deg)
+        yaw_lim, pitch_lim = math.radians(p.yaw_rate_limit_dps), math.radians(p.pitch_rate_limit_dps)
+        along, vmin, vmax = p.accel_along_limit_mps2, p.airspeed_min_mps, p.airspeed_max_mps
+        we, wn, wu = (float(c) for c in wind)
+        cos, sin = math.cos, math.sin
+        two_pi = 2.0 * math.pi
+        vs, psis, gams = self.v.tolist(), self.psi.tolist(), self.gamma.tolist()
+        pos = self.pos.tolist()
+        for n, (ax, ay, ah) in enumerate(self.sp.tolist()):
+            v, psi, gam = vs[n], psis[n], gams[n]
+            x, y, z = pos[n]
+            cg, sg, sp, cp = cos(gam), sin(gam), sin(psi), cos(psi)
+            vax, vay, vah = v * cg * sp, v * cg * cp, v * sg
+            for _ in range(nsub):
+                vcg = max(v * cg, 1e-3)
+                vdot = (ax * sp + ay * cp) * cg + ah * sg
+                psi_dot = (ax * cp - ay * sp) / vcg
+                vdot = along if vdot > along else (-along if vdot < -along else vdot)
+                if (v >= vmax and vdot > 0.0) or (v <= vmin and vdot < 0.0):
+                    vdot = 0.0
+                psi_dot = yaw_lim if psi_dot > yaw_lim else (-yaw_lim if psi_dot < -yaw_lim else psi_dot)
+                gd = (ah - vdot * sg) / vcg
+                gd = pitch_lim if gd > pitch_lim else (-pitch_lim if gd < -pitch_lim else gd)
+                if (gam >= glim and gd > 0.0) or (gam <= -glim and gd < 0.0):
+                    gd = 0.0
+                v = min(max(v + vdot * h, vmin), vmax)
+                psi = (psi + psi_dot * h) % two_pi
+                gam = min(max(gam + gd * h, -glim), glim)
+                cg, sg, sp, cp = cos(gam), sin(gam), sin(psi), cos(psi)
+                bx, by, bh = v * cg * sp, v * cg * cp, v * sg
+                # trapezoidal position: exact for constant acceleration
+                x += (0.5 * (vax + bx) + we) * h
+                y += (0.5 * (vay + by) + wn) * h
+                z += (0.5 * (vah + bh) + wu) * h
+                vax, vay, vah = bx, by, bh
+            vs[n], psis[n], gams[n] = v, psi, gam
+            pos[n] = [x, y, z]
+        self.v, self.psi, self.gamma = np.array(vs), np.array(psis), np.array(gams)
+        self.pos = np.array(pos)
+
+    def _step_plant_array(self, dt_s: float, wind: np.ndarray) -> None:
+        """`Airframe.step` of every airframe as arrays (N,): sub-steps <= MAX_SUBSTEP_S, the stand-in's
         rates (Vdot = a . u_a, psi' = a . n / (V cos g), g' = (ah - Vdot sin g) / (V cos g),
         each clamped; the airspeed and flight-path envelopes), semi-implicit Euler on
         (V, psi, gamma), trapezoidal position with the wind held."""
@@ -572,32 +636,38 @@ class ArrayHarness:
         glim = math.radians(p.flight_path_limit_deg)
         yaw_lim, pitch_lim = math.radians(p.yaw_rate_limit_dps), math.radians(p.pitch_rate_limit_dps)
         along, vmin, vmax = p.accel_along_limit_mps2, p.airspeed_min_mps, p.airspeed_max_mps
-        ax, ay, ah = self.sp[:, 0], self.sp[:, 1], self.sp[:, 2]
+        ax, ay, ah = self.sp[:, 0].copy(), self.sp[:, 1].copy(), self.sp[:, 2].copy()
+        mn, mx, cos, sin = np.minimum, np.maximum, np.cos, np.sin
         v, psi, gam = self.v, self.psi, self.gamma
-        cg, sg, sp, cp = np.cos(gam), np.sin(gam), np.sin(psi), np.cos(psi)
-        vax, vay, vah = v * cg * sp, v * cg * cp, v * sg
+        cg, sg, sp, cp = cos(gam), sin(gam), sin(psi), cos(psi)
+        vcg = v * cg
+        # trapezoidal position (exact for constant acceleration) summed over the sub-steps:
+        # sum_k (v_k + v_k+1)/2 = v_0/2 + v_1 + ... + v_n-1 + v_n/2
+        sx, sy, sh = 0.5 * vcg * sp, 0.5 * vcg * cp, 0.5 * v * sg
+        two_pi = 2.0 * math.pi
+        for m in range(nsub):
+            inv = 1.0 / mx(vcg, 1e-3)
+            # Vdot = a . u_a, clamped, none out of [airspeed_min, airspeed_max]
+            vdot = (ax * sp + ay * cp) * cg + ah * sg
+            vdot = mn(mx(vdot, (v > vmin) * -along), (v < vmax) * along)
+            # psi' = a . n / (V cos g), n = (cos psi, -sin psi)
+            psi_dot = mn(mx((ax * cp - ay * sp) * inv, -yaw_lim), yaw_lim)
+            # gamma' = (ah - Vdot sin g) / (V cos g)   (h'' = ah, Eq. 6), none beyond +-gamma_max
+            gd = mn(mx((ah - vdot * sg) * inv, (gam > -glim) * -pitch_lim), (gam < glim) * pitch_lim)
+            v = mn(mx(v + vdot * h, vmin), vmax)
+            psi = np.mod(psi + psi_dot * h, two_pi)
+            gam = mn(mx(gam + gd * h, -glim), glim)
+            cg, sg, sp, cp = cos(gam), sin(gam), sin(psi), cos(psi)
+            vcg = v * cg
+            w = 0.5 if m == nsub - 1 else 1.0
+            sx += w * vcg * sp
+            sy += w * vcg * cp
+            sh += w * v * sg
         pos = self.pos
         we, wn, wu = (float(c) for c in wind)
-        two_pi = 2.0 * math.pi
-        for _ in range(nsub):
-            vcg = np.maximum(v * cg, 1e-3)
-            # Vdot = a . u_a ;  psi' = a . n / (V cos g)
-            vdot = np.clip((ax * sp + ay * cp) * cg + ah * sg, -along, along)
-            vdot = np.where(((v >= vmax) & (vdot > 0.0)) | ((v <= vmin) & (vdot < 0.0)), 0.0, vdot)
-            psi_dot = np.clip((ax * cp - ay * sp) / vcg, -yaw_lim, yaw_lim)
-            # gamma' = (ah - Vdot sin g) / (V cos g)   (h'' = ah, Eq. 6)
-            gd = np.clip((ah - vdot * sg) / vcg, -pitch_lim, pitch_lim)
-            gd = np.where(((gam >= glim) & (gd > 0.0)) | ((gam <= -glim) & (gd < 0.0)), 0.0, gd)
-            v = np.clip(v + vdot * h, vmin, vmax)
-            psi = np.mod(psi + psi_dot * h, two_pi)
-            gam = np.clip(gam + gd * h, -glim, glim)
-            cg, sg, sp, cp = np.cos(gam), np.sin(gam), np.sin(psi), np.cos(psi)
-            bx, by, bh = v * cg * sp, v * cg * cp, v * sg
-            # trapezoidal position: exact for constant acceleration
-            pos[:, 0] += (0.5 * (vax + bx) + we) * h
-            pos[:, 1] += (0.5 * (vay + by) + wn) * h
-            pos[:, 2] += (0.5 * (vah + bh) + wu) * h
-            vax, vay, vah = bx, by, bh
+        pos[:, 0] += sx * h + we * dt_s
+        pos[:, 1] += sy * h + wn * dt_s
+        pos[:, 2] += sh * h + wu * dt_s
         self.v, self.psi, self.gamma = v, psi, gam
 
     # ------------------------------------------------------------------ run

@@ -1,0 +1,271 @@
+"""The array harness (sim_bridge.array_harness) against brute force and the exact harness.
+
+Frame: local ENU metres (x east, y north, h up), seconds of simulated time.
+
+(a) `grid_pairs` finds exactly the pairs a brute-force search finds, on seeded random points
+and on points placed on cell boundaries; (b) the vectorised and the scalar point-mass
+integration equal `sim_bridge.plant.Airframe.step`; the grid path equals the all-pairs path
+bit for bit; (c) on the shipped `default` scenario and a generated V of 10, noise-free, the
+truth trajectories agree with `Harness` within TRUTH_TOL_M / TRUTH_VEL_TOL_MPS; with the
+scenario's noise, the run measures agree within the bounds of `test_noisy_measures_agree`;
+(d) what the array harness does not fly is refused by name.
+
+"Noise-free" is `_quiet`: sensor sigmas of 1 cm / 1 cm/s (not 0: the GPS accuracy the
+filter's R is made of is the sigma, and a zero accuracy is refused by the estimator, so an
+exact run with zero sigmas never initialises its filter), no baro drift, no gusts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from onboard.core.types import AccelSetpoint
+from sim_bridge import array_harness as ah
+from sim_bridge.array_harness import ArrayHarness, all_pairs, grid_pairs
+from sim_bridge.harness import Harness
+from sim_bridge.plant import Airframe, AirframeState
+from zenflock import messages as msgs
+from zenflock.bench.scenarios import v_scenario
+from zenflock.config import FaultSpec, Scenario, ScriptedCommand, load_scenario
+
+#: Largest truth position difference (m) allowed between the array and the exact harness,
+#: noise-free. Measured (this tree, 2 cores): 0.039 m on `default` over 30 s (climb at 20 s
+#: included), 0.033 m on the V of 10 over 10 s. What remains is the exact path's wire
+#: quantisation (lat/lon 1e-7 deg ~ 1 cm, velocity 1 cm/s, float32 setpoints) and the
+#: independent 1 cm sensor noise of `_quiet`; 0.2 m is five times the measured figure and
+#: well inside the 2r = 7 m the avoidance acts on.
+TRUTH_TOL_M = 0.2
+#: The same for the truth velocities (m/s); measured 0.037 m/s (default), 0.035 m/s (V10).
+TRUTH_VEL_TOL_MPS = 0.2
+
+
+def _quiet(sc: Scenario) -> Scenario:
+    """A noise-free copy (module docstring): 1 cm sensor noise, no drift, no gusts."""
+    s = dataclasses.replace(sc.sensors, gps_pos_sigma_m=0.01, gps_alt_sigma_m=0.01, gps_vel_sigma_mps=0.01,
+                            baro_sigma_m=0.01, baro_drift_sigma_m_per_sqrt_s=0.0, heading_sigma_deg=0.0,
+                            airspeed_sigma_mps=0.0)
+    return dataclasses.replace(sc, sensors=s, wind=dataclasses.replace(sc.wind, gust_sigma_mps=0.0))
+
+
+def _brute(xy: np.ndarray, r: float) -> set[tuple[int, int]]:
+    n = len(xy)
+    return {(i, j) for i in range(n) for j in range(i + 1, n)
+            if math.hypot(xy[i, 0] - xy[j, 0], xy[i, 1] - xy[j, 1]) <= r}
+
+
+# ---------------------------------------------------------------------------- (a) grid
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize(("n", "box_m", "r_m", "cell_m"), [(300, 100.0, 7.0, None), (200, 20.0, 3.5, 9.0),
+                                                             (50, 1000.0, 50.0, None)])
+def test_grid_pairs_equal_brute_force(seed: int, n: int, box_m: float, r_m: float, cell_m: float | None) -> None:
+    # GIVEN seeded random points, some of them in negative coordinates
+    rng = np.random.default_rng([seed, n])
+    xy = rng.uniform(-box_m / 2, box_m / 2, size=(n, 2))
+    # WHEN the grid finds the pairs within r
+    i, j = grid_pairs(xy, r_m, cell_m=cell_m)
+    # THEN exactly brute force's pairs, each once, sorted, i < j
+    assert set(zip(i.tolist(), j.tolist(), strict=True)) == _brute(xy, r_m)
+    assert len(i) == len(set(zip(i.tolist(), j.tolist(), strict=True)))
+    assert np.all(i < j)
+    assert list(zip(i.tolist(), j.tolist(), strict=True)) == sorted(zip(i.tolist(), j.tolist(), strict=True))
+
+
+def test_grid_pairs_on_cell_boundaries() -> None:
+    # GIVEN points on the lattice of the cell size c = r (every point on a cell corner),
+    # pairs at exactly r across a boundary, diagonal neighbours at r*sqrt(2) > r, points a
+    # hair inside r across a boundary, and coincident points
+    r = 7.0
+    lattice = np.array([(a * r, b * r) for a in range(-3, 4) for b in range(-3, 4)], dtype=float)
+    near = np.array([(r - 1e-9, 0.5), (2 * r - 2e-9, 0.5), (-1e-12, -3.0), (1e-12, -3.0), (0.0, -3.0),
+                     (3.5, 3.5), (3.5, 3.5), (-r, -r - r)])
+    xy = np.vstack([lattice, near])
+    # WHEN / THEN the grid (cell = r, and a larger cell) finds brute force's pairs
+    for cell in (None, r * 1.5, 100.0):
+        i, j = grid_pairs(xy, r, cell_m=cell)
+        assert set(zip(i.tolist(), j.tolist(), strict=True)) == _brute(xy, r), cell
+    # and the lattice's pairs at exactly r are in (<=, as Eq. 9's l <= 2r)
+    i, j = grid_pairs(lattice, r)
+    assert len(i) == 2 * 7 * 6  # 7 rows of 6 horizontal and 7 columns of 6 vertical links
+
+
+def test_grid_pairs_small_inputs_and_bad_cell() -> None:
+    # GIVEN zero, one and two points; WHEN / THEN no pairs, one pair
+    assert grid_pairs(np.zeros((0, 2)), 7.0)[0].size == 0
+    assert grid_pairs(np.zeros((1, 2)), 7.0)[0].size == 0
+    i, j = grid_pairs(np.array([[0.0, 0.0], [0.0, 7.0]]), 7.0)
+    assert (i.tolist(), j.tolist()) == ([0], [1])
+    # a cell smaller than the radius would miss partners: refused
+    with pytest.raises(ValueError, match="cell_m"):
+        grid_pairs(np.zeros((3, 2)), 7.0, cell_m=5.0)
+    assert all_pairs(4)[0].size == 6
+
+
+# ---------------------------------------------------------------------------- (b) plant, paths
+def test_plants_equal_airframe_step() -> None:
+    # GIVEN random airframes and setpoints, many of them saturating a limit (airspeed
+    # envelope, flight-path limit, turn and pitch rates), and a wind
+    rng = np.random.default_rng(7)
+    sc = v_scenario(40)
+    p = sc.airframe
+    n = 40
+    states = [AirframeState(x_m=float(rng.uniform(-50, 50)), y_m=float(rng.uniform(-50, 50)),
+                            h_m=float(rng.uniform(550, 650)),
+                            airspeed_mps=float(rng.choice([p.airspeed_min_mps, p.airspeed_max_mps, rng.uniform(40, 72)])),
+                            heading_deg=float(rng.uniform(0, 360)),
+                            flight_path_deg=float(rng.choice([-p.flight_path_limit_deg, p.flight_path_limit_deg,
+                                                              rng.uniform(-20, 20)])))
+              for _ in range(n)]
+    sps = rng.normal(0.0, 8.0, size=(n, 3))
+    wind = np.array([3.0, -2.0, 0.5])
+    ref = []
+    for st, sp in zip(states, sps, strict=True):
+        af = Airframe(p, st)
+        af.command(AccelSetpoint(0.0, *map(float, sp)))
+        for _ in range(5):
+            af.step(0.02, wind)
+        s = af.state
+        ref.append((s.x_m, s.y_m, s.h_m, s.airspeed_mps, math.radians(s.heading_deg), math.radians(s.flight_path_deg)))
+    ref_a = np.array(ref)
+    for step in ("_step_plant_scalar", "_step_plant_array"):
+        # WHEN the array harness integrates the same airframes
+        h = ArrayHarness(sc)
+        h.pos = np.array([[s.x_m, s.y_m, s.h_m] for s in states])
+        h.v = np.array([s.airspeed_mps for s in states])
+        h.psi = np.radians([s.heading_deg for s in states])
+        h.gamma = np.radians([s.flight_path_deg for s in states])
+        h.sp = sps.copy()
+        for _ in range(5):
+            getattr(h, step)(0.02, wind)
+        # THEN the same states to rounding
+        got = np.column_stack([h.pos, h.v, h.psi, h.gamma])
+        dpsi = np.angle(np.exp(1j * (got[:, 4] - ref_a[:, 4])))
+        np.testing.assert_allclose(got[:, :4], ref_a[:, :4], atol=1e-8, err_msg=step)
+        np.testing.assert_allclose(dpsi, 0.0, atol=1e-10, err_msg=step)
+        np.testing.assert_allclose(got[:, 5], ref_a[:, 5], atol=1e-10, err_msg=step)
+
+
+def test_grid_path_equals_all_pairs_path(monkeypatch: pytest.MonkeyPatch) -> None:
+    # GIVEN a V of 60 (above GRID_MIN_UAVS: the grid path), squeezed to a spacing of 4 m so
+    # that the neighbour repulsion and the vertical APF act, climbing at 0.5 s
+    sc = v_scenario(60)
+    sc = dataclasses.replace(sc, uavs=tuple(dataclasses.replace(u, x_m=u.x_m * 0.4, y_m=u.y_m * 0.4,
+                                                                h_m=600.0 + 0.1 * (u.id % 3)) for u in sc.uavs),
+                             commands=(_leader_cmd(0.5, altitude_m=605.0),))
+    assert len(sc.uavs) >= ah.GRID_MIN_UAVS
+    # WHEN it is flown with the grid's pairs and with every pair as candidate
+    grid = ArrayHarness(sc).run(2.0)
+    monkeypatch.setattr(ah, "GRID_MIN_UAVS", 10_000)
+    every = ArrayHarness(sc).run(2.0)
+    # THEN bit-identical (the same pairs, summed in the same order), and the pairs acted
+    assert np.array_equal(grid.truth.pos_m, every.truth.pos_m)
+    assert np.abs(grid.f_ca).max() > 0.0
+
+
+def _leader_cmd(at_s: float, **kw: float) -> ScriptedCommand:
+    return ScriptedCommand(at_s=at_s, kind="leader",
+                           message=msgs.LeaderCommand(seq=0, stamp_s=at_s, sender="script", **kw))
+
+
+# ---------------------------------------------------------------------------- (c) vs exact
+def _truth_diff(sc: Scenario, duration_s: float) -> tuple[float, float, dict, dict]:
+    a = ArrayHarness(sc).run(duration_s)
+    e = Harness(sc).run(duration_s)
+    assert a.truth.pos_m.shape == e.truth.pos_m.shape
+    np.testing.assert_array_equal(a.truth.t_s, e.truth.t_s)
+    dp = float(np.linalg.norm(a.truth.pos_m - e.truth.pos_m, axis=2).max())
+    dv = float(np.linalg.norm(a.truth.vel_mps - e.truth.vel_mps, axis=2).max())
+    return dp, dv, a.summary(), e.summary()
+
+
+@pytest.mark.timeout(120)
+def test_default_noise_free_truth_agrees_with_exact() -> None:
+    # GIVEN the shipped default scenario (climb to 630 m at 20 s), noise-free
+    sc = _quiet(load_scenario("default"))
+    # WHEN both harnesses fly 30 s
+    dp, dv, sa, se = _truth_diff(sc, 30.0)
+    # THEN the truth trajectories agree within the stated tolerance
+    assert dp <= TRUTH_TOL_M, dp
+    assert dv <= TRUTH_VEL_TOL_MPS, dv
+    assert abs(sa["min_distance_m"] - se["min_distance_m"]) <= TRUTH_TOL_M
+
+
+@pytest.mark.timeout(120)
+def test_v10_noise_free_truth_agrees_with_exact() -> None:
+    # GIVEN a generated V of 10, noise-free, commanded to climb 8 m and turn to 030 at 1 s
+    # (the consensus, the APF and the slots in a turn all act)
+    sc = dataclasses.replace(_quiet(v_scenario(10)),
+                             commands=(_leader_cmd(1.0, altitude_m=608.0, heading_deg=30.0),))
+    # WHEN both harnesses fly 6 s
+    dp, dv, _, _ = _truth_diff(sc, 6.0)
+    # THEN within the stated tolerance
+    assert dp <= TRUTH_TOL_M, dp
+    assert dv <= TRUTH_VEL_TOL_MPS, dv
+
+
+@pytest.mark.timeout(120)
+def test_noisy_measures_agree() -> None:
+    """With the default scenario's sensor noise the two runs draw different noise, so they
+    agree in their measures, not sample by sample. Over seeds 1-3 (30 s, judged after 10 s)
+    the measures were, array / exact: min distance 9.49-9.90 / 9.62-9.88 m, max formation
+    error 0.27-0.37 / 0.30-0.61 m, RMS formation error 0.15-0.24 / 0.15-0.36 m, max altitude
+    consensus error 0.86-1.25 / 1.16-1.20 m. The bounds below are about the seed-to-seed
+    spread of one harness (a difference beyond it is a different law, not other noise)."""
+    # GIVEN the default scenario with its noise, formation judged after 10 s
+    sc = load_scenario("default")
+    sc = dataclasses.replace(sc, safety=dataclasses.replace(sc.safety, settle_time_s=10.0))
+    # WHEN both fly 30 s with seed 1
+    a = ArrayHarness(sc, seed=1).run(30.0)
+    e = Harness(sc, seed=1).run(30.0)
+    sa, se = a.summary(), e.summary()
+    # THEN the measures agree within the bounds, and neither has a contact
+    assert sa["contacts"] == se["contacts"] == 0
+    assert abs(sa["min_distance_m"] - se["min_distance_m"]) <= 0.6
+    assert abs(sa["max_formation_error_m"] - se["max_formation_error_m"]) <= 0.4
+    assert abs(sa["rms_formation_error_m"] - se["rms_formation_error_m"]) <= 0.25
+    assert abs(sa["max_altitude_consensus_error_m"] - se["max_altitude_consensus_error_m"]) <= 0.5
+    # and the filters alike: the covariance (data-independent: the same schedule and R) to
+    # rounding, the error against truth within the spread of seeds 1-6 (velocity RMS
+    # 0.044-0.050 m/s per axis in both harnesses, position RMS 0.07-0.27 m)
+    np.testing.assert_allclose(a.est_cov, e.est_cov, rtol=1e-6)
+    k = a.truth.t_s >= 5.0
+    rms = {name: (float(np.sqrt(np.mean((r.est_pos_m[k] - r.truth.pos_m[k]) ** 2))),
+                  float(np.sqrt(np.mean((r.est_vel_mps[k] - r.truth.vel_mps[k]) ** 2)))) for name, r in
+           (("array", a), ("exact", e))}
+    assert rms["array"][1] == pytest.approx(rms["exact"][1], rel=0.15), rms
+    assert rms["array"][0] == pytest.approx(rms["exact"][0], rel=0.6), rms
+
+
+# ---------------------------------------------------------------------------- (d) refusals
+def test_refuses_what_it_does_not_fly() -> None:
+    sc = load_scenario("default")
+    # GIVEN a JSBSim plant; WHEN / THEN refused naming plant
+    with pytest.raises(ValueError, match="plant"):
+        ArrayHarness(dataclasses.replace(sc, plant="jsbsim"))
+    # faults (a lost agent)
+    with pytest.raises(ValueError, match="faults"):
+        ArrayHarness(dataclasses.replace(sc, faults=(FaultSpec(kind="agent_lost", uav=2, at_s=5.0),)))
+    # swarm commands
+    swarm = ScriptedCommand(at_s=5.0, kind="swarm",
+                            message=msgs.SwarmCommand(seq=0, stamp_s=5.0, sender="script", action="hold"))
+    with pytest.raises(ValueError, match="swarm"):
+        ArrayHarness(dataclasses.replace(sc, commands=(*sc.commands, swarm)))
+
+
+def test_leader_commands_followed_and_refused_ones_recorded() -> None:
+    # GIVEN the default scenario's climb and turn, and a climb beyond the ceiling at 1 s
+    sc = load_scenario("default")
+    bad = _leader_cmd(1.0, altitude_m=sc.safety.altitude_ceiling_m + 100.0)
+    h = ArrayHarness(dataclasses.replace(sc, commands=(bad, *sc.commands)))
+    # WHEN it flies 50 s
+    res = h.run(50.0)
+    # THEN the refused one is recorded and not flown; the climb and the turn are
+    assert h.replies[0][:3] == (1.0, "leader", False)
+    assert h.command.altitude_m == 630.0 and h.command.heading_deg == 60.0
+    li = res.truth.ids.index(sc.leader_id)
+    assert res.truth.pos_m[-1, li, 2] == pytest.approx(630.0, abs=3.0)
+    v = res.truth.vel_mps[-1, li]
+    assert math.degrees(math.atan2(v[0], v[1])) == pytest.approx(60.0, abs=5.0)
