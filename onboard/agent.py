@@ -532,8 +532,9 @@ class OnboardAgent:
         try:
             stamp = sp.stamp_s if self.lockstep else (time.monotonic() - self._boot)
             out = self.output.messages(self.core, sp, stamp_s=stamp, origin=self.origin)
-            for msg in out:
-                self.mav.send(msg)
+            with self.mav.batch():  # a mode change or guided point rides with the setpoint
+                for msg in out:
+                    self.mav.send(msg)
         except SchemaError as e:
             self.rejected["setpoint_unencodable"] += 1
             self._ratelog.warning("sp-bad", "setpoint not sent: %s", e)

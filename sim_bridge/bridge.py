@@ -703,8 +703,9 @@ class Bridge:
             batch, gps = [], None
         if gps is not None:
             link.last_gps = gps
-        for msg in self._sensor_lines[uid].step(batch) or ():  # the delay model (0 ticks: as is)
-            self._send(link, msg)
+        with link.endpoint.batch():  # the tick's messages in one datagram
+            for msg in self._sensor_lines[uid].step(batch) or ():  # the delay model (0 ticks: as is)
+                self._send(link, msg)
 
     def _send_traffic(self, t: float) -> None:
         """Every airframe's broadcast due at t (ascending id, dead agents' airframes too)

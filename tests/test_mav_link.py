@@ -17,7 +17,7 @@ from onboard.core.measurements import GpsFix, HeadingMeas
 from onboard.core.types import AccelSetpoint
 from tests.helpers_procs import free_port_offset
 from zenflock.frames import GeodeticOrigin
-from zenflock.mav import codec
+from zenflock.mav import codec, link
 from zenflock.mav.link import (
     MavlinkBindError,
     MavlinkEndpoint,
@@ -119,6 +119,30 @@ async def test_heartbeats_and_setpoints_over_udp() -> None:
         assert agent.peer_alive(timeout_s=10.0)
         assert agent.counters["rx_ok"] == 2 and agent.counters["tx"] == 2
         assert bridge.counters["rx_ok"] == 2 and bridge.counters["tx"] == 2
+
+
+async def test_a_batch_goes_out_in_few_datagrams_and_arrives_whole_and_in_order() -> None:
+    """GIVEN a signed link WHEN 12 GPS fixes are sent inside one `batch()` block
+    THEN they leave in as few datagrams as fit under BATCH_MAX_BYTES (not 12), each
+    counted as a message, and the receiver accepts all 12 in order (signatures checked
+    per packet); outside a block every message is its own datagram."""
+    key = bytes(range(32))
+    async with agent_end(1, signing_key=key) as agent, bridge_end(1, signing_key=key) as bridge:
+        fixes = [GpsFix(2.5 + k, 100.0 + k, 200.0, 600.0, 56.0, 0.0, 0.0, 1.0, 2.0, 0.1) for k in range(12)]
+        with bridge.batch():
+            for f in fixes:
+                bridge.send(codec.build_hil_gps(f, ORIGIN))
+            assert bridge.counters["tx_datagrams"] == 0  # held until the block ends
+        size = len(codec.build_hil_gps(fixes[0], ORIGIN).pack(codec.new_mavlink(1, 1))) + 13  # + signature
+        per = link.BATCH_MAX_BYTES // size
+        assert bridge.counters["tx"] == 12 and bridge.counters["tx_datagrams"] == -(-12 // per) < 12
+        got = [codec.parse_hil_gps(await agent.recv_match("HIL_GPS", 2.0), ORIGIN, sacc_mps=0.1) for _ in fixes]
+        assert [round(g.x_m) for g in got] == [100 + k for k in range(12)]
+        assert agent.counters["rx_ok"] == 12 and agent.counters["rx_bad_parse"] == 0
+        before = bridge.counters["tx_datagrams"]
+        bridge.send(codec.build_hil_gps(fixes[0], ORIGIN))
+        bridge.send(codec.build_hil_gps(fixes[1], ORIGIN))
+        assert bridge.counters["tx_datagrams"] == before + 2
 
 
 async def test_wrong_system_and_component_are_counted_not_delivered() -> None:

@@ -25,7 +25,7 @@ import logging
 import os
 import struct
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -57,6 +57,7 @@ COUNTER_NAMES = (
     "rx_wrong_component",
     "rx_dropped",
     "tx",
+    "tx_datagrams",
     "tx_errors",
     "callback_errors",
 )
@@ -185,6 +186,11 @@ class _Protocol(asyncio.DatagramProtocol):
 
 _CLOSED = object()
 
+#: Largest datagram `MavlinkEndpoint.batch` builds (bytes): under the 1500-byte Ethernet
+#: MTU less IP/UDP headers, so a batch over a real link is not fragmented (a MAVLink 2
+#: packet is at most 280 bytes, so any packet fits).
+BATCH_MAX_BYTES = 1400
+
 
 class MavlinkEndpoint:
     """One MAVLink 2 UDP link end.
@@ -251,6 +257,7 @@ class MavlinkEndpoint:
         self._closed = False
         self._file = _DatagramFile(self)
         self._packers: dict[tuple[int, int], mavlink2.MAVLink] = {}
+        self._batch: list[bytes] | None = None  # packets held by `batch()`
         self._rx = new_decoder()
         self.counters: dict[str, int] = dict.fromkeys(COUNTER_NAMES, 0)
         self.last_heartbeat_s: float | None = None
@@ -361,14 +368,47 @@ class MavlinkEndpoint:
         """Send already packed bytes as one datagram (tests, forwarding)."""
         self._transmit(packet)
 
+    @contextlib.contextmanager
+    def batch(self) -> Iterator[None]:
+        """Send every message of the block in as few datagrams as fit (whole packets of up to
+        BATCH_MAX_BYTES each), at the end of the block, in order.
+
+        A MAVLink receiver parses a datagram as a stream of packets (pymavlink's
+        parse_buffer, ArduPilot, MAVProxy), so a tick's messages to one agent need not cost
+        a datagram, a sendto and a receiver wake-up each (issue 15). Counters and the tlog
+        still see every message; nesting joins the outer batch."""
+        if self._batch is not None:
+            yield
+            return
+        self._batch = []
+        try:
+            yield
+        finally:
+            held, self._batch = self._batch, None
+            if held and self.is_open:
+                chunk = bytearray()
+                for pkt in held:
+                    if chunk and len(chunk) + len(pkt) > BATCH_MAX_BYTES:
+                        self._send_datagram(bytes(chunk))
+                        chunk.clear()
+                    chunk += pkt
+                self._send_datagram(bytes(chunk))
+
     def _transmit(self, buf: bytes) -> None:
         if not self.is_open:
             raise MavlinkLinkClosedError("endpoint not open")
-        assert self._transport is not None
-        self._transport.sendto(bytes(buf), self.remote_addr)
+        if self._batch is not None:
+            self._batch.append(bytes(buf))
+        else:
+            self._send_datagram(bytes(buf))
         self.counters["tx"] += 1
         if self._tlog is not None:
             self._tlog.write(buf)
+
+    def _send_datagram(self, data: bytes) -> None:
+        assert self._transport is not None
+        self._transport.sendto(data, self.remote_addr)
+        self.counters["tx_datagrams"] += 1
 
     # ------------------------------------------------------------ receiving
 
