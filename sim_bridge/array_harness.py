@@ -129,22 +129,25 @@ def grid_pairs(xy_m: np.ndarray, radius_m: float, *, cell_m: float | None = None
     key = cell[:, 0] * width + cell[:, 1]
     order = np.argsort(key, kind="stable")
     skey = key[order]
+    # the occupied cells: key, first position in the sorted order, number of points
+    first = np.flatnonzero(np.concatenate(([True], skey[1:] != skey[:-1])))
+    ukey = skey[first]
+    ucount = np.diff(np.append(first, n))
     offs = np.array([dx * width + dy for dx, dy in _HALF_NEIGHBOURHOOD], dtype=np.int64)
-    target = (key[:, None] + offs[None, :]).ravel()  # (N * 5,) cells to search, point-major
-    lo = np.searchsorted(skey, target, side="left")
-    hi = np.searchsorted(skey, target, side="right")
-    counts = hi - lo
+    # cells to search, offset-major: each block ascending (a sorted search is cheaper)
+    target = (offs[:, None] + skey[None, :]).ravel()
+    at = np.minimum(np.searchsorted(ukey, target), ukey.size - 1)
+    counts = np.where(ukey[at] == target, ucount[at], 0)
     total = int(counts.sum())
     if total == 0:
         empty = np.zeros(0, dtype=np.intp)
         return empty, empty
-    src = np.repeat(np.arange(target.size), counts)  # which (point, offset) each candidate comes from
+    src = np.repeat(np.arange(target.size), counts)  # which (offset, point) each candidate comes from
     start = np.cumsum(counts) - counts
-    j = order[lo[src] + (np.arange(total) - start[src])]
-    i = src // len(offs)
-    same_cell = (src % len(offs)) == 0
-    keep = np.where(same_cell, j > i, True)
-    i, j = i[keep], j[keep]
+    q = first[at[src]] + (np.arange(total) - start[src])  # the partner's sorted position
+    p = src % n  # the point's sorted position
+    keep = (src >= n) | (q > p)  # in its own cell, each pair once
+    i, j = order[p[keep]], order[q[keep]]
     d = np.hypot(xy[i, 0] - xy[j, 0], xy[i, 1] - xy[j, 1])
     near = d <= radius_m
     i, j = i[near], j[near]
@@ -227,7 +230,9 @@ class ArrayHarness:
         index = {u: k for k, u in enumerate(self.ids)}
         self.li = index[self.leader_id]
         self.followers = [u for u in self.ids if u != self.leader_id]
-        self.fi = np.array([index[u] for u in self.followers], dtype=np.intp)  # follower rows
+        self.fi: np.ndarray | slice = np.array([index[u] for u in self.followers], dtype=np.intp)  # follower rows
+        if self.li == 0:
+            self.fi = slice(1, n)  # the leader has the smallest id: a view, not a gather
         # follower-follower edges (rows); every follower is also linked to the leader
         fe = [(index[a], index[b]) for a, b in sorted(self.graph.edges)
               if a != self.leader_id and b != self.leader_id]
@@ -507,14 +512,15 @@ class ArrayHarness:
             vert = np.abs(dh) <= v.safe_height_m
             horiz = dist <= 2.0 * v.safe_radius_m
             on = (vert | horiz) if self.literal_or else (vert & horiz)
-            s1 = np.abs(dh[on]) + 1.0
-            mag = v.k_h * (1.0 / s1 - 1.0 / (v.safe_height_m + 1.0)) / (s1 * s1)
-            f = np.where(dh[on] > 0.0, mag, -mag)
-            f_all = np.bincount(pi[on], f, n) - np.bincount(pj[on], f, n)
-            # Eq. 13 with Eqs. 10-12: U_ij counted in U_i and U_j, each over N_all - 1
-            f_ca = 2.0 / (n - 1) * f_all[fi]
-            fca[fi] = f_ca
-            ah = ah + f_ca
+            if on.any():
+                s1 = np.abs(dh[on]) + 1.0
+                mag = v.k_h * (1.0 / s1 - 1.0 / (v.safe_height_m + 1.0)) / (s1 * s1)
+                f = np.where(dh[on] > 0.0, mag, -mag)
+                f_all = np.bincount(pi[on], f, n) - np.bincount(pj[on], f, n)
+                # Eq. 13 with Eqs. 10-12: U_ij counted in U_i and U_j, each over N_all - 1
+                f_ca = 2.0 / (n - 1) * f_all[fi]
+                fca[fi] = f_ca
+                ah = ah + f_ca
         ah = np.minimum(np.maximum(ah, -v.max_accel_mps2), v.max_accel_mps2)
         # ---- horizontal: slot tracking (horizontal.slot_accel)
         (fx, fy), (rx_, ry_) = hz.forward_right(leader.heading_deg)
