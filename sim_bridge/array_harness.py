@@ -98,6 +98,7 @@ _LEADER_TURN_TAU_S = 0.2  # onboard.core.agent_core.LEADER_TURN_TAU_S
 _AIRSPEED_TAU_S = 0.2  # OwnStateEstimator's airspeed_tau_s default
 _H_GPS = np.hstack([np.eye(6), np.zeros((6, 1))])
 _H_BARO = np.array([[0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]])
+_I7 = np.eye(DIM_X)
 #: the half of the 3 x 3 neighbourhood that visits every unordered pair of cells once
 _HALF_NEIGHBOURHOOD = ((0, 0), (1, -1), (1, 0), (1, 1), (0, 1))
 #: below this many UAVs every pair is a candidate (fewer array operations than the grid's)
@@ -367,9 +368,9 @@ class ArrayHarness:
         P = self.P
         PHT = P @ H.T
         S = H @ PHT + R
-        K = PHT @ np.linalg.inv(S)
+        K = PHT / S[0, 0] if S.shape == (1, 1) else PHT @ np.linalg.inv(S)
         self.x += (z - self.x @ H.T) @ K.T
-        I_KH = np.eye(DIM_X) - K @ H
+        I_KH = _I7 - K @ H
         self.P = I_KH @ P @ I_KH.T + K @ R @ K.T
 
     def _estimate(self, t: float, truth_pos: np.ndarray, truth_vel: np.ndarray) -> None:
@@ -573,9 +574,13 @@ class ArrayHarness:
 
     # ------------------------------------------------------------------ plant
     def _air_velocity(self) -> np.ndarray:
-        cg = np.cos(self.gamma)
-        return np.stack([self.v * cg * np.sin(self.psi), self.v * cg * np.cos(self.psi), self.v * np.sin(self.gamma)],
-                        axis=1)
+        """Air velocity (N, 3) m/s ENU: V (cos g sin psi, cos g cos psi, sin g)."""
+        out = np.empty((self.n, 3))
+        vcg = self.v * np.cos(self.gamma)
+        np.multiply(vcg, np.sin(self.psi), out=out[:, 0])
+        np.multiply(vcg, np.cos(self.psi), out=out[:, 1])
+        np.multiply(self.v, np.sin(self.gamma), out=out[:, 2])
+        return out
 
     def _step_plant(self, dt_s: float, wind: np.ndarray) -> None:
         """`Airframe.step` of every airframe (`_step_plant_scalar` below SCALAR_PLANT_MAX_UAVS,
