@@ -54,6 +54,8 @@ ENTRIES = {"onboard": "onboard.agent:main"}
 #: Largest request (JSON bytes: argv and environment).
 MAX_REQUEST_BYTES = 1 << 20
 READY_PREFIX = "FORKSERVER READY"
+#: Set (not 0) in a child's environment: at its exit it names the modules it imported after the fork.
+REPORT_ENV = "ZENFLOCK_FORKSERVER_REPORT"
 _PR_SET_CHILD_SUBREAPER = 36
 _PR_GET_CHILD_SUBREAPER = 37
 
@@ -162,7 +164,12 @@ def _run_child(fn: Callable[[list[str]], int], req: dict[str, Any], out_fd: int,
         logging.getLogger().handlers.clear()  # the entry configures its own logging
         if "numpy" in sys.modules:  # a fresh process seeds numpy's global generator anew
             sys.modules["numpy"].random.seed()
+        before = set(sys.modules)
         code = int(fn(list(req["argv"])) or 0)
+        if os.environ.get(REPORT_ENV, "") not in ("", "0"):  # what a better preload would hold
+            late = sorted(set(sys.modules) - before)
+            print(f"zenflock.forkserver: {len(late)} modules imported after the fork: {' '.join(late)}",
+                  file=sys.stderr)
     except SystemExit as e:
         if e.code is None or isinstance(e.code, int):
             code = e.code or 0
