@@ -84,6 +84,9 @@ UAVS_MIN = 3
 #: Setting this environment variable to 0 (or passing --no-fork-server) launches every
 #: agent as its own interpreter (exec), as before the fork server.
 FORK_SERVER_ENV = "ZENFLOCK_FORK_SERVER"
+#: What the fork server imports for the agents: the agent, and what an agent imports later
+#: anyway (its executor, host name resolution; ZENFLOCK_FORKSERVER_REPORT=1 lists them).
+AGENT_PRELOAD = ("onboard.agent", "concurrent.futures.thread", "encodings.idna", "importlib.resources.readers")
 
 
 @dataclasses.dataclass
@@ -398,7 +401,7 @@ class Run:
         self._subreaper_before = prev
         try:
             self.forkserver, self.forkserver_client = await start_fork_server(
-                logs=self.logs, preload=("onboard.agent",), cmdline_room=command_room(agent_argvs))
+                logs=self.logs, preload=AGENT_PRELOAD, cmdline_room=command_room(agent_argvs))
         except (ZenflockError, OSError) as e:
             self.agent_launch = {"mode": "exec", "reason": f"fork server did not start: {e}"}
             log.warning("fork server not used (agents exec'd): %s", e)
