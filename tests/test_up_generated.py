@@ -45,6 +45,7 @@ def test_generated_v_is_a_v_of_n_in_the_out_folder(tmp_path: Path) -> None:
     sc = load_scenario(path)
     assert sc.uav_ids == (1, 2, 3, 4, 5, 6, 7) and sc.leader_id == 1
     assert (sc.formation.shape, sc.formation.spacing_m, sc.swarm, sc.clock) == ("v", 10.0, "demo", "realtime")
+    assert sc.control_rate_hz == 20.0
     pos = {u.id: (u.x_m, u.y_m) for u in sc.uavs}
     np.testing.assert_allclose(pos[1], (0.0, 0.0))
     np.testing.assert_allclose(pos[6], (15.0, -25.981), atol=1e-3)  # right arm, rank 3
