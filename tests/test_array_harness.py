@@ -33,13 +33,13 @@ from zenflock.bench.scenarios import v_scenario
 from zenflock.config import FaultSpec, Scenario, ScriptedCommand, load_scenario
 
 #: Largest truth position difference (m) allowed between the array and the exact harness,
-#: noise-free. Measured (this tree, 2 cores): 0.039 m on `default` over 30 s (climb at 20 s
-#: included), 0.033 m on the V of 10 over 10 s. What remains is the exact path's wire
+#: noise-free. Measured (this tree): 0.039 m on `default` over 30 s (climb at 20 s included),
+#: 0.020 m on the squeezed V of 10 over 6 s (APF and repulsion acting). What remains is the exact path's wire
 #: quantisation (lat/lon 1e-7 deg ~ 1 cm, velocity 1 cm/s, float32 setpoints) and the
 #: independent 1 cm sensor noise of `_quiet`; 0.2 m is five times the measured figure and
 #: well inside the 2r = 7 m the avoidance acts on.
 TRUTH_TOL_M = 0.2
-#: The same for the truth velocities (m/s); measured 0.037 m/s (default), 0.035 m/s (V10).
+#: The same for the truth velocities (m/s); measured 0.037 m/s (default), 0.033 m/s (V10).
 TRUTH_VEL_TOL_MPS = 0.2
 
 
@@ -195,15 +195,24 @@ def test_default_noise_free_truth_agrees_with_exact() -> None:
 
 @pytest.mark.timeout(120)
 def test_v10_noise_free_truth_agrees_with_exact() -> None:
-    # GIVEN a generated V of 10, noise-free, commanded to climb 8 m and turn to 030 at 1 s
-    # (the consensus, the APF and the slots in a turn all act)
-    sc = dataclasses.replace(_quiet(v_scenario(10)),
-                             commands=(_leader_cmd(1.0, altitude_m=608.0, heading_deg=30.0),))
+    # GIVEN a generated V of 10, noise-free, squeezed to a spacing of 6 m (< 2r = 7 m: the
+    # vertical APF and the neighbour repulsion act all along) with altitudes 0 / 0.5 / 1 m
+    # apart, commanded to climb 8 m and turn to 030 at 1 s
+    sc = _quiet(v_scenario(10))
+    sc = dataclasses.replace(
+        sc, formation=dataclasses.replace(sc.formation, spacing_m=6.0),
+        uavs=tuple(dataclasses.replace(u, x_m=u.x_m * 0.6, y_m=u.y_m * 0.6, h_m=600.0 + 0.5 * (u.id % 3))
+                   for u in sc.uavs),
+        commands=(_leader_cmd(1.0, altitude_m=608.0, heading_deg=30.0),))
     # WHEN both harnesses fly 6 s
-    dp, dv, _, _ = _truth_diff(sc, 6.0)
-    # THEN within the stated tolerance
-    assert dp <= TRUTH_TOL_M, dp
-    assert dv <= TRUTH_VEL_TOL_MPS, dv
+    a = ArrayHarness(sc).run(6.0)
+    e = Harness(sc).run(6.0)
+    # THEN the truth within the stated tolerance (measured 0.020 m, 0.033 m/s), and the
+    # APF term of Eq. 13 acted alike (measured: up to 1.24 m/s^2, 0.042 m/s^2 apart)
+    assert float(np.linalg.norm(a.truth.pos_m - e.truth.pos_m, axis=2).max()) <= TRUTH_TOL_M
+    assert float(np.linalg.norm(a.truth.vel_mps - e.truth.vel_mps, axis=2).max()) <= TRUTH_VEL_TOL_MPS
+    assert np.abs(a.f_ca).max() > 0.5 and np.abs(e.f_ca).max() > 0.5
+    assert float(np.abs(a.f_ca - e.f_ca).max()) <= 0.2
 
 
 @pytest.mark.timeout(120)
