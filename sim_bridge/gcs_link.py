@@ -76,7 +76,9 @@ import ipaddress
 import logging
 import math
 import re
+import socket
 import struct
+import sys
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, replace
@@ -108,6 +110,12 @@ DEFAULT_GCS_ADDR: Address = ("127.0.0.1", 14550)
 STREAM_HZ = 4.0
 HEARTBEAT_HZ = 1.0
 MAX_MESSAGE_HZ = 20.0
+#: After an ICMP "port unreachable" from gcs_addr (nobody listens there) and while no GCS has
+#: connected, only HEARTBEATs go out (the probe: a GCS that starts listening sees them at
+#: once) for this long (s) after the last refusal; then the full stream again. Building and
+#: packing telemetry nobody receives was ~20 % of the bridge's CPU (issue 15's profile).
+NO_LISTENER_HOLD_S = 3.0
+_IP_RECVERR = getattr(socket, "IP_RECVERR", 11)  # Linux's value; Python does not export it
 _TICK_S = 1.0 / MAX_MESSAGE_HZ
 #: PARAM_REQUEST_LIST is the one request that answers one packet with dozens: at most this
 #: many per second on the link (burst PARAM_LIST_BURST), the rest refused and counted
@@ -322,6 +330,8 @@ class _Protocol(asyncio.DatagramProtocol):
 
     def error_received(self, exc: Exception) -> None:
         self.link.counters["tx_errors"] += 1  # ICMP port unreachable: no GCS there (yet)
+        self.link._refused_s = self.link._wall()
+        self.link._drain_errors()
 
     def connection_lost(self, exc: Exception | None) -> None:
         if not self.closed.done():
@@ -401,6 +411,8 @@ class GcsLink:
         self._task: asyncio.Task[None] | None = None
         self._closed = False
         self._last_hb: dict[int, tuple[int, bool]] = {}
+        self._refused_s: float | None = None  # wall time of the last ICMP refusal
+        self._sock: socket.socket | None = None  # with IP_RECVERR (Linux)
         self.peers: dict[Address, _Peer] = {}
         self.counters: collections.Counter[str] = collections.Counter()
         self.command_counters: collections.Counter[str] = collections.Counter()
@@ -426,9 +438,18 @@ class GcsLink:
         if self._transport is not None:
             return self
         loop = asyncio.get_running_loop()
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            transport, protocol = await loop.create_datagram_endpoint(lambda: _Protocol(self), local_addr=self.local_addr)
+            sock.bind(self.local_addr)
+            sock.setblocking(False)
+            if sys.platform == "linux":
+                # an unconnected UDP socket hears of "port unreachable" only with IP_RECVERR;
+                # the errors queue on it and are drained in `_drain_errors`
+                sock.setsockopt(socket.SOL_IP, _IP_RECVERR, 1)
+                self._sock = sock
+            transport, protocol = await loop.create_datagram_endpoint(lambda: _Protocol(self), sock=sock)
         except OSError as exc:
+            sock.close()
             raise MavlinkBindError(f"cannot bind GCS link UDP {self.local_addr}: {exc}") from exc
         self._transport, self._protocol = transport, protocol
         host, port = transport.get_extra_info("sockname")[:2]
@@ -514,6 +535,19 @@ class GcsLink:
             self._transport.sendto(buf, a)
             self.counters["tx"] += 1
 
+    def _drain_errors(self) -> None:
+        """Empty the socket's error queue (IP_RECVERR): left there, ICMP errors would count
+        against the receive buffer and crowd out the GCS's own datagrams."""
+        if self._sock is None or self._closed:
+            return
+        for _ in range(64):
+            try:
+                self._sock.recvmsg(1, 512, socket.MSG_ERRQUEUE)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return
+
     # ------------------------------------------------------------ streaming
 
     async def _stream_loop(self) -> None:
@@ -533,10 +567,15 @@ class GcsLink:
         addrs = self._targets()
         if not addrs:
             return
+        # nobody listens at gcs_addr and no GCS connected: heartbeats only (NO_LISTENER_HOLD_S)
+        idle = not self.peers and self._refused_s is not None and now - self._refused_s < NO_LISTENER_HOLD_S
+        if idle:
+            self.counters["idle_passes"] += 1
+        streamed = (_HEARTBEAT,) if idle else _STREAMED
         for uid, autopilot in self.autopilots.items():
             key = (int(autopilot.mode), bool(autopilot.armed))
             changed = self._last_hb.get(uid) != key
-            due = [mid for mid in _STREAMED if self._schedule.take(uid, mid, now)]
+            due = [mid for mid in streamed if self._schedule.take(uid, mid, now)]
             if changed and _HEARTBEAT not in due:
                 due.insert(0, _HEARTBEAT)
             if not due:

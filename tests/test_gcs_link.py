@@ -374,6 +374,38 @@ async def test_set_message_interval_and_mode_change_heartbeat() -> None:
     assert of(later, "ATTITUDE", 2)
 
 
+async def test_nobody_listening_gets_heartbeats_only_until_a_gcs_listens() -> None:
+    """GIVEN a link streaming to a port nobody has bound (ICMP port unreachable)
+    WHEN a second passes THEN only heartbeats went out (idle passes counted, no telemetry)
+    AND WHEN a GCS then binds that port THEN within NO_LISTENER_HOLD_S + 1 s it receives
+    the full stream (GLOBAL_POSITION_INT, ATTITUDE), the heartbeats from the start."""
+    planes = {1: FakePlane(1)}
+    port = free_udp_port()
+    async with make_link(planes, port) as link:
+        await asyncio.sleep(0.3)  # the first pass (everything, before the first refusal)
+        tx0 = link.counters["tx"]
+        await asyncio.sleep(1.0)
+        assert link.counters["tx_errors"] >= 1 and link.counters["idle_passes"] >= 10
+        assert link.counters["tx"] - tx0 <= 2  # 1 Hz heartbeats, not 4 Hz telemetry (~6 a second)
+        gcs = Gcs()
+        gcs.sock.close()
+        gcs.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        gcs.sock.bind((LO, port))
+        gcs.sock.setblocking(False)
+        try:
+            got = await gcs.collect(gcs_link_hold() + 1.0)
+        finally:
+            gcs.close()
+    assert of(got, "HEARTBEAT", 1)
+    assert of(got, "GLOBAL_POSITION_INT", 1) and of(got, "ATTITUDE", 1)
+
+
+def gcs_link_hold() -> float:
+    from sim_bridge.gcs_link import NO_LISTENER_HOLD_S
+
+    return NO_LISTENER_HOLD_S
+
+
 async def test_signed_link_refuses_unsigned_and_wrong_keys_and_signs_its_stream() -> None:
     """GIVEN a link signed with gcs_signing_key("pass") WHEN a GCS asks for parameters
     unsigned, with another key, and with the right key THEN only the last is answered, the
