@@ -216,6 +216,27 @@ def test_v10_noise_free_truth_agrees_with_exact() -> None:
 
 
 @pytest.mark.timeout(120)
+def test_literal_or_all_pairs_agrees_with_exact() -> None:
+    """Under the literal "or" every pair within Dh vertically couples at any horizontal
+    distance: the all-pairs path. Altitudes start 0.5 m apart: two UAVs at one altitude
+    split up or down by the sign of dh, i.e. of their first 1 cm of noise, which the two
+    harnesses draw differently (measured: 0.43 m apart then, the same split as chance)."""
+    # GIVEN a V of 6, noise-free, 0.5 m altitude steps, the overlap test "or"
+    sc = _quiet(v_scenario(6))
+    sc = dataclasses.replace(sc, vertical=dataclasses.replace(sc.vertical, overlap_test="or"),
+                             uavs=tuple(dataclasses.replace(u, h_m=600.0 + 0.5 * u.id) for u in sc.uavs))
+    # WHEN both harnesses fly 5 s, and the array harness under "and"
+    a = ArrayHarness(sc).run(5.0)
+    e = Harness(sc).run(5.0)
+    a_and = ArrayHarness(dataclasses.replace(sc, vertical=dataclasses.replace(sc.vertical, overlap_test="and"))).run(5.0)
+    # THEN within the tolerance of the exact run (measured 0.020 m, f_ca 0.10 m/s^2 apart),
+    # and not the "and" run (the pairs 10 m apart couple only under "or": 0.70 m apart)
+    assert float(np.linalg.norm(a.truth.pos_m - e.truth.pos_m, axis=2).max()) <= TRUTH_TOL_M
+    assert float(np.abs(a.f_ca - e.f_ca).max()) <= 0.3
+    assert float(np.linalg.norm(a.truth.pos_m - a_and.truth.pos_m, axis=2).max()) > 0.3
+
+
+@pytest.mark.timeout(120)
 def test_noisy_measures_agree() -> None:
     """With the default scenario's sensor noise the two runs draw different noise, so they
     agree in their measures, not sample by sample. Over seeds 1-3 (30 s, judged after 10 s)
