@@ -42,9 +42,25 @@ horizontally has U_ij = 0, and the neighbour repulsion vanishes beyond neighbour
 so only pairs within R = max(2r, neighbour_margin_m) couple. With square cells of side
 c >= R, |x_i - x_j| <= R <= c gives |floor(x_i/c) - floor(x_j/c)| <= 1 (and so for y):
 every such pair lies in the same or an adjacent cell, and searching the 3 x 3 cells round
-each UAV finds all of them. The grid is exact, not an approximation. Under the literal
-"or" a pair at any horizontal distance couples while |dh| <= Dh, so no grid can bound it:
-that reading takes the all-pairs path (O(N^2), as the exact harness).
+each UAV finds all of them; the candidates are then cut to l <= R and each force term
+applies its own test (Eq. 9's, the repulsion's), as the exact path does for every pair.
+The grid is exact, not an approximation: the pairs it drops have every term 0 (the test
+`test_grid_path_equals_all_pairs_path` flies both and gets bit-identical trajectories).
+Under the literal "or" a pair at any horizontal distance couples while |dh| <= Dh, so no
+grid can bound it: that reading takes the all-pairs path (O(N^2), as the exact harness).
+Below GRID_MIN_UAVS UAVs every pair is a candidate too (fewer array operations than the
+grid's), and up to SCALAR_PLANT_MAX_UAVS the plant is integrated on Python floats.
+
+Peers: every UAV reads every other's estimate of the same tick, unpredicted (age 0), as
+`Harness` does without a delay model (lockstep publishes each tick; the scenario's
+state_rate_hz is the realtime agents' rate, unused in lockstep); there is no delay model
+here (no `delay` argument).
+
+Speed (tests/test_array_harness.py holds the agreement; `zenflock.bench.sim.array_harness_rtf`
+the speed): simulated s per wall s on 2 shared cores, array / exact harness: 3 UAVs 26 /
+7.8, 10: 21 / 2.4, 30: 16 / 0.65, 100: 11 / 0.10, 300: 9.6, 1000: 7.8. Below ~300 UAVs a
+tick's cost is the fixed cost of some 400 small array operations (~1-2 us each) and the
+leader's scalar controller, not N.
 
 Deviations from the exact path (stated, measured in tests/test_array_harness.py):
 * no MAVLink or JSON in between: the exact path's sensor messages carry lat/lon in 1e-7
@@ -54,6 +70,8 @@ Deviations from the exact path (stated, measured in tests/test_array_harness.py)
   Generator for all UAVs), so a noisy run is statistically, not sample by sample, the
   exact one; the heading sensor is not drawn (nothing in the law reads it: a state's
   heading is its course over ground);
+* no transponder broadcasts (ADSB_VEHICLE): the agents use them only for the tracks of
+  lost peers' airframes, and lost agents are refused;
 * the Kalman filter's covariance P (7, 7) is one for all UAVs: the filter is linear, every
   UAV starts at the same fix time with the same R and takes its measurements on the same
   schedule, so P, and the gain K, do not depend on the data and are the same for every
