@@ -628,7 +628,9 @@ class ArrayHarness:
             cg, sg, sp, cp = cos(gam), sin(gam), sin(psi), cos(psi)
             vax, vay, vah = v * cg * sp, v * cg * cp, v * sg
             for _ in range(nsub):
-                vcg = max(v * cg, 1e-3)
+                vcg = v * cg
+                if vcg < 1e-3:
+                    vcg = 1e-3
                 vdot = (ax * sp + ay * cp) * cg + ah * sg
                 psi_dot = (ax * cp - ay * sp) / vcg
                 vdot = along if vdot > along else (-along if vdot < -along else vdot)
@@ -639,9 +641,11 @@ class ArrayHarness:
                 gd = pitch_lim if gd > pitch_lim else (-pitch_lim if gd < -pitch_lim else gd)
                 if (gam >= glim and gd > 0.0) or (gam <= -glim and gd < 0.0):
                     gd = 0.0
-                v = min(max(v + vdot * h, vmin), vmax)
+                v += vdot * h
+                v = vmin if v < vmin else (vmax if v > vmax else v)
                 psi = (psi + psi_dot * h) % two_pi
-                gam = min(max(gam + gd * h, -glim), glim)
+                gam += gd * h
+                gam = -glim if gam < -glim else (glim if gam > glim else gam)
                 cg, sg, sp, cp = cos(gam), sin(gam), sin(psi), cos(psi)
                 bx, by, bh = v * cg * sp, v * cg * cp, v * sg
                 # trapezoidal position: exact for constant acceleration
