@@ -505,8 +505,9 @@ class ArrayHarness:
         if not self.followers:
             return out, fca
         if not valid:
-            # no valid leader state (never after the first fix): not modelled
-            raise ValueError("ArrayHarness: the estimates are not valid (no GPS fix yet)")
+            # the exact agents would drop each other's invalid states: not modelled, refused
+            raise ValueError(f"ArrayHarness: the estimates are not valid at t = {t:g} s (position sigma above "
+                             f"max_pos_sigma_m after a long GPS dropout): not supported")
         fi = self.fi
         px, py, ph, vx, vy, vh = x[:, 0], x[:, 1], x[:, 2], x[:, 3], x[:, 4], x[:, 5]
         # ---- vertical: Eqs. 18/19/21 over the graph and the leader link

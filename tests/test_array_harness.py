@@ -269,6 +269,24 @@ def test_noisy_measures_agree() -> None:
     assert rms["array"][0] == pytest.approx(rms["exact"][0], rel=0.6), rms
 
 
+@pytest.mark.timeout(120)
+def test_formation_command_agrees_with_exact() -> None:
+    # GIVEN the default triangle, noise-free, without its scripted commands, and a formation
+    # command at 2 s: spacing 14 m, offsets d_2 = +2 m and d_3 = -2 m (Eq. 19), gamma0 = 2
+    fc = ScriptedCommand(at_s=2.0, kind="formation", message=msgs.FormationCommand(
+        seq=0, stamp_s=2.0, sender="script", shape="triangle", spacing_m=14.0,
+        altitude_offsets_m={2: 2.0, 3: -2.0}, gains=msgs.Gains(gamma0=2.0)))
+    sc = dataclasses.replace(_quiet(load_scenario("default")), commands=(fc,))
+    # WHEN both harnesses fly 15 s
+    a = ArrayHarness(sc).run(15.0)
+    e = Harness(sc).run(15.0)
+    # THEN the truth within the tolerance (measured 0.026 m), and the new formation is flown
+    assert float(np.linalg.norm(a.truth.pos_m - e.truth.pos_m, axis=2).max()) <= TRUTH_TOL_M
+    rel_h = a.truth.pos_m[-1, :, 2] - a.truth.pos_m[-1, 0, 2]
+    np.testing.assert_allclose(rel_h[1:], [2.0, -2.0], atol=0.1)
+    assert float(np.linalg.norm(a.truth.pos_m[-1, 1] - a.truth.pos_m[-1, 0])) == pytest.approx(14.14, abs=0.3)
+
+
 # ---------------------------------------------------------------------------- (d) refusals
 def test_refuses_what_it_does_not_fly() -> None:
     sc = load_scenario("default")
