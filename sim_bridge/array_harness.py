@@ -119,8 +119,10 @@ _H_BARO = np.array([[0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]])
 _I7 = np.eye(DIM_X)
 #: the half of the 3 x 3 neighbourhood that visits every unordered pair of cells once
 _HALF_NEIGHBOURHOOD = ((0, 0), (1, -1), (1, 0), (1, 1), (0, 1))
-#: below this many UAVs every pair is a candidate (fewer array operations than the grid's)
-GRID_MIN_UAVS = 48
+#: below this many UAVs every pair is a candidate: fewer array operations than the grid's
+#: (measured, V formations, CPU s: 50 UAVs 15.1 / 12.7 sim s per s all pairs / grid, 100:
+#: 12.1 / 11.9, 200: 7.1 / 10.0, 300: 4.7 / 9.2)
+GRID_MIN_UAVS = 100
 #: up to this many UAVs the plant is integrated on Python floats, UAV by UAV
 SCALAR_PLANT_MAX_UAVS = 12
 

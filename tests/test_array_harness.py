@@ -149,15 +149,16 @@ def test_plants_equal_airframe_step() -> None:
 
 
 def test_grid_path_equals_all_pairs_path(monkeypatch: pytest.MonkeyPatch) -> None:
-    # GIVEN a V of 60 (above GRID_MIN_UAVS: the grid path), squeezed to a spacing of 4 m so
-    # that the neighbour repulsion and the vertical APF act, climbing at 0.5 s
+    # GIVEN a V of 60, squeezed to a spacing of 4 m so that the neighbour repulsion and the
+    # vertical APF act, climbing at 0.5 s
     sc = v_scenario(60)
     sc = dataclasses.replace(sc, uavs=tuple(dataclasses.replace(u, x_m=u.x_m * 0.4, y_m=u.y_m * 0.4,
                                                                 h_m=600.0 + 0.1 * (u.id % 3)) for u in sc.uavs),
                              commands=(_leader_cmd(0.5, altitude_m=605.0),))
-    assert len(sc.uavs) >= ah.GRID_MIN_UAVS
     # WHEN it is flown with the grid's pairs and with every pair as candidate
+    monkeypatch.setattr(ah, "GRID_MIN_UAVS", 2)
     grid = ArrayHarness(sc).run(2.0)
+    assert grid.counters[0]["pairs_max"] < 60 * 59 // 2  # the grid's candidates, not all pairs
     monkeypatch.setattr(ah, "GRID_MIN_UAVS", 10_000)
     every = ArrayHarness(sc).run(2.0)
     # THEN bit-identical (the same pairs, summed in the same order), and the pairs acted
