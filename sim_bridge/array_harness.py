@@ -56,11 +56,12 @@ Peers: every UAV reads every other's estimate of the same tick, unpredicted (age
 state_rate_hz is the realtime agents' rate, unused in lockstep); there is no delay model
 here (no `delay` argument).
 
-Speed (tests/test_array_harness.py holds the agreement; `zenflock.bench.sim.array_harness_rtf`
-the speed): simulated s per wall s on 2 shared cores, array / exact harness: 3 UAVs 26 /
-7.8, 10: 21 / 2.4, 30: 16 / 0.65, 100: 11 / 0.10, 300: 9.6, 1000: 7.8. Below ~300 UAVs a
-tick's cost is the fixed cost of some 400 small array operations (~1-2 us each) and the
-leader's scalar controller, not N.
+Speed (`zenflock.bench.sim.array_harness_rtf`; tests/test_array_harness.py holds the
+agreement): simulated s per wall s on 2 shared cores, array (median of 5 interleaved runs)
+/ exact harness (one run): 3 UAVs 31 / 7.8, 10: 27 / 2.4, 30: 17 / 0.65, 100: 12 / 0.10,
+300: 9.0 / 0.003, 1000: 5.2 / not run (hours). The cost per tick grows as N^0.4 from 100
+to 1000 UAVs; below ~300 it is the fixed cost of some 400 small array operations
+(~1-2 us each) and the leader's scalar controller, not N.
 
 Deviations from the exact path (stated, measured in tests/test_array_harness.py):
 * no MAVLink or JSON in between: the exact path's sensor messages carry lat/lon in 1e-7
