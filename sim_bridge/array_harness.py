@@ -682,7 +682,7 @@ class ArrayHarness:
         # sum_k (v_k + v_k+1)/2 = v_0/2 + v_1 + ... + v_n-1 + v_n/2
         sx, sy, sh = 0.5 * vcg * sp, 0.5 * vcg * cp, 0.5 * v * sg
         two_pi = 2.0 * math.pi
-        for m in range(nsub):
+        for _ in range(nsub):
             inv = 1.0 / mx(vcg, 1e-3)
             # Vdot = a . u_a, clamped, none out of [airspeed_min, airspeed_max]
             vdot = (ax * sp + ay * cp) * cg + ah * sg
@@ -696,10 +696,13 @@ class ArrayHarness:
             gam = mn(mx(gam + gd * h, -glim), glim)
             cg, sg, sp, cp = cos(gam), sin(gam), sin(psi), cos(psi)
             vcg = v * cg
-            w = 0.5 if m == nsub - 1 else 1.0
-            sx += w * vcg * sp
-            sy += w * vcg * cp
-            sh += w * v * sg
+            bx, by, bh = vcg * sp, vcg * cp, v * sg
+            sx += bx
+            sy += by
+            sh += bh
+        sx -= 0.5 * bx  # the last sub-step's end counts half
+        sy -= 0.5 * by
+        sh -= 0.5 * bh
         pos = self.pos
         we, wn, wu = (float(c) for c in wind)
         pos[:, 0] += sx * h + we * dt_s
