@@ -59,7 +59,9 @@ here (no `delay` argument).
 Speed (`zenflock.bench.sim.array_harness_rtf`; tests/test_array_harness.py holds the
 agreement): simulated s per wall s on 2 shared cores, array (median of 5 interleaved runs)
 / exact harness (one run): 3 UAVs 31 / 7.8, 10: 27 / 2.4, 30: 17 / 0.65, 100: 12 / 0.10,
-300: 9.0 / 0.003, 1000: 5.2 / not run (hours). The cost per tick grows as N^0.4 from 100
+300: 9.0 / 0.003, 1000: 5.2 / not run (hours); the machine is shared, so wall figures move
+with its load (simulated s per CPU s of the run, medians: 26, 23, 15, 11, 7.9, 5.1). The
+cost per tick grows as N^0.4 from 100
 to 1000 UAVs; below ~300 it is the fixed cost of some 400 small array operations
 (~1-2 us each) and the leader's scalar controller, not N.
 
