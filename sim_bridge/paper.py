@@ -51,6 +51,7 @@ from sim_bridge.paper_vertical import (
     write_plants_csv,
 )
 from zenflock.config import Scenario, load_scenario
+from zenflock.errors import ConfigError
 from zenflock.jsonio import jsonable, write_json
 
 log = logging.getLogger("zenflock.paper")
@@ -361,26 +362,65 @@ def run_vertical_estimated(out: Path, res: HarnessResult | None = None) -> dict:
             "estimation": s["estimation"]}
 
 
-def sim_main(ns: argparse.Namespace) -> int:
-    sc = load_scenario(ns.scenario)
+#: `zenflock sim --uavs N`: the largest generated V (the array harness flies 1000 at ~5x real time)
+SIM_MAX_UAVS = 10_000
+
+
+def sim_scenario(ns: argparse.Namespace) -> Scenario:
+    """The scenario `zenflock sim` flies: --scenario (default "default") or a generated V of
+    --uavs N; --plant applied to every UAV. A bad combination raises ConfigError naming it."""
+    uavs = getattr(ns, "uavs", None)
+    if uavs is not None:
+        if ns.scenario is not None:
+            raise ConfigError("--uavs", "give --uavs N or --scenario, not both")
+        if not 3 <= uavs <= SIM_MAX_UAVS:
+            raise ConfigError("--uavs", f"{uavs} outside 3..{SIM_MAX_UAVS}")
+        from zenflock.bench.scenarios import v_scenario
+
+        sc = v_scenario(uavs)
+    else:
+        sc = load_scenario(ns.scenario or "default")
     if getattr(ns, "plant", None) is not None:  # every UAV on that plant
         sc = replace(sc, plant=ns.plant, uavs=tuple(replace(u, plant=None) for u in sc.uavs))
+    return sc
+
+
+def sim_main(ns: argparse.Namespace) -> int:
+    try:
+        sc = sim_scenario(ns)
+        kind = getattr(ns, "harness", "exact")
+        if kind == "array":
+            from sim_bridge.array_harness import ArrayHarness
+
+            harness: Harness | ArrayHarness = ArrayHarness(sc, avoidance=ns.avoidance, seed=ns.seed)
+        else:
+            harness = Harness(sc, avoidance=ns.avoidance, seed=ns.seed)
+    except ValueError as e:  # ConfigError is one; the array harness refuses what it does not fly
+        print(f"zenflock sim: error: {e}", file=sys.stderr)
+        return 2
     out = Path(ns.out)
     out.mkdir(parents=True, exist_ok=True)
-    last = [0.0]
+    last = [0.0, time.monotonic()]
 
     def progress(t: float, dur: float) -> None:
-        if t - last[0] >= 5.0 or t >= dur:
-            last[0] = t
+        # every 5 s simulated or 2 s of wall time (a large swarm flies slower than real time)
+        if t - last[0] >= 5.0 or t >= dur or time.monotonic() - last[1] >= 2.0:
+            last[0], last[1] = t, time.monotonic()
             print(f"\r[sim] {sc.name}: t = {t:6.1f} / {dur:.0f} s", end="", file=sys.stderr, flush=True)
 
-    res = Harness(sc, avoidance=ns.avoidance, seed=ns.seed).run(ns.duration, progress=progress,
-                                                                 truth_csv=out / "truth.csv",
-                                                                 obstacles_csv=out / "obstacles.csv")
+    t0 = time.perf_counter()
+    if isinstance(harness, Harness):
+        res = harness.run(ns.duration, progress=progress, truth_csv=out / "truth.csv",
+                          obstacles_csv=out / "obstacles.csv")
+    else:  # the array harness keeps its samples in memory only (truth.csv: the exact one's)
+        res = harness.run(ns.duration, progress=progress)
+    wall_s = time.perf_counter() - t0
     print(file=sys.stderr)
     write_trajectory_csv(out / "trajectories.csv", res)
     s = res.summary()
+    flown_s = ns.duration if ns.duration is not None else sc.duration_s
+    s = {**s, "harness": kind, "uavs": len(sc.uavs), "wall_s": wall_s, "rtf": flown_s / wall_s if wall_s > 0 else None}
     write_json(out / "summary.json", s)
     print(json.dumps(jsonable({k: s[k] for k in ("min_distance_m", "contacts", "min_obstacle_clearance_m",
-                                                 "max_formation_error_m")}), indent=2))
+                                                 "max_formation_error_m", "harness", "uavs", "rtf")}), indent=2))
     return 0

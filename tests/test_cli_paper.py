@@ -143,3 +143,20 @@ def test_bad_cli_argument_exits_2_naming_it() -> None:
                        text=True, timeout=60)
     assert r.returncode == 2
     assert "--avoidance" in r.stderr
+
+
+def test_sim_flies_a_generated_v_on_the_array_harness(tmp_path: Path) -> None:
+    """GIVEN `zenflock sim --uavs 40 --harness array --duration 3` THEN it exits 0 and its
+    summary says array, 40 UAVs, no contact, a finite speed; bad combinations exit 2 naming
+    the option (--uavs 2, --uavs with --scenario, a JSBSim plant on the array harness)."""
+    out = tmp_path / "s"
+    r = subprocess.run([*ZENFLOCK, "sim", "--uavs", "40", "--harness", "array", "--duration", "3", "--out", str(out)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["harness"] == "array" and s["uavs"] == 40 and s["contacts"] == 0 and s["rtf"] > 0
+    for args, names in ((["--uavs", "2"], "--uavs"), (["--uavs", "5", "--scenario", "v5"], "--uavs"),
+                        (["--plant", "jsbsim", "--harness", "array"], "plant")):
+        bad = subprocess.run([*ZENFLOCK, "sim", *args, "--out", str(tmp_path / "b")], capture_output=True,
+                             text=True, timeout=60)
+        assert bad.returncode == 2 and names in bad.stderr, (args, bad.stderr)

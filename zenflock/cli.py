@@ -64,7 +64,12 @@ def build_parser() -> argparse.ArgumentParser:
     sp.set_defaults(func=_paper)
 
     ss = sub.add_parser("sim", help="run a scenario in the in-process harness (no network)")
-    ss.add_argument("--scenario", default="default", help="shipped scenario name or TOML file")
+    ss.add_argument("--scenario", default=None, help="shipped scenario name or TOML file (default: default)")
+    ss.add_argument("--uavs", type=int, default=None,
+                    help="fly a generated V of N UAVs (3..10000, straight and level) instead of a scenario")
+    ss.add_argument("--harness", choices=("exact", "array"), default="exact",
+                    help="exact: every UAV's AgentCore (what the agents fly); array: all UAVs as numpy arrays "
+                         "(point mass only, the fast path for large N, checked against exact: README)")
     ss.add_argument("--avoidance", choices=("composite", "improved", "classic", "off"), default="composite")
     ss.add_argument("--plant", choices=("point-mass", "jsbsim"), default=None,
                     help="every UAV's plant (default: the scenario's; jsbsim: 6-DoF behind the ArduPlane-like autopilot)")
