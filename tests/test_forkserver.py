@@ -16,7 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from tests.helpers_up import zenflock_up_killing
+from tests.helpers_procs import free_port_offset
+from tests.helpers_up import zenflock_up, zenflock_up_killing
 from zenflock.forkserver import ForkRefusedError, check_fork_safe, parent_of, set_child_subreaper
 from zenflock.launch import spawn, start_fork_server, stop_child, stop_fork_server
 
@@ -163,3 +164,19 @@ async def test_up_forks_its_agents_and_kill_agent_still_kills_one(tmp_path: Path
     assert s["unplanned_exits"] == {}
     for k in (1, 2, 3):
         assert "AGENT READY" in (out / "logs" / f"agent{k}.log").read_text()
+
+
+@pytest.mark.timeout(120)
+async def test_no_fork_server_execs_the_agents_as_before(tmp_path: Path) -> None:
+    """GIVEN `zenflock up --no-fork-server --clock lockstep --duration 3 --insecure`
+    WHEN the run ends THEN no fork server ran (no logs/forkserver.log), the summary says the
+    agents were exec'd and why, and every process exited 0."""
+    out = tmp_path / "exec"
+    async with zenflock_up(out, clock="lockstep", duration_s=3.0, insecure=True, port_offset=free_port_offset(),
+                           extra_args=("--no-fork-server",)) as run:
+        rc = await run.wait_exit(100)
+    s = run.summary()
+    assert rc == 0, run.log_tail()
+    assert s["agent_launch"] == {"mode": "exec", "reason": "fork server off (--no-fork-server or ZENFLOCK_FORK_SERVER=0)"}
+    assert not (out / "logs" / "forkserver.log").exists()
+    assert s["exit_codes"] == {"agent1": 0, "agent2": 0, "agent3": 0, "bridge": 0, "recorder": 0, "router": 0}

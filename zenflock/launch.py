@@ -295,7 +295,7 @@ class Run:
         self._subreaper_before: bool | None = None
         self._forking: asyncio.Task[None] | None = None
         #: summary.json `agent_launch`: how the agents were started
-        self.agent_launch: dict[str, Any] = {"mode": "exec", "reason": "fork server off (--no-fork-server)"}
+        self.agent_launch: dict[str, Any] = {"mode": "exec", "reason": "fork server off (--no-fork-server or ZENFLOCK_FORK_SERVER=0)"}
 
     def _py(self, module: str, *args: str) -> list[str]:
         return [sys.executable, "-m", module, *args]
