@@ -90,20 +90,18 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
-from filterpy.common import Q_discrete_white_noise
 
 from onboard.core import horizontal as hz
 from onboard.core.controller import FlightController
-from onboard.core.estimator import DIM_X, IDX_B, OwnStateEstimator
+from onboard.core.estimator import DIM_X, OwnStateEstimator, kinematic_model
 from onboard.core.graph import FormationGraph
 from onboard.core.slots import slot_offset
 from onboard.core.types import KinematicState, LeaderCommand, Obstacle
 from sim_bridge.harness import HarnessResult
 from sim_bridge.plant import MAX_SUBSTEP_S
-from sim_bridge.sensors import SCHEDULE_EPS_S
+from sim_bridge.sensors import SampleSchedule
 from sim_bridge.wind import WindModel
 from zenflock import messages as msgs
 from zenflock.config import Scenario
@@ -192,26 +190,6 @@ def pair_radius_m(scenario: Scenario) -> float:
 
 
 # ---------------------------------------------------------------------------- the run
-@dataclass
-class _Schedule:
-    """Due instants k / rate_hz, k = 0, 1, ... (`sim_bridge.sensors`' schedule: at most
-    one sample per call, within SCHEDULE_EPS_S)."""
-
-    rate_hz: float
-    k: int = 0
-
-    def due(self, t_s: float) -> bool:
-        if self.k / self.rate_hz > t_s + SCHEDULE_EPS_S:
-            return False
-        k_last = math.floor((t_s + SCHEDULE_EPS_S) * self.rate_hz)
-        while (k_last + 1) / self.rate_hz <= t_s + SCHEDULE_EPS_S:
-            k_last += 1
-        while k_last / self.rate_hz > t_s + SCHEDULE_EPS_S:
-            k_last -= 1
-        self.k = k_last + 1
-        return True
-
-
 def _refuse_unsupported(sc: Scenario) -> None:
     for u in sc.uavs:
         plant, _ = sc.plant_of(u.id)
@@ -287,9 +265,9 @@ class ArrayHarness:
         self.wind = WindModel(sc.wind, np.random.default_rng(wind_ss))
         self.rng = np.random.default_rng(sens_ss)
         s = sc.sensors
-        self._gps = _Schedule(s.gps_rate_hz)
-        self._baro = _Schedule(s.baro_rate_hz)
-        self._airspeed = _Schedule(s.baro_rate_hz)
+        self._gps = SampleSchedule(s.gps_rate_hz)
+        self._baro = SampleSchedule(s.baro_rate_hz)
+        self._airspeed = SampleSchedule(s.baro_rate_hz)
         self.baro_bias = np.zeros(n)
         self._baro_bias_t: float | None = None
         # own-state filter: x (N, 7), one P (7, 7) (module docstring)
@@ -369,18 +347,10 @@ class ArrayHarness:
 
     # ------------------------------------------------------------------ estimation
     def _model(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """F (7, 7), B (7, 3), Q (7, 7) of `OwnStateEstimator._model` for a step of dt (s)."""
+        """F (7, 7), B^T (3, 7), Q (7, 7) of `estimator.kinematic_model` for a step of dt (s),
+        cached for a repeated dt."""
         if self._model_dt is None or abs(dt - self._model_dt) > 1e-9 * dt:
-            F = np.eye(DIM_X)
-            F[0:3, 3:6] = dt * np.eye(3)
-            B = np.zeros((DIM_X, 3))
-            B[0:3, :] = 0.5 * dt * dt * np.eye(3)
-            B[3:6, :] = dt * np.eye(3)
-            Q = np.zeros((DIM_X, DIM_X))
-            # Q_kin = G G^T (q_a / dt), order [x y h vx vy vh]
-            Q[0:6, 0:6] = Q_discrete_white_noise(dim=2, dt=dt, var=self._q_a / dt, block_size=3, order_by_dim=False)
-            # Q_b = q_b dt
-            Q[IDX_B, IDX_B] = self._q_b * dt
+            F, B, Q = kinematic_model(dt, accel_psd_m2ps3=self._q_a, baro_drift_psd_m2ps=self._q_b)
             self._F, self._FT, self._BT, self._Q, self._model_dt = F, F.T.copy(), B.T.copy(), Q, dt
         return self._F, self._BT, self._Q
 

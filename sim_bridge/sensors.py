@@ -40,7 +40,7 @@ SCHEDULE_EPS_S = 1e-6
 FAULTS = ("gps_dropout", "baro_bias_step", "gps_noise_scale")
 
 
-class _Schedule:
+class SampleSchedule:
     """Due instants k / rate_hz, k = 0, 1, ...; integer counter, so no drift."""
 
     __slots__ = ("k", "missed", "rate_hz")
@@ -70,10 +70,10 @@ class SensorSuite:
     def __init__(self, params: SensorParams, rng: np.random.Generator) -> None:
         self.params = params
         self._rng = rng
-        self._gps = _Schedule(params.gps_rate_hz)
-        self._baro = _Schedule(params.baro_rate_hz)
-        self._heading = _Schedule(params.heading_rate_hz)
-        self._airspeed = _Schedule(params.baro_rate_hz)
+        self._gps = SampleSchedule(params.gps_rate_hz)
+        self._baro = SampleSchedule(params.baro_rate_hz)
+        self._heading = SampleSchedule(params.heading_rate_hz)
+        self._airspeed = SampleSchedule(params.baro_rate_hz)
         self._dropouts = [(float(a), float(b)) for a, b in params.gps_dropouts_s]
         self._baro_bias_m = 0.0
         self._baro_bias_t_s: float | None = None
@@ -198,7 +198,7 @@ class Transponder:
         self.uav_id = uav_id
         self.params = params
         self._rng = rng
-        self._due = _Schedule(params.transponder_rate_hz) if params.transponder_rate_hz > 0.0 else None
+        self._due = SampleSchedule(params.transponder_rate_hz) if params.transponder_rate_hz > 0.0 else None
 
     def sample(self, t_s: float, truth: KinematicState) -> TrafficReport | None:
         """The broadcast due at t_s (s) of the given truth, or None."""

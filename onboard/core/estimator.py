@@ -69,6 +69,25 @@ def chi2_band(dof: int, n_runs: int = 1, prob: float = 0.95) -> tuple[float, flo
     return lo, hi
 
 
+def kinematic_model(dt: float, *, accel_psd_m2ps3: float, baro_drift_psd_m2ps: float
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """F (7, 7), B (7, 3), Q (7, 7) of the filter's model for a step of dt (s): constant
+    velocity per ENU axis driven by the commanded acceleration, white acceleration noise of
+    PSD q_a (m^2/s^3) and a random-walk baro bias of PSD q_b (m^2/s). Shared by
+    `OwnStateEstimator` and the array harness' batched filter."""
+    F = np.eye(DIM_X)
+    F[0:3, 3:6] = dt * np.eye(3)
+    B = np.zeros((DIM_X, 3))
+    B[0:3, :] = 0.5 * dt * dt * np.eye(3)
+    B[3:6, :] = dt * np.eye(3)
+    Q = np.zeros((DIM_X, DIM_X))
+    # Q_kin = G G^T (q_a / dt), order [x y h vx vy vh]
+    Q[0:6, 0:6] = Q_discrete_white_noise(dim=2, dt=dt, var=accel_psd_m2ps3 / dt, block_size=3, order_by_dim=False)
+    # Q_b = q_b dt
+    Q[IDX_B, IDX_B] = baro_drift_psd_m2ps * dt
+    return F, B, Q
+
+
 class _AngleSmoother:
     """First-order low-pass on an angle (deg), through the shortest wrapped difference."""
 
@@ -151,17 +170,9 @@ class OwnStateEstimator:
     def _model(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """F (7, 7), B (7, 3), Q (7, 7) for a step of dt (s), cached for a repeated dt."""
         if self._cache_dt is None or abs(dt - self._cache_dt) > 1e-9 * dt:
-            F = np.eye(DIM_X)
-            F[0:3, 3:6] = dt * np.eye(3)
-            B = np.zeros((DIM_X, 3))
-            B[0:3, :] = 0.5 * dt * dt * np.eye(3)
-            B[3:6, :] = dt * np.eye(3)
-            Q = np.zeros((DIM_X, DIM_X))
-            # Q_kin = G G^T (q_a / dt), order [x y h vx vy vh]
-            Q[0:6, 0:6] = Q_discrete_white_noise(dim=2, dt=dt, var=self.accel_psd_m2ps3 / dt, block_size=3, order_by_dim=False)
-            # Q_b = q_b dt
-            Q[IDX_B, IDX_B] = self.baro_drift_psd_m2ps * dt
-            self._F, self._B, self._Q, self._cache_dt = F, B, Q, dt
+            self._F, self._B, self._Q = kinematic_model(dt, accel_psd_m2ps3=self.accel_psd_m2ps3,
+                                                        baro_drift_psd_m2ps=self.baro_drift_psd_m2ps)
+            self._cache_dt = dt
         return self._F, self._B, self._Q
 
     # ---- inputs -------------------------------------------------------------------
