@@ -94,6 +94,7 @@ from collections.abc import Callable
 import numpy as np
 
 from onboard.core import horizontal as hz
+from onboard.core.agent_core import LeaderTurnTracker
 from onboard.core.controller import FlightController
 from onboard.core.estimator import DIM_X, OwnStateEstimator, kinematic_model
 from onboard.core.graph import FormationGraph
@@ -113,7 +114,6 @@ __all__ = ["ArrayHarness", "all_pairs", "grid_pairs", "pair_radius_m"]
 
 Progress = Callable[[float, float], None]
 _EPS = 1e-9
-_LEADER_TURN_TAU_S = 0.2  # onboard.core.agent_core.LEADER_TURN_TAU_S
 _AIRSPEED_TAU_S = 0.2  # OwnStateEstimator's airspeed_tau_s default
 _H_GPS = np.hstack([np.eye(6), np.zeros((6, 1))])
 _H_BARO = np.array([[0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]])
@@ -281,8 +281,7 @@ class ArrayHarness:
         self._model_dt: float | None = None
         self.airspeed_est = np.full(n, np.nan)
         self._airspeed_t = 0.0
-        self._leader_heading: tuple[float, float] | None = None
-        self.leader_turn_rate_dps = 0.0
+        self.leader_turn = LeaderTurnTracker()
         self.script = sorted(sc.commands, key=lambda c: c.at_s)
         self.replies: list[tuple[float, str, bool, str]] = []  # (at_s, kind, accepted, reason)
         self.obstacles = [(ob.appear_s, ob.to_obstacle()) for ob in sorted(sc.obstacles, key=lambda o: o.oid)]
@@ -434,18 +433,9 @@ class ArrayHarness:
         return self.command
 
     def _track_leader_turn(self, leader: KinematicState) -> None:
-        """The followers' low-passed turn rate of the leader (deg/s), `AgentCore._track_leader_turn`
-        (every follower sees the same leader state, so one value serves them all)."""
-        if leader.ground_speed_mps < 1.0:
-            return
-        if self._leader_heading is not None:
-            t0, h0 = self._leader_heading
-            dt = leader.stamp_s - t0
-            if dt > 1e-6:
-                rate = hz.wrap_deg(leader.heading_deg - h0) / dt
-                alpha = min(1.0, dt / _LEADER_TURN_TAU_S)
-                self.leader_turn_rate_dps += alpha * (rate - self.leader_turn_rate_dps)
-        self._leader_heading = (leader.stamp_s, leader.heading_deg)
+        """The followers' low-passed turn rate of the leader (deg/s): `AgentCore`'s own
+        tracker (every follower sees the same leader state, so one value serves them all)."""
+        self.leader_turn.update(leader)
 
     def _pairs(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Candidate pairs (i < j) of the tick: all pairs under "or" and for a small swarm
@@ -521,7 +511,7 @@ class ArrayHarness:
         (fx, fy), (rx_, ry_) = hz.forward_right(leader.heading_deg)
         rx = self.slot_along * fx + self.slot_right * rx_
         ry = self.slot_along * fy + self.slot_right * ry_
-        w = -math.radians(self.leader_turn_rate_dps)
+        w = -math.radians(self.leader_turn.rate_dps)
         vsx = leader.vx_mps - w * ry
         vsy = leader.vy_mps + w * rx
         ax = g.slot_kp * (leader.x_m + rx - px[fi]) + g.slot_kd * (vsx - vx[fi]) - w * vsy

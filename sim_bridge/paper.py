@@ -362,22 +362,13 @@ def run_vertical_estimated(out: Path, res: HarnessResult | None = None) -> dict:
             "estimation": s["estimation"]}
 
 
-#: `zenflock sim --uavs N`: the largest generated V (the array harness flies 1000 at ~5x real time)
-SIM_MAX_UAVS = 10_000
-
-
-def sim_scenario(ns: argparse.Namespace) -> Scenario:
-    """The scenario `zenflock sim` flies: --scenario (default "default") or a generated V of
-    --uavs N; --plant applied to every UAV. A bad combination raises ConfigError naming it."""
-    uavs = getattr(ns, "uavs", None)
-    if uavs is not None:
+def sim_scenario(ns: argparse.Namespace, generated: Scenario | None = None) -> Scenario:
+    """The scenario `zenflock sim` flies: `generated` (the CLI's V of --uavs N) or --scenario
+    (default "default"); --plant applied to every UAV. ConfigError naming what is wrong."""
+    if generated is not None:
         if ns.scenario is not None:
             raise ConfigError("--uavs", "give --uavs N or --scenario, not both")
-        if not 3 <= uavs <= SIM_MAX_UAVS:
-            raise ConfigError("--uavs", f"{uavs} outside 3..{SIM_MAX_UAVS}")
-        from zenflock.bench.scenarios import v_scenario
-
-        sc = v_scenario(uavs)
+        sc = generated
     else:
         sc = load_scenario(ns.scenario or "default")
     if getattr(ns, "plant", None) is not None:  # every UAV on that plant
@@ -385,9 +376,10 @@ def sim_scenario(ns: argparse.Namespace) -> Scenario:
     return sc
 
 
-def sim_main(ns: argparse.Namespace) -> int:
+def sim_main(ns: argparse.Namespace, *, generated: Scenario | None = None) -> int:
+    """`zenflock sim`; generated: a scenario the CLI built (`--uavs N`)."""
     try:
-        sc = sim_scenario(ns)
+        sc = sim_scenario(ns, generated)
         kind = getattr(ns, "harness", "exact")
         if kind == "array":
             from sim_bridge.array_harness import ArrayHarness

@@ -39,10 +39,22 @@ def _paper(ns: argparse.Namespace) -> int:
     return paper_main(ns)
 
 
+#: `zenflock sim --uavs N`: the largest generated V (the array harness flies 1000 at ~5x real time)
+SIM_MAX_UAVS = 10_000
+
+
 def _sim(ns: argparse.Namespace) -> int:
     from sim_bridge.paper import sim_main
 
-    return sim_main(ns)
+    generated = None
+    if ns.uavs is not None:
+        if not 3 <= ns.uavs <= SIM_MAX_UAVS:
+            print(f"zenflock sim: error: '--uavs': {ns.uavs} outside 3..{SIM_MAX_UAVS}", file=sys.stderr)
+            return 2
+        from zenflock.bench.scenarios import v_scenario
+
+        generated = v_scenario(ns.uavs)
+    return sim_main(ns, generated=generated)
 
 
 def _check(ns: argparse.Namespace) -> int:

@@ -75,6 +75,27 @@ def loiter_command(own: KinematicState, centre: tuple[float, float], base: Leade
 
 
 @dataclass(slots=True)
+class LeaderTurnTracker:
+    """The leader's turn rate (deg/s, clockwise positive) from its course history, low-passed
+    with time constant LEADER_TURN_TAU_S: fed forward to the slots (`horizontal.slot_accel`)."""
+
+    rate_dps: float = 0.0
+    last: tuple[float, float] | None = None  # (stamp_s, heading_deg) of the last leader state
+
+    def update(self, leader: KinematicState) -> None:
+        if leader.ground_speed_mps < 1.0:
+            return
+        if self.last is not None:
+            t0, h0 = self.last
+            dt = leader.stamp_s - t0
+            if dt > 1e-6:
+                rate = hz.wrap_deg(leader.heading_deg - h0) / dt
+                alpha = min(1.0, dt / LEADER_TURN_TAU_S)
+                self.rate_dps += alpha * (rate - self.rate_dps)
+        self.last = (leader.stamp_s, leader.heading_deg)
+
+
+@dataclass(slots=True)
 class NeighbourEntry:
     state: KinematicState
     role: str = "follower"
@@ -192,8 +213,7 @@ class AgentCore:
         self._est_time_s: float | None = None
         self.own: KinematicState | None = None
         self.last_output: ControlOutput | None = None
-        self._leader_heading: tuple[float, float] | None = None  # (t_s, heading_deg)
-        self._leader_turn_rate_dps = 0.0
+        self.leader_turn = LeaderTurnTracker()
         self.mode = "formation"  # formation | hold | rtl
         self.mode_epoch = 0  # swarm mode commands taken (resume too): an autopilot profile acts on each
         self.home_xy: tuple[float, float] | None = None  # launch point (first estimate)
@@ -610,7 +630,7 @@ class AgentCore:
         out = self.controller.step(
             t_s=t_s, own=own, peers=peers, leader_id=self.leader_id, command=cmd,
             obstacles=self.sensed_obstacles(t_s), live_followers=live_followers,
-            airspeed_mps=self.estimator.airspeed_mps, leader_turn_rate_dps=self._leader_turn_rate_dps,
+            airspeed_mps=self.estimator.airspeed_mps, leader_turn_rate_dps=self.leader_turn.rate_dps,
             hazards=hazards, slot=slot,
         )
         nbrs = self.graph.neighbours(self.uav_id)
@@ -623,17 +643,9 @@ class AgentCore:
         return out
 
     def _track_leader_turn(self, leader: KinematicState | None) -> None:
-        """Turn rate (deg/s) of the leader from its course history, low-passed (LEADER_TURN_TAU_S)."""
-        if leader is None or leader.ground_speed_mps < 1.0:
-            return
-        if self._leader_heading is not None:
-            t0, h0 = self._leader_heading
-            dt = leader.stamp_s - t0
-            if dt > 1e-6:
-                rate = hz.wrap_deg(leader.heading_deg - h0) / dt
-                alpha = min(1.0, dt / LEADER_TURN_TAU_S)
-                self._leader_turn_rate_dps += alpha * (rate - self._leader_turn_rate_dps)
-        self._leader_heading = (leader.stamp_s, leader.heading_deg)
+        """Turn rate (deg/s) of the leader from its course history (`LeaderTurnTracker`)."""
+        if leader is not None:
+            self.leader_turn.update(leader)
 
     def neighbour_ages(self) -> dict[int, float]:
         return dict(self.neighbours.last_ages_s)
