@@ -5,6 +5,7 @@ output path and flag (onboard.agent --autopilot)."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import subprocess
@@ -235,6 +236,10 @@ class FakeLink:
 
     def send(self, msg: Any) -> None:
         self.sent.append(msg)
+
+    def batch(self) -> contextlib.AbstractContextManager[None]:
+        """MavlinkEndpoint.batch: one datagram per block; here every message is recorded."""
+        return contextlib.nullcontext()
 
     def peer_alive(self) -> bool:
         return True
