@@ -8,9 +8,9 @@ from __future__ import annotations
 import asyncio
 import os
 import signal
+import subprocess
 import sys
 import textwrap
-import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -18,7 +18,7 @@ import pytest
 
 from tests.helpers_procs import free_port_offset
 from tests.helpers_up import zenflock_up, zenflock_up_killing
-from zenflock.forkserver import ForkRefusedError, check_fork_safe, parent_of, set_child_subreaper
+from zenflock.forkserver import parent_of, set_child_subreaper
 from zenflock.launch import spawn, start_fork_server, stop_child, stop_fork_server
 
 FAKE_AGENT = '''
@@ -122,16 +122,28 @@ async def test_a_thread_running_after_the_preload_is_a_refusal_naming_it(tmp_pat
     text = (logs / "forkserver.log").read_text()
     assert "refused" in text and "'busy-bee' (threaded_mod.keep_busy), started while importing threaded_mod" in text
 
-    stop = threading.Event()
-    t = threading.Thread(target=stop.wait, name="lingering", daemon=True)
-    t.start()
-    try:
-        with pytest.raises(ForkRefusedError, match=r"2 threads running.*'lingering'"):
-            check_fork_safe()
-    finally:
-        stop.set()
-        t.join()
-    check_fork_safe()  # one thread again: no refusal
+    # in a fresh interpreter: the test process itself may hold threads of earlier tests
+    r = subprocess.run([sys.executable, "-c", CHECK_IN_PROCESS], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["refused", "ok"], r.stdout
+
+
+CHECK_IN_PROCESS = """
+import re, threading
+from zenflock.forkserver import ForkRefusedError, check_fork_safe
+stop = threading.Event()
+t = threading.Thread(target=stop.wait, name="lingering", daemon=True)
+t.start()
+try:
+    check_fork_safe()
+except ForkRefusedError as e:
+    assert re.search(r"2 threads running.*'lingering'", str(e)), str(e)
+    print("refused")
+stop.set()
+t.join()
+check_fork_safe()  # one thread again: no refusal
+print("ok")
+"""
 
 
 @pytest.mark.timeout(120)
