@@ -94,7 +94,7 @@ from collections.abc import Callable
 import numpy as np
 
 from onboard.core import horizontal as hz
-from onboard.core.agent_core import LeaderTurnTracker
+from onboard.core.agent_core import LeaderTurnTracker, geofence_hold
 from onboard.core.controller import FlightController
 from onboard.core.estimator import DIM_X, OwnStateEstimator, kinematic_model
 from onboard.core.graph import FormationGraph
@@ -420,13 +420,9 @@ class ArrayHarness:
         """`AgentCore.effective_command` of the leader in formation mode: the command, or
         home (the origin) while the geofence is active (on beyond 90 %, off inside 80 % of
         the radius)."""
-        r = math.hypot(own.x_m, own.y_m)
-        limit = self.scenario.safety.geofence_radius_m
-        if r > 0.9 * limit and not self.geofence_active:
-            self.geofence_active = True
-            self.counters["geofence_breaches"] += 1
-        elif r < 0.8 * limit:
-            self.geofence_active = False
+        self.geofence_active, breached = geofence_hold(self.geofence_active, own.x_m, own.y_m,
+                                                       self.scenario.safety.geofence_radius_m)
+        self.counters["geofence_breaches"] += breached
         if self.geofence_active:
             c = self.command
             return LeaderCommand(c.altitude_m, c.heading_deg, c.airspeed_mps, waypoint=(0.0, 0.0))
@@ -574,15 +570,19 @@ class ArrayHarness:
         else:
             self._step_plant_array(dt_s, wind)
 
+    def _plant_limits(self, dt_s: float) -> tuple[int, float, float, float, float, float, float, float]:
+        """(sub-steps, sub-step s, flight-path limit rad, yaw and pitch rate limits rad/s,
+        along-track accel limit m/s^2, min and max airspeed m/s) of `Airframe.step`."""
+        p = self.scenario.airframe
+        nsub = max(1, math.ceil(dt_s / MAX_SUBSTEP_S - 1e-9))
+        return (nsub, dt_s / nsub, math.radians(p.flight_path_limit_deg), math.radians(p.yaw_rate_limit_dps),
+                math.radians(p.pitch_rate_limit_dps), p.accel_along_limit_mps2, p.airspeed_min_mps,
+                p.airspeed_max_mps)
+
     def _step_plant_scalar(self, dt_s: float, wind: np.ndarray) -> None:
         """`_step_plant_array`'s integration, one UAV after the other on Python floats
         (`Airframe.step`'s very loop)."""
-        p = self.scenario.airframe
-        nsub = max(1, math.ceil(dt_s / MAX_SUBSTEP_S - 1e-9))
-        h = dt_s / nsub
-        glim = math.radians(p.flight_path_limit_deg)
-        yaw_lim, pitch_lim = math.radians(p.yaw_rate_limit_dps), math.radians(p.pitch_rate_limit_dps)
-        along, vmin, vmax = p.accel_along_limit_mps2, p.airspeed_min_mps, p.airspeed_max_mps
+        nsub, h, glim, yaw_lim, pitch_lim, along, vmin, vmax = self._plant_limits(dt_s)
         we, wn, wu = (float(c) for c in wind)
         cos, sin = math.cos, math.sin
         two_pi = 2.0 * math.pi
@@ -629,12 +629,7 @@ class ArrayHarness:
         rates (Vdot = a . u_a, psi' = a . n / (V cos g), g' = (ah - Vdot sin g) / (V cos g),
         each clamped; the airspeed and flight-path envelopes), semi-implicit Euler on
         (V, psi, gamma), trapezoidal position with the wind held."""
-        p = self.scenario.airframe
-        nsub = max(1, math.ceil(dt_s / MAX_SUBSTEP_S - 1e-9))
-        h = dt_s / nsub
-        glim = math.radians(p.flight_path_limit_deg)
-        yaw_lim, pitch_lim = math.radians(p.yaw_rate_limit_dps), math.radians(p.pitch_rate_limit_dps)
-        along, vmin, vmax = p.accel_along_limit_mps2, p.airspeed_min_mps, p.airspeed_max_mps
+        nsub, h, glim, yaw_lim, pitch_lim, along, vmin, vmax = self._plant_limits(dt_s)
         ax, ay, ah = self.sp[:, 0].copy(), self.sp[:, 1].copy(), self.sp[:, 2].copy()
         mn, mx, cos, sin = np.minimum, np.maximum, np.cos, np.sin
         v, psi, gam = self.v, self.psi, self.gamma

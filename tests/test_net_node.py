@@ -230,7 +230,8 @@ async def test_subscription_queue_from_foreign_thread() -> None:
 async def test_burst_from_a_thread_is_handed_over_in_batches() -> None:
     """GIVEN a Subscription fed 200 items from another thread while the loop is busy
     WHEN the loop runs again THEN every item arrives in order, in fewer loop hand-offs
-    than items (one wake-up per burst, not per sample: issue 15)."""
+    than items: exactly one, the loop being blocked through the burst (one wake-up per
+    burst, not per sample: issue 15)."""
     loop = asyncio.get_running_loop()
     sub: Subscription[int] = Subscription(loop, "k", maxsize=1000, convert=int)
     th = threading.Thread(target=lambda: [sub._on_zenoh(i) for i in range(200)])
@@ -239,7 +240,7 @@ async def test_burst_from_a_thread_is_handed_over_in_batches() -> None:
     while sub.received < 200:
         await asyncio.sleep(0.001)
     assert sub.drain() == list(range(200))
-    assert 1 <= sub.handoffs < 200
+    assert sub.handoffs == 1  # the loop was blocked during the whole burst: one hand-off
 
 
 def test_callback_after_loop_closed_is_counted_not_raised() -> None:

@@ -74,6 +74,17 @@ def loiter_command(own: KinematicState, centre: tuple[float, float], base: Leade
     return LeaderCommand(base.altitude_m, course, base.airspeed_mps, waypoint=None)
 
 
+def geofence_hold(active: bool, x_m: float, y_m: float, radius_m: float) -> tuple[bool, bool]:
+    """(active, newly breached) of the onboard geofence's hysteresis: on beyond 90 % of
+    radius_m around the origin (ENU m), off again inside 80 %."""
+    r = math.hypot(x_m, y_m)
+    if r > 0.9 * radius_m and not active:
+        return True, True
+    if r < 0.8 * radius_m:
+        return False, False
+    return active, False
+
+
 @dataclass(slots=True)
 class LeaderTurnTracker:
     """The leader's turn rate (deg/s, clockwise positive) from its course history, low-passed
@@ -541,13 +552,9 @@ class AgentCore:
 
         Geofence (enforced onboard): beyond 90 % of the geofence radius around the origin
         the course points home until back inside 80 %; counted in geofence_breaches."""
-        r = math.hypot(own.x_m, own.y_m)
-        limit = self.safety.geofence_radius_m
-        if r > 0.9 * limit and not self.geofence_active:
-            self.geofence_active = True
-            self.counters["geofence_breaches"] += 1
-        elif r < 0.8 * limit:
-            self.geofence_active = False
+        self.geofence_active, breached = geofence_hold(self.geofence_active, own.x_m, own.y_m,
+                                                       self.safety.geofence_radius_m)
+        self.counters["geofence_breaches"] += breached
         if self.geofence_active:
             return LeaderCommand(altitude_m=self.command.altitude_m, heading_deg=self.command.heading_deg,
                                  airspeed_mps=self.command.airspeed_mps, waypoint=(0.0, 0.0))
