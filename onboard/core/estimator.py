@@ -46,6 +46,14 @@ _H_GPS = np.hstack([np.eye(6), np.zeros((6, 1))])
 _H_BARO = np.array([[0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]])
 
 
+def _inv(S: np.ndarray) -> np.ndarray:
+    """S^-1 for filterpy's update: 1 / S of a (1, 1) S (the baro update), LAPACK's inverse
+    otherwise (numpy.linalg.inv, filterpy's default)."""
+    if S.shape == (1, 1):
+        return 1.0 / S
+    return np.linalg.inv(S)
+
+
 def accel_psd_for_wind(wind: WindParams, *, floor_m2ps3: float = ACCEL_PSD_FLOOR_M2PS3) -> float:
     """White-acceleration intensity q_a (m^2/s^3) matching Gauss-Markov gusts: 2 sigma^2 / tau + floor."""
     return 2.0 * wind.gust_sigma_mps**2 / wind.gust_tau_s + floor_m2ps3
@@ -143,12 +151,20 @@ class OwnStateEstimator:
         self.max_dt_s = float(max_dt_s)
         self._gps_gate = None if gps_gate_prob is None else float(chi2.ppf(gps_gate_prob, 6))
         self.kf = KalmanFilter(dim_x=DIM_X, dim_z=6, dim_u=3)
+        self.kf.inv = _inv  # S^-1 of the scalar baro update without a LAPACK call
         self._initialised = False
         self._cache_dt: float | None = None
         self._F = np.eye(DIM_X)
         self._B = np.zeros((DIM_X, 3))
         self._Q = np.zeros((DIM_X, DIM_X))
-        self.last_nis: dict[str, float] = {"gps": math.nan, "baro": math.nan}
+        # NIS of the last update per sensor: a float, or filterpy's (y, S^-1) of that
+        # update, evaluated only when read (`last_nis`)
+        self._nis: dict[str, float | tuple[np.ndarray, np.ndarray]] = {"gps": math.nan, "baro": math.nan}
+        # buffers of z and R, filled per update (filterpy copies z and keeps no R it is given)
+        self._z_gps = np.zeros((6, 1))
+        self._R_gps = np.zeros((6, 6))
+        self._z_baro = np.zeros((1, 1))
+        self._R_baro = np.zeros((1, 1))
         self.rejected: dict[str, int] = {"dt": 0, "accel": 0, "gps": 0, "baro": 0, "heading": 0, "airspeed": 0}
         self.gated: dict[str, int] = {"gps": 0}
         self.counts: dict[str, int] = {"predict": 0, "gps": 0, "baro": 0}
@@ -232,8 +248,11 @@ class OwnStateEstimator:
             self._initialise(fix)
             self.counts["gps"] += 1
             return True
-        z = np.array([[fix.x_m], [fix.y_m], [fix.h_m], [fix.vx_mps], [fix.vy_mps], [fix.vh_mps]])
-        R = np.diag([fix.hacc_m**2, fix.hacc_m**2, fix.vacc_m**2, fix.sacc_mps**2, fix.sacc_mps**2, fix.sacc_mps**2])
+        z = self._z_gps
+        z[:, 0] = (fix.x_m, fix.y_m, fix.h_m, fix.vx_mps, fix.vy_mps, fix.vh_mps)
+        R = self._R_gps
+        h2, s2 = fix.hacc_m * fix.hacc_m, fix.sacc_mps * fix.sacc_mps
+        R.flat[::7] = (h2, h2, fix.vacc_m * fix.vacc_m, s2, s2, s2)  # the diagonal
         kf = self.kf
         if self._gps_gate is not None:
             # y = z - H x ;  S = H P H^T + R ;  NIS = y^T S^-1 y
@@ -241,13 +260,12 @@ class OwnStateEstimator:
             S = _H_GPS @ kf.P @ _H_GPS.T + R
             nis_pre = float(y.T @ np.linalg.solve(S, y))
             if nis_pre > self._gps_gate:
-                self.last_nis["gps"] = nis_pre
+                self._nis["gps"] = nis_pre
                 self.gated["gps"] += 1
                 return False
         # y = z - H x ; S = H P H^T + R ; K = P H^T S^-1 ; x = x + K y ; P = (I-KH)P(I-KH)^T + K R K^T
         kf.update(z, R=R, H=_H_GPS)
-        # NIS = y^T S^-1 y
-        self.last_nis["gps"] = float((kf.y.T @ kf.SI @ kf.y).item())
+        self._nis["gps"] = (kf.y, kf.SI)  # NIS = y^T S^-1 y, when read
         self.counts["gps"] += 1
         return True
 
@@ -261,9 +279,10 @@ class OwnStateEstimator:
             return False
         kf = self.kf
         # y = z - H x ; S = H P H^T + R ; K = P H^T S^-1 ; x = x + K y ; P = (I-KH)P(I-KH)^T + K R K^T
-        kf.update(np.array([[meas.h_m]]), R=np.array([[meas.sigma_m**2]]), H=_H_BARO)
-        # NIS = y^T S^-1 y
-        self.last_nis["baro"] = float((kf.y.T @ kf.SI @ kf.y).item())
+        self._z_baro[0, 0] = meas.h_m
+        self._R_baro[0, 0] = meas.sigma_m * meas.sigma_m
+        kf.update(self._z_baro, R=self._R_baro, H=_H_BARO)
+        self._nis["baro"] = (kf.y, kf.SI)  # NIS = y^T S^-1 y, when read
         self.counts["baro"] += 1
         return True
 
@@ -296,6 +315,12 @@ class OwnStateEstimator:
         raise TypeError(f"not a measurement: {type(meas).__name__}")
 
     # ---- outputs ------------------------------------------------------------------
+    @property
+    def last_nis(self) -> dict[str, float]:
+        """{"gps": NIS of the last GPS update (6 dof), "baro": of the last baro update (1 dof)}:
+        NIS = y^T S^-1 y of the update's innovation y and its covariance S; NaN before one."""
+        return {k: v if isinstance(v, float) else float((v[0].T @ v[1] @ v[0]).item()) for k, v in self._nis.items()}
+
     @property
     def initialised(self) -> bool:
         """True once a GPS fix started the filter."""

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+from operator import attrgetter
 
 from onboard.core.types import KinematicState
 
@@ -18,21 +19,21 @@ class _Finite:
     __slots__ = ()
 
     def is_finite(self) -> bool:
-        """True when every numeric field is a finite number."""
-        names = _FIELD_NAMES.get(type(self))
-        if names is None:
-            names = _FIELD_NAMES[type(self)] = tuple(f.name for f in fields(self))  # type: ignore[arg-type]
-        for name in names:
-            v = getattr(self, name)
-            if isinstance(v, bool):
-                continue
-            if not isinstance(v, float | int) or not math.isfinite(v):
-                return False
-        return True
+        """True when every numeric field is a finite number (a bool counts as one, anything
+        that is not a real number, None or a string, as not finite)."""
+        get = _FIELD_GETTERS.get(type(self))
+        if get is None:
+            get = _FIELD_GETTERS[type(self)] = attrgetter(*(f.name for f in fields(self)))  # type: ignore[arg-type]
+        try:
+            return all(map(math.isfinite, get(self)))
+        except TypeError:
+            return False
 
 
-#: field names per measurement class (dataclasses.fields() is slow to call on every check)
-_FIELD_NAMES: dict[type, tuple[str, ...]] = {}
+#: one getter of every field per measurement class (dataclasses.fields() and a loop of
+#: getattr are slow to run on every check; every class has more than one field, so the
+#: getter returns a tuple)
+_FIELD_GETTERS: dict[type, attrgetter] = {}
 
 
 @dataclass(frozen=True, slots=True)
