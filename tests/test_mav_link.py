@@ -324,6 +324,56 @@ def test_tlog_writer_stamps_and_layout(tmp_path: Path) -> None:
     assert data == (1).to_bytes(8, "big") + pkt + (2**40).to_bytes(8, "big") + pkt
 
 
+def test_tlog_grouped_block_is_one_write_and_a_kill_inside_it_loses_only_the_block(tmp_path: Path) -> None:
+    """GIVEN a TlogWriter writing 10 packets, then 5 inside a grouped() block
+    WHEN the file is read inside the block, after it, and after a SIGKILL inside a second block
+    THEN inside the block only the 10 single records are on disk, after it all 15 (in
+    order, whole), and the killed block's records are missing entirely, never cut."""
+    path = tmp_path / "grouped.tlog"
+    script = (
+        "import os, signal, sys\n"
+        "from pathlib import Path\n"
+        "from zenflock.mav import codec\n"
+        "from zenflock.mav.tlog import TlogWriter\n"
+        f"p = Path({str(path)!r})\n"
+        "w = TlogWriter(p)\n"
+        "mav = codec.new_mavlink(1, 1)\n"
+        "pk = [codec.pack(codec.build_sys_status(load_permille=i), mav) for i in range(20)]\n"
+        "for i in range(10):\n"
+        "    w.write(pk[i])\n"
+        "size = p.stat().st_size\n"
+        "with w.grouped():\n"
+        "    for i in range(10, 15):\n"
+        "        w.write(pk[i])\n"
+        "    assert p.stat().st_size == size, 'grouped records went out before the end of the block'\n"
+        "assert p.stat().st_size > size\n"
+        "with w.grouped():\n"
+        "    for i in range(15, 20):\n"
+        "        w.write(pk[i])\n"
+        "    os.kill(os.getpid(), signal.SIGKILL)\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", script], cwd=Path(__file__).parent.parent, timeout=30)
+    assert proc.returncode == -signal.SIGKILL
+    msgs = read_tlog(path, include_bad=True)
+    assert [m.load for m in msgs] == list(range(15))
+
+
+async def test_tlog_of_a_received_batch_has_every_packet(tmp_path: Path) -> None:
+    """GIVEN an agent endpoint writing a tlog and a bridge sending three messages in one batch
+    WHEN the agent receives the datagram and closes
+    THEN the tlog holds the three packets in order (written in one write)."""
+    path = tmp_path / "agent.tlog"
+    async with agent_end(6, tlog_path=path) as agent, bridge_end(6) as bridge:
+        with bridge.batch():
+            bridge.send(codec.build_hil_gps(GpsFix(0.1, 1, 2, 3, 4, 5, 6, 1, 1, 0.1), ORIGIN))
+            bridge.send(codec.build_attitude(HeadingMeas(0.1, 90.0, 1.0)))
+            bridge.send(codec.build_vehicle_heartbeat(codec.VehicleMode.OFFBOARD))
+        for _ in range(3):
+            await agent.recv(timeout=2.0)
+        assert bridge.counters["tx_datagrams"] == 1
+    assert codec.message_types(read_tlog(path)) == ["HIL_GPS", "ATTITUDE", "HEARTBEAT"]
+
+
 async def test_gcs_stream_from_several_vehicles() -> None:
     """GIVEN one bridge-side GCS stream and a listener on the GCS port
     WHEN heartbeats and positions of vehicles 1..3 are sent as their own systems

@@ -382,7 +382,8 @@ class MavlinkEndpoint:
             return
         self._batch = []
         try:
-            yield
+            with self._tlog.grouped() if self._tlog is not None else contextlib.nullcontext():
+                yield
         finally:
             held, self._batch = self._batch, None
             if held and self.is_open:
@@ -425,12 +426,13 @@ class MavlinkEndpoint:
             # a datagram holds whole packets; a truncated tail must not join the next one
             self.counters["rx_bad_parse"] += 1
             self._rx = new_decoder()
-        for m in msgs:
-            try:
-                self._accept(m)
-            except Exception:
-                self.counters["rx_bad_parse"] += 1
-                log.debug("dropping undecodable message from %s", addr, exc_info=True)
+        with self._tlog.grouped() if self._tlog is not None else contextlib.nullcontext():
+            for m in msgs:
+                try:
+                    self._accept(m)
+                except Exception:
+                    self.counters["rx_bad_parse"] += 1
+                    log.debug("dropping undecodable message from %s", addr, exc_info=True)
 
     def _accept(self, m: Any) -> None:
         mtype = m.get_type()

@@ -5,10 +5,11 @@ pymavlink's `mavlogdump.py` read. Timestamps are wall-clock time of the write.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import struct
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -24,8 +25,12 @@ class TlogWriter:
     """Appends packets to a .tlog.
 
     Every record goes out in one unbuffered write() (stamp + packet), so after Ctrl-C or
-    SIGKILL the file holds every packet written so far, whole. fsync=True also forces
-    each record to disk (survives power loss; slow). Use as a context manager or close().
+    SIGKILL the file holds every packet written so far, whole. Inside `grouped()` (the
+    endpoint's received datagram, or its send batch) the block's records go out together in
+    one write() at its end: one syscall per datagram instead of one per packet, and a
+    SIGKILL inside the block loses that block's records only, never part of one. fsync=True
+    also forces each write to disk (survives power loss; slow). Use as a context manager or
+    close().
     """
 
     def __init__(
@@ -42,22 +47,51 @@ class TlogWriter:
         self._fsync = fsync
         self._clock_us = clock_us
         self.packets = 0
+        self._group: bytearray | None = None
+
+    @contextlib.contextmanager
+    def grouped(self) -> Iterator[None]:
+        """Join the records written in the block into one write() at its end; a nested block
+        joins the outer one."""
+        if self._group is not None:
+            yield
+            return
+        self._group = bytearray()
+        try:
+            yield
+        finally:
+            data, self._group = self._group, None
+            if data:
+                self._write(bytes(data))
 
     def write(self, packet: bytes, *, t_us: int | None = None) -> None:
         """Append one raw packet stamped t_us (default: now)."""
         if self._file.closed:
             return
         stamp = self._clock_us() if t_us is None else t_us
-        self._file.write(_STAMP.pack(stamp) + bytes(packet))
+        if self._group is not None:
+            self._group += _STAMP.pack(stamp)
+            self._group += packet
+        else:
+            self._write(_STAMP.pack(stamp) + bytes(packet))
+        self.packets += 1
+
+    def _write(self, data: bytes) -> None:
+        if self._file.closed:
+            return
+        self._file.write(data)
         if self._fsync:
             os.fsync(self._file.fileno())
-        self.packets += 1
 
     @property
     def closed(self) -> bool:
         return self._file.closed
 
     def close(self) -> None:
+        """Write what a `grouped()` block holds so far, then close the file."""
+        if self._group:
+            self._write(bytes(self._group))
+            self._group.clear()
         if not self._file.closed:
             self._file.close()
 
