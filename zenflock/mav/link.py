@@ -386,7 +386,9 @@ class MavlinkEndpoint:
                 yield
         finally:
             held, self._batch = self._batch, None
-            if held and self.is_open:
+            if len(held) == 1 and self.is_open:
+                self._send_datagram(held[0])  # a lone packet as it is: no joining, no copy
+            elif held and self.is_open:
                 chunk = bytearray()
                 for pkt in held:
                     if chunk and len(chunk) + len(pkt) > BATCH_MAX_BYTES:
