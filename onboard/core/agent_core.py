@@ -96,14 +96,15 @@ class LeaderTurnTracker:
     def update(self, leader: KinematicState) -> None:
         if leader.ground_speed_mps < 1.0:
             return
+        heading_deg = leader.heading_deg
         if self.last is not None:
             t0, h0 = self.last
             dt = leader.stamp_s - t0
             if dt > 1e-6:
-                rate = hz.wrap_deg(leader.heading_deg - h0) / dt
+                rate = hz.wrap_deg(heading_deg - h0) / dt
                 alpha = min(1.0, dt / LEADER_TURN_TAU_S)
                 self.rate_dps += alpha * (rate - self.rate_dps)
-        self.last = (leader.stamp_s, leader.heading_deg)
+        self.last = (leader.stamp_s, heading_deg)
 
 
 @dataclass(slots=True)
@@ -149,18 +150,21 @@ class NeighbourTable:
     def usable(self, now_s: float) -> dict[int, KinematicState]:
         """Fresh, valid states predicted to now_s; records each one's age (s)."""
         out: dict[int, KinematicState] = {}
-        self.last_ages_s = {}
+        ages: dict[int, float] = {}
+        self.last_ages_s = ages
+        entries, max_age_s, predict = self.entries, self.max_age_s, self.predict
         # in ascending id, whatever the arrival order: the sums over peers (Eq. 13's, the
         # horizontal repulsion's) then add in one order in the harness and in every run
-        for uid, e in sorted(self.entries.items()):
-            age = now_s - e.state.stamp_s
-            self.last_ages_s[uid] = age
-            if not e.state.valid:
+        for uid in sorted(entries):
+            st = entries[uid].state
+            age = now_s - st.stamp_s
+            ages[uid] = age
+            if not st.valid:
                 continue
-            if age > self.max_age_s:
+            if age > max_age_s:
                 self.counters["stale_excluded"] += 1
                 continue
-            out[uid] = e.state if (age == 0.0 or not self.predict) else e.state.predicted(now_s)
+            out[uid] = st if (age == 0.0 or not predict) else st.predicted(now_s)
         return out
 
     def known_ids(self) -> set[int]:
@@ -341,10 +345,10 @@ class AgentCore:
         if self.lost_policy != "avoid":
             return []
         out = [self.tracks[u].predict(t_s, self.lost_model_of(u)) for u in sorted(self.tracks)]
-        for uid in sorted(self.neighbours.entries):
-            st = self.neighbours.entries[uid].state
-            if st.valid and t_s - st.stamp_s <= self.neighbours.max_age_s:
-                continue
+        entries, max_age_s = self.neighbours.entries, self.neighbours.max_age_s
+        silent = [uid for uid, e in entries.items() if not (e.state.valid and t_s - e.state.stamp_s <= max_age_s)]
+        for uid in sorted(silent):
+            st = entries[uid].state
             rep = self.traffic.get(uid)
             if st.valid:
                 tr = AirframeTrack.from_state(st, silent_since_s=st.stamp_s, model=self.lost_model_of(uid))
@@ -615,12 +619,13 @@ class AgentCore:
             self.command = LeaderCommand(altitude_m=leader_state.h_m, heading_deg=leader_state.heading_deg,
                                          airspeed_mps=self.command.airspeed_mps, waypoint=None)
         cmd = self.effective_command(own) if (self.is_leader or leader_state is None) else self.command
+        leader_id, lost = self.leader_id, self.neighbours.lost
         if self.lost_policy == "avoid":
             # the scenario's followers less the lost ones: a peer not heard from yet (start-up,
             # realtime) keeps its slot, so every agent starts from the same plan
-            live_followers = [u for u in self.graph.uav_ids if u != self.leader_id and u not in self.neighbours.lost]
+            live_followers = [u for u in self.graph.uav_ids if u != leader_id and u not in lost]
         else:
-            live_followers = [u for u in self.live_ids() if u != self.leader_id and u not in self.neighbours.lost]
+            live_followers = [u for u in self.live_ids() if u != leader_id and u not in lost]
         hazards = self.hazards(t_s)
         self.hazards_now = hazards
         if self.is_leader:
@@ -643,7 +648,7 @@ class AgentCore:
         nbrs = self.graph.neighbours(self.uav_id)
         self.counters["ticks"] += 1
         self.counters["states_used"] += len(out.diagnostics.consensus_neighbours)
-        if all(j in peers for j in nbrs if j not in self.neighbours.lost):
+        if all(j in peers or j in lost for j in nbrs):
             self.counters["ticks_with_all_neighbours"] += 1
         self._last_setpoint = out.setpoint
         self.last_output = out

@@ -36,6 +36,8 @@ from onboard.core.types import AccelSetpoint, KinematicState, LeaderCommand, Obs
 from onboard.core.vertical_apf import apf_force_on
 from zenflock.params import FormationParams, GuidanceParams, SafetyParams, VerticalParams
 
+_MISSING = object()
+
 
 @dataclass(frozen=True, slots=True)
 class ControlDiagnostics:
@@ -94,9 +96,13 @@ class FlightController:
     # ------------------------------------------------------------------ helpers
     def offset_of(self, uav_id: int, leader_id: int) -> float:
         """Desired altitude offset d_i (m) from the leader; the leader's own is 0."""
-        if uav_id == leader_id:
+        offsets = self.formation.altitude_offsets_m
+        if uav_id == leader_id or not offsets:
             return 0.0
-        return float(self.formation.altitude_offsets_m.get(uav_id, self.formation.altitude_offsets_m.get(str(uav_id), 0.0)))
+        d = offsets.get(uav_id, _MISSING)
+        if d is _MISSING:  # a TOML table's keys are strings
+            d = offsets.get(str(uav_id), 0.0)
+        return float(d)
 
     def formation_half_width_m(self, n_followers: int) -> float:
         """Largest lateral slot offset (m) of a formation with n followers."""
@@ -164,14 +170,15 @@ class FlightController:
             d_i = self.offset_of(own.uav_id, leader_id)
             nbrs = []
             ids = []
-            for j in self.graph.neighbours(own.uav_id):
+            graph_nbrs = self.graph.neighbours(own.uav_id)
+            for j in graph_nbrs:
                 s = peers.get(j)
                 if s is None:
                     continue
                 nbrs.append((s.h_m, s.vh_mps, self.offset_of(j, leader_id)))
                 ids.append(j)
             # a follower whose configured leader was replaced is linked to the new leader
-            if leader_id not in ids and leader_state is not None and leader_id not in self.graph.neighbours(own.uav_id):
+            if leader_id not in ids and leader_state is not None and leader_id not in graph_nbrs:
                 nbrs.append((leader_state.h_m, leader_state.vh_mps, 0.0))
                 ids.append(leader_id)
             cons_ids = tuple(ids)
@@ -182,8 +189,9 @@ class FlightController:
             ah = f_form
         n_apf = 0
         if self.avoidance == "composite":
+            own_id = own.uav_id
             others = [] if is_leader else [(uid, s.h_m, (s.x_m, s.y_m)) for uid, s in peers.items()
-                                           if uid != own.uav_id]
+                                           if uid != own_id]
             others += [(h.state.uav_id, h.state.h_m, (h.state.x_m, h.state.y_m)) for h in hazards]
             n_apf = len(others)
             if others:
@@ -206,8 +214,9 @@ class FlightController:
                 self._slot_key = key
                 self._slots = hz.slot_offsets(followers, shape=self.formation.shape, spacing_m=self.formation.spacing_m)
             off = slot if slot is not None else self._slots.get(own.uav_id, (0.0, 0.0))
-            track = hz.slot_accel(own, leader_state, off, params=g, leader_turn_rate_dps=leader_turn_rate_dps)
             sx, sy = hz.slot_position(leader_state, off)
+            track = hz.slot_accel(own, leader_state, off, params=g, leader_turn_rate_dps=leader_turn_rate_dps,
+                                  slot_xy=(sx, sy))
             slot_err = math.hypot(sx - own.x_m, sy - own.y_m)
         if is_leader or leader_state is None:
             # the leader steers its formation's footprint (its slot points) clear; a follower

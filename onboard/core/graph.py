@@ -84,8 +84,10 @@ class FormationGraph:
 
     def neighbours(self, i: int) -> tuple[int, ...]:
         """Sorted ids j with a_ij = 1 (the leader among them when linked)."""
-        self._check(i)
-        return _adjacency(self.uav_ids, self.edges)[i]
+        adj = _adjacency(self.uav_ids, self.edges)  # one cache look-up (not _check's too): every tick
+        if i not in adj:
+            self._check(i)  # raises
+        return adj[i]
 
     def a(self, i: int, j: int) -> int:
         """Adjacency a_ij of Eq. 18: 1 when i and j exchange states, else 0 (a_ii = 0)."""

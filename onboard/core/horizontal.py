@@ -89,14 +89,16 @@ def slot_accel(
     *,
     params: GuidanceParams,
     leader_turn_rate_dps: float = 0.0,
+    slot_xy: tuple[float, float] | None = None,
 ) -> tuple[float, float]:
     """Follower slot tracking: a = kp (p_slot - p) + kd (v_slot - v) + omega x v_slot, m/s^2.
 
     v_slot = v_leader + omega x r_slot (the slot moves faster on the outside of a turn);
     omega is the leader's turn rate (deg/s, clockwise positive); the last term feeds the
     slot's turning acceleration forward so a follower turns with the leader, not after it.
+    slot_xy: p_slot (ENU m) when the caller has it, `slot_position(leader, offset)`.
     """
-    sx, sy = slot_position(leader, offset)
+    sx, sy = slot_position(leader, offset) if slot_xy is None else slot_xy
     rx, ry = sx - leader.x_m, sy - leader.y_m
     w = -math.radians(leader_turn_rate_dps)  # ENU: clockwise heading rate is negative yaw about up
     vsx = leader.vx_mps - w * ry
@@ -377,16 +379,21 @@ def neighbour_accel(
     cylinder overlaps ours vertically (|dh| <= safe height), Khatib form, m/s^2 (ENU).
     Exactly coincident positions push east (deterministic)."""
     ax = ay = 0.0
+    own_id, x_m, y_m, h_m = own.uav_id, own.x_m, own.y_m, own.h_m
+    rho0_m, gain = params.neighbour_margin_m, params.neighbour_gain
+    hypot = math.hypot
     for uid, o in others.items():
-        if uid == own.uav_id or abs(own.h_m - o.h_m) > safe_height_m:
+        if uid == own_id or abs(h_m - o.h_m) > safe_height_m:
             continue
-        dx, dy = own.x_m - o.x_m, own.y_m - o.y_m
-        d = math.hypot(dx, dy)
-        mag = _khatib_magnitude(d, params.neighbour_margin_m, params.neighbour_gain, rho_min_m=0.5)
+        dx, dy = x_m - o.x_m, y_m - o.y_m
+        d = hypot(dx, dy)
+        if d >= rho0_m:
+            continue  # outside the margin: Khatib's magnitude is 0
+        mag = _khatib_magnitude(d, rho0_m, gain, 0.5)
         if mag == 0.0:
             continue
         if d < _EPS:
-            dx, dy, d = (1.0, 0.0, 1.0) if own.uav_id > uid else (-1.0, 0.0, 1.0)
+            dx, dy, d = (1.0, 0.0, 1.0) if own_id > uid else (-1.0, 0.0, 1.0)
         ax += mag * dx / d
         ay += mag * dy / d
     return ax, ay

@@ -42,12 +42,14 @@ from scipy.optimize import linear_sum_assignment
 
 Offset = tuple[float, float]
 
+_COS_30 = math.cos(math.radians(30.0))  # the V's half-angle
+
 
 def slot_offset(index: int, spacing_m: float) -> Offset:
     """(along_m, right_m) of canonical slot `index` (0-based) for arm spacing spacing_m."""
     rank = index // 2 + 1
     side = 1.0 if index % 2 == 0 else -1.0
-    return (-rank * spacing_m * math.cos(math.radians(30.0)), side * rank * spacing_m * 0.5)
+    return (-rank * spacing_m * _COS_30, side * rank * spacing_m * 0.5)
 
 
 def candidate_slots(m: int, blocked: Iterable[int] = ()) -> tuple[list[int], list[int]]:

@@ -7,6 +7,7 @@ heading degrees, 0 = north, clockwise; times in seconds of the run's clock.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 from typing import Literal
 
@@ -45,14 +46,45 @@ class KinematicState:
     def predicted(self, t_s: float) -> KinematicState:
         """Constant-velocity prediction to time t_s (bridges short gaps of a neighbour)."""
         dt = t_s - self.stamp_s
-        # positional: called for every neighbour on every tick (a keyword call costs ~25 % more)
-        return KinematicState(self.uav_id, t_s, self.x_m + self.vx_mps * dt, self.y_m + self.vy_mps * dt,
-                              self.h_m + self.vh_mps * dt, self.vx_mps, self.vy_mps, self.vh_mps, self.valid)
+        # called for every neighbour on every tick: built by `_kinematic_state` (the frozen
+        # __init__, an object.__setattr__ per field, costs ~70 % more)
+        return _kinematic_state(self.uav_id, t_s, self.x_m + self.vx_mps * dt, self.y_m + self.vy_mps * dt,
+                                self.h_m + self.vh_mps * dt, self.vx_mps, self.vy_mps, self.vh_mps, self.valid)
 
 
 #: The kinematic field block (every UAV state carries it: the wire's State and Truth, the
 #: traffic reports of other airframes), in order.
 KINEMATIC_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(KinematicState) if f.name != "valid")
+
+
+def _kinematic_state_builder() -> Callable[[int, float, float, float, float, float, float, float, bool], KinematicState]:
+    """A positional KinematicState(uav_id, stamp_s, x_m, y_m, h_m, vx_mps, vy_mps, vh_mps,
+    valid): the same object, its slots filled through their descriptors instead of the
+    frozen __init__ (checked here: those fields, in that order, and no __post_init__)."""
+    names = ("uav_id", "stamp_s", "x_m", "y_m", "h_m", "vx_mps", "vy_mps", "vh_mps", "valid")
+    if tuple(f.name for f in fields(KinematicState)) != names or hasattr(KinematicState, "__post_init__"):
+        raise TypeError("KinematicState's fields changed: update _kinematic_state_builder")
+    new = object.__new__
+    s_id, s_t, s_x, s_y, s_h, s_vx, s_vy, s_vh, s_ok = (KinematicState.__dict__[n].__set__ for n in names)
+
+    def build(uav_id: int, stamp_s: float, x_m: float, y_m: float, h_m: float, vx_mps: float, vy_mps: float,
+              vh_mps: float, valid: bool) -> KinematicState:
+        s = new(KinematicState)
+        s_id(s, uav_id)
+        s_t(s, stamp_s)
+        s_x(s, x_m)
+        s_y(s, y_m)
+        s_h(s, h_m)
+        s_vx(s, vx_mps)
+        s_vy(s, vy_mps)
+        s_vh(s, vh_mps)
+        s_ok(s, valid)
+        return s
+
+    return build
+
+
+_kinematic_state = _kinematic_state_builder()
 
 
 @dataclass(frozen=True, slots=True)
