@@ -194,6 +194,7 @@ class OnboardAgent:
         self._state_seq = 0
         self._tick_queue: asyncio.Queue[float] = asyncio.Queue()
         self._obstacle_sub: Any = None
+        self._states_sub: Any = None
         self.latest_tick_s = -math.inf  # lockstep: the stamp of the last ClockTick (sim/clock)
         self._wake = asyncio.Event()
         self._leader_q: Any = None
@@ -233,36 +234,49 @@ class OnboardAgent:
 
     # ------------------------------------------------------------------ Zenoh input
     async def _states_task(self, sub: Any) -> None:
+        """Lockstep: every state as it comes (the tick waits for them)."""
         async for sample in sub:
-            if sample.kind != "put":
-                continue
-            try:
-                sender = keys.uav_id_from_key(sample.key)
-                st = msgs.decode(sample.payload, msgs.State)
-            except SchemaError as e:
-                self.dropped["state_malformed"] += 1
-                self._ratelog.warning("state-bad", "dropped malformed state on %s: %s", sample.key, e)
-                continue
-            assert isinstance(st, msgs.State)
-            if st.uav_id != sender:
-                self.rejected["state_id_mismatch"] += 1
-                self._ratelog.warning("state-id", "state on %s claims uav_id %s", sample.key, st.uav_id)
-                continue
-            if sender == self.uav_id:
-                continue
-            if sender not in self.opts.scenario.uav_ids:
-                self.rejected["state_unknown_uav"] += 1
-                continue
-            ks, role, leader_id = peer_input(st)
-            recv_s = self.now_s()
-            if not self.lockstep:
-                ks = self._to_own_clock(sender, ks, recv_s, sample.timestamp)
-            self.core.on_peer_state(ks, role=role, received_s=recv_s, leader_id=leader_id)
-            self.states_received[sender] += 1
-            self.latest_stamp[sender] = max(self.latest_stamp.get(sender, -math.inf), st.stamp_s)
-            if not st.valid:
-                self.dropped["state_invalid_flag"] += 1
-            self._wake.set()
+            self._on_state(sample, self.now_s())
+
+    def _take_states(self) -> None:
+        """Realtime: the states that came since the last tick, taken by the tick itself
+        (a polled subscription: no loop wake-up per burst of neighbour states), each with
+        the time it arrived on this host's clock."""
+        off = self.opts.clock_offset_s
+        for arrived, sample in self._states_sub.poll():
+            self._on_state(sample, arrived + off)
+
+    def _on_state(self, sample: Any, recv_s: float) -> None:
+        """A neighbour's state sample received at recv_s (s, this agent's clock): checked,
+        decoded and handed to the core; anything malformed is dropped and counted."""
+        if sample.kind != "put":
+            return
+        try:
+            sender = keys.uav_id_from_key(sample.key)
+            st = msgs.decode(sample.payload, msgs.State)
+        except SchemaError as e:
+            self.dropped["state_malformed"] += 1
+            self._ratelog.warning("state-bad", "dropped malformed state on %s: %s", sample.key, e)
+            return
+        assert isinstance(st, msgs.State)
+        if st.uav_id != sender:
+            self.rejected["state_id_mismatch"] += 1
+            self._ratelog.warning("state-id", "state on %s claims uav_id %s", sample.key, st.uav_id)
+            return
+        if sender == self.uav_id:
+            return
+        if sender not in self.opts.scenario.uav_ids:
+            self.rejected["state_unknown_uav"] += 1
+            return
+        ks, role, leader_id = peer_input(st)
+        if not self.lockstep:
+            ks = self._to_own_clock(sender, ks, recv_s, sample.timestamp)
+        self.core.on_peer_state(ks, role=role, received_s=recv_s, leader_id=leader_id)
+        self.states_received[sender] += 1
+        self.latest_stamp[sender] = max(self.latest_stamp.get(sender, -math.inf), st.stamp_s)
+        if not st.valid:
+            self.dropped["state_invalid_flag"] += 1
+        self._wake.set()
 
     def _to_own_clock(self, sender: int, ks: Any, recv_s: float, hlc_s: float | None) -> Any:
         """Realtime: the peer's stamp moved onto this agent's clock with the offset estimate
@@ -585,6 +599,7 @@ class OnboardAgent:
         next_t = time.monotonic()
         while not self._stop.is_set():
             started = self.timer.start()
+            self._take_states()
             t = self.now_s()
             self.commands.apply_due(t)
             self.core.estimate(t)
@@ -601,8 +616,9 @@ class OnboardAgent:
             if delay < -5 * self.dt_s:  # far behind: do not try to catch up in a burst
                 next_t = time.monotonic()
                 delay = 0.0
-            with contextlib.suppress(asyncio.TimeoutError):
-                await asyncio.wait_for(self._stop.wait(), timeout=max(0.0, delay))
+            # a plain sleep: run() cancels this task on stop (wait_for on the stop event made
+            # a task, a future and a timeout on every tick: ~25 us of CPU each)
+            await asyncio.sleep(max(0.0, delay))
 
     async def _lockstep_loop(self) -> None:
         while not self._stop.is_set():
@@ -688,12 +704,13 @@ class OnboardAgent:
             congestion = "block" if self.lockstep else "drop"
             self._pub = node.publisher(keys.state(self.swarm, self.uav_id), congestion=congestion)
             subs = [
-                node.subscribe(keys.all_states(self.swarm), maxsize=4096, remote_only=True),  # not our own
+                # not our own; realtime: taken by the tick (`_take_states`)
+                node.subscribe(keys.all_states(self.swarm), maxsize=4096, remote_only=True, polled=not self.lockstep),
                 node.liveliness_subscribe(keys.all_alive(self.swarm), history=True),
                 node.subscribe(keys.all_obstacles(self.swarm), maxsize=1024),
                 node.liveliness_subscribe(keys.all_gcs_alive(self.swarm), history=True),
             ]
-            self._obstacle_sub = subs[2]
+            self._states_sub, self._obstacle_sub = subs[0], subs[2]
             clock_sub = node.subscribe(keys.sim_clock(self.swarm), maxsize=1024) if self.lockstep else None
             node.declare_queryable(keys.status(self.swarm, self.uav_id), self._on_status)
             node.declare_queryable(keys.clock(self.swarm, self.uav_id), self._on_clock)
@@ -701,7 +718,7 @@ class OnboardAgent:
             node.declare_queryable(keys.cmd_swarm(self.swarm), self._on_swarm_cmd)
             token = node.liveliness_token(keys.alive(self.swarm, self.uav_id))
             tasks = [
-                asyncio.create_task(self._states_task(subs[0]), name="states"),
+                *([asyncio.create_task(self._states_task(subs[0]), name="states")] if self.lockstep else []),
                 asyncio.create_task(self._liveliness_task(subs[1]), name="liveliness"),
                 asyncio.create_task(self._obstacles_task(subs[2]), name="obstacles"),
                 *([] if clock_sub is None else [asyncio.create_task(self._clock_task(clock_sub), name="sim_clock")]),

@@ -25,7 +25,7 @@ from zenflock.net import (
     to_config,
     to_json5,
 )
-from zenflock.net.node import _Counters
+from zenflock.net.node import Sample, _Counters
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -241,6 +241,43 @@ async def test_burst_from_a_thread_is_handed_over_in_batches() -> None:
         await asyncio.sleep(0.001)
     assert sub.drain() == list(range(200))
     assert sub.handoffs == 1  # the loop was blocked during the whole burst: one hand-off
+
+
+async def test_polled_subscription_takes_samples_without_a_wake_up(pair: tuple[ZenohNode, ZenohNode]) -> None:
+    """GIVEN b subscribes polled (the realtime agent's states) with maxsize 8
+    WHEN a publishes 5 samples, b polls, then a publishes 20 more and b polls again
+    THEN the first poll has the 5 in order with non-decreasing arrival times within the
+    test's wall time; the second keeps the newest 8 and counts 12 dropped; the loop was
+    never woken for them (no hand-off) and nothing reached the awaitable queue."""
+    a, b = pair
+    sub = b.subscribe("zf/test/polled/data", maxsize=8, polled=True)
+    pub = a.publisher("zf/test/polled/data", congestion="block")
+    got: list[tuple[float, Sample]] = []
+    deadline = time.monotonic() + STEP_S
+    while not got:  # discovery: the first samples may go nowhere
+        assert time.monotonic() < deadline, "no sample reached the polled subscription"
+        pub.put(b"probe")
+        await asyncio.sleep(0.05)
+        got = sub.poll()
+    await asyncio.sleep(0.2)
+    sub.poll()  # late probes
+    t0 = time.time()
+    for i in range(5):
+        pub.put(str(i).encode())
+    got = []
+    while len(got) < 5 and time.monotonic() < deadline:
+        await asyncio.sleep(0.02)
+        got += sub.poll()
+    assert [int(s.payload) for _, s in got] == list(range(5))
+    arrivals = [t for t, _ in got]
+    assert arrivals == sorted(arrivals) and t0 <= arrivals[0] and arrivals[-1] <= time.time()
+    dropped0, received0 = sub.dropped, sub.received
+    for i in range(20):
+        pub.put(str(i).encode())
+    await asyncio.sleep(0.3)
+    assert [int(s.payload) for _, s in sub.poll()] == list(range(12, 20))
+    assert (sub.received - received0, sub.dropped - dropped0) == (20, 12)
+    assert sub.handoffs == 0 and sub.qsize() == 0
 
 
 def test_callback_after_loop_closed_is_counted_not_raised() -> None:

@@ -386,7 +386,10 @@ def test_only_the_ground_station_may_command(keys_dir: Path) -> None:
         assert ask(askers["gcs"], keys.cmd_leader(SWARM)) == [b"ok:uav1"]
         assert ask(askers["gcs"], keys.cmd_formation(SWARM)) == [b"ok:uav1"]
         assert ask(askers["gcs"], keys.sim_cmd(SWARM)) == [b"ok:bridge"]
-        assert len(received(leader, "QUERY")) == 2 and len(received(bridge, "QUERY")) == 1
+        # (the probe prints the query before it replies, but its stdout is read by a thread:
+        # the line may land after the reply)
+        assert wait_for(lambda: len(received(leader, "QUERY")) == 2 and len(received(bridge, "QUERY")) == 1, 3.0), \
+            (received(leader, "QUERY"), received(bridge, "QUERY"))
 
 
 def test_observer_reads_everything_and_writes_nothing(keys_dir: Path) -> None:

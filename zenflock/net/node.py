@@ -22,6 +22,7 @@ import collections
 import concurrent.futures
 import logging
 import threading
+import time
 from collections.abc import AsyncIterator, Awaitable, Callable, Mapping
 from typing import Any, Generic, Literal, NamedTuple, TypeVar
 
@@ -129,6 +130,9 @@ class Subscription(Generic[T]):
     ``await sub.get()`` or ``async for item in sub``. When full, the oldest item is
     dropped and counted in `dropped`. After `close()` the items already queued are
     still delivered, then iteration stops (``get()`` raises NodeClosedError).
+
+    ``polled=True``: no loop wake-up at all; the consumer takes what came with `poll()`
+    from a loop of its own (the realtime agent's tick), each item with its arrival time.
     """
 
     def __init__(
@@ -139,6 +143,7 @@ class Subscription(Generic[T]):
         maxsize: int = 256,
         convert: Callable[[Any], T],
         counters: _Counters | None = None,
+        polled: bool = False,
     ) -> None:
         if maxsize < 1:
             raise ValueError(f"maxsize must be >= 1, got {maxsize}")
@@ -156,6 +161,8 @@ class Subscription(Generic[T]):
         self._closed = False
         self._counters = counters or _Counters()
         self._undeclare: Callable[[], None] | None = None
+        self.polled = polled
+        self._arrivals: collections.deque[tuple[float, T]] = collections.deque()  # polled: (time.time(), item)
 
     # -- zenoh thread side --------------------------------------------------------
     def _on_zenoh(self, raw: Any) -> None:
@@ -175,7 +182,11 @@ class Subscription(Generic[T]):
         wake-up (a write to the loop's self-pipe, a Handle) per batch, not per sample
         (issue 15: the states of N-1 neighbours arrive in bursts). The inbox is a deque
         (append/popleft are atomic); the flag is cleared on the loop before the inbox is
-        drained, so a sample appended after the drain schedules the next hand-off."""
+        drained, so a sample appended after the drain schedules the next hand-off.
+        A polled subscription only queues the item with its arrival time."""
+        if self.polled:
+            self._arrivals.append((time.time(), item))
+            return
         self._inbox.append(item)
         if self._flush_pending:
             return
@@ -243,6 +254,23 @@ class Subscription(Generic[T]):
                     self._wake_one()
                 raise
         return self._items.popleft()
+
+    def poll(self) -> list[tuple[float, T]]:
+        """A polled subscription's items that came since the last poll, oldest first, each
+        as (arrival time: time.time() on the zenoh thread (s), item); never waits. The
+        newest `maxsize` are kept, older ones dropped and counted like a full queue's.
+
+        The states of N-1 neighbours at 20 Hz then cost no loop wake-up of their own
+        (issue 15): the tick that uses them takes them, as a FIFO drained by the tick."""
+        arrivals = self._arrivals
+        out = [arrivals.popleft() for _ in range(len(arrivals))]
+        self.received += len(out)
+        extra = len(out) - self.maxsize
+        if extra > 0:
+            del out[:extra]
+            self.dropped += extra
+            self._counters.add("dropped", extra)
+        return out
 
     def drain(self) -> list[T]:
         """Every queued item, oldest first, without waiting."""
@@ -554,9 +582,11 @@ class ZenohNode:
         self._counters.add("published")
 
     # -- subscribe --------------------------------------------------------------------
-    def subscribe(self, key_expr: str, *, maxsize: int = 256, remote_only: bool = False) -> Subscription[Sample]:
+    def subscribe(self, key_expr: str, *, maxsize: int = 256, remote_only: bool = False,
+                  polled: bool = False) -> Subscription[Sample]:
         """Subscribe to `key_expr`; items are `Sample` (key, payload, timestamp, kind).
-        remote_only: samples put by this session itself are not delivered."""
+        remote_only: samples put by this session itself are not delivered; polled: taken
+        by `Subscription.poll` from the consumer's own loop, no wake-up per sample."""
         session = self._session_or_raise()
         sub: Subscription[Sample] = Subscription(
             self._loop_or_raise(),
@@ -564,6 +594,7 @@ class ZenohNode:
             maxsize=maxsize,
             convert=_to_sample,
             counters=self._counters,
+            polled=polled,
         )
         try:
             zsub = session.declare_subscriber(
