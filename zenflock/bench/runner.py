@@ -623,9 +623,12 @@ def _goal_detail(doc: dict[str, Any], key: str) -> tuple[str, float | None, str]
     if key == "control_step_us_p50@10":
         r = (doc.get("control_step") or {}).get("10") or {}
         e = doc.get("estimator") or {}
-        return (f"{_f(v)} us (p99 {_f(r.get('p99_us'))})", e.get("numpy_us_p50"),
+        # the floor: the estimator the project names (filterpy) doing a predict and a GPS
+        # update alone, the 7-state filter's own arithmetic in plain numpy beside it
+        return (f"{_f(v)} us (p99 {_f(r.get('p99_us'))})", e.get("filterpy_us_p50"),
                 f"estimate {_f(r.get('estimate_p50_us'))} + control {_f(r.get('control_p50_us'))} us; "
-                f"a numpy KF predict+update alone {_f(e.get('numpy_us_p50'))} us")
+                f"filterpy predict+GPS update alone {_f(e.get('filterpy_us_p50'))} us (plain numpy "
+                f"{_f(e.get('numpy_us_p50'))} us, the agent's wrapper {_f(e.get('agent_wrapper_us_p50'))} us)")
     if key == "mesh_latency_ratio_vs_raw":
         runs = len([x for x in (doc.get("mesh_runs") or {}).get("plain") or [] if x])
         return (f"{_f(v, '.2f')} ({_f(doc.get('mesh_latency_us_p50'), '.0f')} / "
