@@ -195,6 +195,8 @@ class OnboardAgent:
         self._tick_queue: asyncio.Queue[float] = asyncio.Queue()
         self._obstacle_sub: Any = None
         self._states_sub: Any = None
+        self._scenario_ids = frozenset(opts.scenario.uav_ids)
+        self._sender_of: dict[str, int] = {}  # state key -> UAV id (`keys.uav_id_from_key`)
         self.latest_tick_s = -math.inf  # lockstep: the stamp of the last ClockTick (sim/clock)
         self._wake = asyncio.Event()
         self._leader_q: Any = None
@@ -252,7 +254,11 @@ class OnboardAgent:
         if sample.kind != "put":
             return
         try:
-            sender = keys.uav_id_from_key(sample.key)
+            sender = self._sender_of.get(sample.key)
+            if sender is None:
+                sender = keys.uav_id_from_key(sample.key)
+                if len(self._sender_of) < 1024:  # keys of well-formed samples only, bounded
+                    self._sender_of[sample.key] = sender
             st = msgs.decode(sample.payload, msgs.State)
         except SchemaError as e:
             self.dropped["state_malformed"] += 1
@@ -265,7 +271,7 @@ class OnboardAgent:
             return
         if sender == self.uav_id:
             return
-        if sender not in self.opts.scenario.uav_ids:
+        if sender not in self._scenario_ids:
             self.rejected["state_unknown_uav"] += 1
             return
         ks, role, leader_id = peer_input(st)
@@ -287,7 +293,7 @@ class OnboardAgent:
         # the two-way estimate once a probe was answered (a link's latency does not leak
         # into it); the one-way minimum until then
         off = self._offset_of(sender) or 0.0
-        local = dataclasses.replace(ks, stamp_s=ks.stamp_s + off)
+        local = ks.restamped(ks.stamp_s + off)
         if hlc_s is not None:
             self._hlc_of[sender] = (local.stamp_s, hlc_s)
         return local

@@ -303,3 +303,31 @@ def test_same_seed_gives_identical_estimates():
     a = simulate(9, t_run_s=5.0)
     b = simulate(9, t_run_s=5.0)
     assert np.array_equal(a.err, b.err) and np.array_equal(a.P6, b.P6)
+
+
+def test_kinematic_model_in_place_is_bit_identical_to_filterpy_for_any_dt() -> None:
+    """GIVEN the filter's model written in place for a new dt on every step (a realtime tick)
+    WHEN it is compared with F, B and Q built the textbook way (filterpy's
+    Q_discrete_white_noise, numpy's eye) for the same dt
+    THEN every entry is bit-identical, whatever dt came before."""
+    from filterpy.common import Q_discrete_white_noise
+
+    from onboard.core.estimator import DIM_X, IDX_B, kinematic_model, kinematic_model_into
+
+    q_a, q_b = 0.37, 2.5e-4
+    F, B, Q = kinematic_model(0.02, accel_psd_m2ps3=q_a, baro_drift_psd_m2ps=q_b)
+    rng = np.random.default_rng(7)
+    for dt in [0.001, 0.02, 0.0499, 0.05, 0.1, 0.37, 1.0, *rng.uniform(0.001, 1.0, 50)]:
+        dt = float(dt)
+        kinematic_model_into(F, B, Q, dt, accel_psd_m2ps3=q_a, baro_drift_psd_m2ps=q_b)
+        F_ref = np.eye(DIM_X)
+        F_ref[0:3, 3:6] = dt * np.eye(3)
+        B_ref = np.zeros((DIM_X, 3))
+        B_ref[0:3, :] = 0.5 * dt * dt * np.eye(3)
+        B_ref[3:6, :] = dt * np.eye(3)
+        Q_ref = np.zeros((DIM_X, DIM_X))
+        Q_ref[0:6, 0:6] = Q_discrete_white_noise(dim=2, dt=dt, var=q_a / dt, block_size=3, order_by_dim=False)
+        Q_ref[IDX_B, IDX_B] = q_b * dt
+        assert np.array_equal(F, F_ref) and np.array_equal(B, B_ref) and np.array_equal(Q, Q_ref), dt
+        fresh = kinematic_model(dt, accel_psd_m2ps3=q_a, baro_drift_psd_m2ps=q_b)
+        assert all(np.array_equal(a, b) for a, b in zip(fresh, (F, B, Q), strict=True))

@@ -28,7 +28,6 @@ import math
 from typing import Final
 
 import numpy as np
-from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
 from scipy.stats import chi2
 
@@ -83,17 +82,35 @@ def kinematic_model(dt: float, *, accel_psd_m2ps3: float, baro_drift_psd_m2ps: f
     velocity per ENU axis driven by the commanded acceleration, white acceleration noise of
     PSD q_a (m^2/s^3) and a random-walk baro bias of PSD q_b (m^2/s). Shared by
     `OwnStateEstimator` and the array harness' batched filter."""
-    F = np.eye(DIM_X)
-    F[0:3, 3:6] = dt * np.eye(3)
-    B = np.zeros((DIM_X, 3))
-    B[0:3, :] = 0.5 * dt * dt * np.eye(3)
-    B[3:6, :] = dt * np.eye(3)
-    Q = np.zeros((DIM_X, DIM_X))
-    # Q_kin = G G^T (q_a / dt), order [x y h vx vy vh]
-    Q[0:6, 0:6] = Q_discrete_white_noise(dim=2, dt=dt, var=accel_psd_m2ps3 / dt, block_size=3, order_by_dim=False)
-    # Q_b = q_b dt
-    Q[IDX_B, IDX_B] = baro_drift_psd_m2ps * dt
+    F, B, Q = np.eye(DIM_X), np.zeros((DIM_X, 3)), np.zeros((DIM_X, DIM_X))
+    kinematic_model_into(F, B, Q, dt, accel_psd_m2ps3=accel_psd_m2ps3, baro_drift_psd_m2ps=baro_drift_psd_m2ps)
     return F, B, Q
+
+
+def kinematic_model_into(F: np.ndarray, B: np.ndarray, Q: np.ndarray, dt: float, *, accel_psd_m2ps3: float,
+                         baro_drift_psd_m2ps: float) -> None:
+    """Write the dt-dependent entries of `kinematic_model`'s F, B, Q into arrays that hold
+    its constant ones (F = I elsewhere, zeros elsewhere in B and Q): in place, without
+    allocating (a realtime agent's dt changes on every tick).
+
+        F = [[I3, dt I3, 0], [0, I3, 0], [0, 0, 1]],  B = [[dt^2/2 I3], [dt I3], [0]]
+        Q_kin = filterpy's Q_discrete_white_noise(dim=2, dt, var=q_a/dt, block_size=3,
+                order_by_dim=False): per axis [[dt^4/4, dt^3/2], [dt^3/2, dt^2]] var,
+                order [x y h vx vy vh]; Q[b, b] = q_b dt
+
+    Each entry is computed as filterpy computes it, so the result is bit-identical
+    (tests/test_estimator.py holds it against filterpy's function)."""
+    var = accel_psd_m2ps3 / dt
+    q_pp, q_pv, q_vv = .25 * dt**4 * var, .5 * dt**3 * var, dt**2 * var
+    b_p = 0.5 * dt * dt
+    for i in range(3):
+        F[i, i + 3] = dt
+        B[i, i] = b_p
+        B[i + 3, i] = dt
+        Q[i, i] = q_pp
+        Q[i, i + 3] = Q[i + 3, i] = q_pv
+        Q[i + 3, i + 3] = q_vv
+    Q[IDX_B, IDX_B] = baro_drift_psd_m2ps * dt
 
 
 class _AngleSmoother:
@@ -186,8 +203,9 @@ class OwnStateEstimator:
     def _model(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """F (7, 7), B (7, 3), Q (7, 7) for a step of dt (s), cached for a repeated dt."""
         if self._cache_dt is None or abs(dt - self._cache_dt) > 1e-9 * dt:
-            self._F, self._B, self._Q = kinematic_model(dt, accel_psd_m2ps3=self.accel_psd_m2ps3,
-                                                        baro_drift_psd_m2ps=self.baro_drift_psd_m2ps)
+            # in place: filterpy's predict keeps no reference to the F, B, Q it is given
+            kinematic_model_into(self._F, self._B, self._Q, dt, accel_psd_m2ps3=self.accel_psd_m2ps3,
+                                 baro_drift_psd_m2ps=self.baro_drift_psd_m2ps)
             self._cache_dt = dt
         return self._F, self._B, self._Q
 

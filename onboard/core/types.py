@@ -43,6 +43,12 @@ class KinematicState:
         """Horizontal ground speed (m/s)."""
         return math.hypot(self.vx_mps, self.vy_mps)
 
+    def restamped(self, stamp_s: float) -> KinematicState:
+        """The same kinematic state stamped stamp_s (s): the realtime agent moves every
+        received peer state onto its own clock this way (`_kinematic_state`, as `predicted`)."""
+        return _kinematic_state(self.uav_id, stamp_s, self.x_m, self.y_m, self.h_m, self.vx_mps, self.vy_mps,
+                                self.vh_mps, self.valid)
+
     def predicted(self, t_s: float) -> KinematicState:
         """Constant-velocity prediction to time t_s (bridges short gaps of a neighbour)."""
         dt = t_s - self.stamp_s
