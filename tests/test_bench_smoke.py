@@ -216,7 +216,7 @@ def test_lockstep_repeats_are_interleaved_and_their_median_is_the_figure(monkeyp
                                 (10, True): [0.7], (10, False): [0.8]})
     monkeypatch.setattr(swarm, "lockstep", run)
     sizes = runner.Sizes(lockstep=((3, 10.0), (10, 4.0)), lockstep_insecure=((3, 10.0), (10, 4.0)),
-                         lockstep_repeats=((3, 5),), realtime_steps=())
+                         lockstep_repeats=((3, 5),), realtime_steps=(), skeleton_lockstep=(), skeleton_realtime=())
     out: dict[str, object] = {}
     errors: dict[str, str] = {}
     runner.swarm_part(out, sizes, errors, workdir=tmp_path)
@@ -254,7 +254,8 @@ def test_realtime_goal_run_is_flown_after_a_search_that_stopped_below_it(monkeyp
     # GIVEN a search 5, 10, 15 that misses at 10, and the goal of 30 agents
     run, flown = _fake_realtime({5: 0.0, 10: 0.05, 15: 0.2, 30: 0.4})
     monkeypatch.setattr(swarm, "realtime", run)
-    sizes = runner.Sizes(lockstep=(), lockstep_insecure=(), realtime_steps=(5, 10, 15), realtime_goal_agents=30)
+    sizes = runner.Sizes(lockstep=(), lockstep_insecure=(), realtime_steps=(5, 10, 15), realtime_goal_agents=30,
+                         skeleton_lockstep=(), skeleton_realtime=())
     out: dict[str, object] = {}
     errors: dict[str, str] = {}
     runner.swarm_part(out, sizes, errors, workdir=tmp_path)
@@ -280,6 +281,52 @@ def test_realtime_goal_run_is_flown_after_a_search_that_stopped_below_it(monkeyp
     out = {}
     runner.swarm_part(out, sizes, errors, workdir=tmp_path, budget_s=budget)
     assert flown == [5, 30] and out["realtime"]["stopped_by_budget"] is True  # type: ignore[index]
+
+
+def test_skeleton_is_the_floor_beside_the_lockstep_and_realtime_goals(monkeypatch, tmp_path) -> None:
+    # GIVEN lockstep 3 (secure) at 2.0x, and skeleton runs: lockstep 3 plain UDP 6.5x, with
+    # MAVLink 5.0x, and a realtime skeleton of 30 agents at 40 ms CPU per agent-second
+    from zenflock.bench import skeleton
+
+    run, _ = _fake_lockstep({(3, True): [2.0]})
+    monkeypatch.setattr(swarm, "lockstep", run)
+    calls: list[tuple[str, int, str]] = []
+
+    def sk_ls(n: int, *, secure: bool, duration_s: float, workdir: object, mav: str = "udp") -> dict[str, object]:
+        calls.append(("lockstep", n, mav))
+        assert secure
+        rate = 6.5 if mav == "udp" else 5.0
+        return {"kind": "skeleton_lockstep", "n": n, "mav": mav, "sim_rate": rate,
+                "cpu": {"cpu_ms_per_tick": 6.0, "cpu_bound_sim_rate": 6.7, "machine_busy_cores": 1.9,
+                        "per_role_ms_per_tick": {"router": 0.4, "bridge": 1.0, "agent_mean": 1.2}}}
+
+    def sk_rt(n: int, *, secure: bool, duration_s: float, workdir: object) -> dict[str, object]:
+        calls.append(("realtime", n, "udp"))
+        return {"kind": "skeleton_realtime", "n": n, "agents": {"miss_rate": 0.002},
+                "cpu": {"cpu_ms_per_agent_s": 40.0, "cpu_bound_agents": 50.0, "per_role_cores": {"router": 0.1}}}
+
+    monkeypatch.setattr(skeleton, "skeleton_lockstep", sk_ls)
+    monkeypatch.setattr(skeleton, "skeleton_realtime", sk_rt)
+    sizes = runner.Sizes(lockstep=((3, 10.0),), lockstep_insecure=(), lockstep_repeats=(), realtime_steps=(),
+                         skeleton_lockstep=((3, 6.0, "udp"), (3, 6.0, "mavlink")), skeleton_realtime=((30, 6.0),))
+    out: dict[str, object] = {}
+    errors: dict[str, str] = {}
+    runner.swarm_part(out, sizes, errors, workdir=tmp_path)
+    assert calls == [("lockstep", 3, "udp"), ("lockstep", 3, "mavlink"), ("realtime", 30, "udp")] and not errors
+    assert out["skeleton_lockstep_sim_rate"] == {"3": 6.5, "3_mavlink": 5.0}
+    assert out["skeleton_realtime_cpu_ms_per_agent_s"] == {"30": 40.0}
+    # THEN the lockstep goal's floor is the skeleton's rate, with its breakdown and the MAVLink variant
+    g = runner.goals(out)
+    assert g["lockstep_rtf@3"]["floor"] == 6.5 and g["lockstep_rtf@3"]["met"] is False
+    ft = g["lockstep_rtf@3"]["floor_text"]
+    assert "transport skeleton (no computation) 6.5x" in ft and "with MAVLink messages 5x" in ft and "bridge 1.00" in ft
+    # AND the skeleton figures are expected ones (MISSING when a run fails) and rows of the table
+    exp = runner.expected_figures(out, sizes, parts=("swarm",))
+    assert exp["skeleton_lockstep_sim_rate@3_mavlink"] == "skeleton lockstep 3 (mavlink)"
+    assert exp["skeleton_realtime_cpu_ms_per_agent_s@30"] == "skeleton realtime 30"
+    assert not runner.missing_figures(out, sizes, parts=("swarm",)).get("skeleton_lockstep_sim_rate@3")
+    text = runner.table({**out, "goals": g})
+    assert "skeleton lockstep 3 (transport floor, udp, secure)" in text and "CPU bound ~50 agents" in text
 
 
 def test_cli_has_bench() -> None:

@@ -86,13 +86,19 @@ class Sizes:
     #: lockstep runs repeated with --insecure (plain tcp/, no ACL, unsigned MAVLink), each
     #: right after the secure run of its size: the cost of security
     lockstep_insecure: tuple[tuple[int, float], ...] = ((3, 10.0), (10, 4.0))
+    #: the transport floor (`skeleton`): zenflock up's processes and traffic without its
+    #: computation, secure; (agents, measured s, "udp" | "mavlink")
+    skeleton_lockstep: tuple[tuple[int, float, str], ...] = ((3, 6.0, "udp"), (3, 6.0, "mavlink"), (10, 5.0, "udp"))
+    #: (agents, measured s): the realtime skeleton at the goal's agents
+    skeleton_realtime: tuple[tuple[int, float], ...] = ((30, 6.0),)
 
 
 FULL = Sizes()
 QUICK = Sizes(control_neighbours=(2, 5), control_iterations=50, estimator_steps=50, message_iterations=50,
               mesh_rounds=40, mesh_block=20, mesh_repeats=1, harness=((3, 0.2), (10, 0.1)),
               harness_array=((3, 0.2), (10, 0.1)), lockstep=(), lockstep_repeats=(), realtime_steps=(),
-              realtime_goal_agents=0, memory_forked=1, memory_sets=("python", "agent_imports"), lockstep_insecure=())
+              realtime_goal_agents=0, memory_forked=1, memory_sets=("python", "agent_imports"), lockstep_insecure=(),
+              skeleton_lockstep=(), skeleton_realtime=())
 
 #: issue 15's table: figure key -> (comparison, goal, what it is)
 GOALS: dict[str, tuple[str, float, str]] = {
@@ -461,6 +467,35 @@ def swarm_part(out: dict[str, Any], sizes: Sizes, errors: dict[str, str], *, wor
         out["agent_memory_at_uavs"] = n_mem
     if mem_runs:
         out["agent_memory_by_run"] = {name: mm for name, _, mm, _ in mem_runs}
+    skeleton_part(out, sizes, errors, workdir=workdir)
+
+
+def skeleton_part(out: dict[str, Any], sizes: Sizes, errors: dict[str, str], *, workdir: Path) -> None:
+    """The transport floor of the whole-swarm goals (`zenflock.bench.skeleton`): the same
+    processes, keys, QoS, security and datagram sizes as the `zenflock up` runs above, and
+    none of zenflock's computation. out["skeleton"] = {"lockstep": {"3": ..., "3_mavlink": ...},
+    "realtime": {"30": ...}}."""
+    from zenflock.bench import skeleton
+
+    sk: dict[str, dict[str, Any]] = {"lockstep": {}, "realtime": {}}
+    for n, dur, mav in sizes.skeleton_lockstep:
+        r = _section(f"skeleton lockstep {n} ({mav})",
+                     lambda n=n, dur=dur, mav=mav: skeleton.skeleton_lockstep(
+                         n, secure=True, duration_s=dur, workdir=workdir / "skeleton", mav=mav), errors)
+        if r is not None:
+            sk["lockstep"][str(n) if mav == "udp" else f"{n}_{mav}"] = r
+    for n, dur in sizes.skeleton_realtime:
+        r = _section(f"skeleton realtime {n}",
+                     lambda n=n, dur=dur: skeleton.skeleton_realtime(n, secure=True, duration_s=dur,
+                                                                     workdir=workdir / "skeleton"), errors)
+        if r is not None:
+            sk["realtime"][str(n)] = r
+    out["skeleton"] = sk
+    out["skeleton_lockstep_sim_rate"] = {k: r.get("sim_rate") for k, r in sk["lockstep"].items()}
+    out["skeleton_lockstep_cpu_ms_per_tick"] = {k: (r.get("cpu") or {}).get("cpu_ms_per_tick")
+                                                for k, r in sk["lockstep"].items()}
+    out["skeleton_realtime_cpu_ms_per_agent_s"] = {k: (r.get("cpu") or {}).get("cpu_ms_per_agent_s")
+                                                   for k, r in sk["realtime"].items()}
 
 
 def _realtime_row(r: dict[str, Any], *, in_search: bool) -> None:
@@ -536,6 +571,10 @@ def expected_figures(doc: dict[str, Any], sizes: Sizes, *, parts: tuple[str, ...
             first = (lockstep_section(sizes.lockstep[0][0], secure=True, runs=max(1, reps.get(sizes.lockstep[0][0], 1)))
                      if sizes.lockstep else realtime_section(sizes.realtime_steps[0]))
             exp["agent_rss_mb"] = exp["agent_pss_mb"] = first
+        for n, _, mav in sizes.skeleton_lockstep:
+            exp[f"skeleton_lockstep_sim_rate@{n if mav == 'udp' else f'{n}_{mav}'}"] = f"skeleton lockstep {n} ({mav})"
+        for n, _ in sizes.skeleton_realtime:
+            exp[f"skeleton_realtime_cpu_ms_per_agent_s@{n}"] = f"skeleton realtime {n}"
     for name, (part, field, _source) in _GROWTH_EXPECTED.items():
         if part in parts and len({n for n, _ in getattr(sizes, field)}) >= 2:
             exp[f"growth_exponent@{name}"] = "growth"
@@ -600,6 +639,31 @@ def _lockstep_cpu_bound(doc: dict[str, Any], n: str) -> tuple[float | None, str]
                    f" (busy {_f((r.get('cpu') or {}).get('machine_busy_cores'), '.2f')})")
 
 
+def _roles_text(roles: dict[str, Any]) -> str:
+    """'agents 1.23, bridge 0.45, ...' of a per-role figure dict (numbers only)."""
+    return ", ".join(f"{k} {_f(v, '.2f')}" for k, v in roles.items() if _num(v))
+
+
+def _skeleton_lockstep_floor(doc: dict[str, Any], n: str) -> tuple[float | None, str]:
+    """The lockstep transport floor of n agents: the skeleton's simulated s per wall s (the
+    same processes and traffic with zenflock's computation taken out), its CPU per tick by
+    role, and the same with the project's MAVLink endpoint where it ran."""
+    sk = (doc.get("skeleton") or {}).get("lockstep") or {}
+    r = sk.get(n)
+    if not r or not _num(r.get("sim_rate")):
+        return None, "-"
+    c = r.get("cpu") or {}
+    roles = c.get("per_role_ms_per_tick") or {}
+    text = (f"transport skeleton (no computation) {r['sim_rate']:.3g}x: {_f(c.get('cpu_ms_per_tick'), '.1f')} ms CPU "
+            f"per tick ({_roles_text(roles)}), CPU bound "
+            f"{_f(c.get('cpu_bound_sim_rate'), '.3g')}x")
+    m = sk.get(f"{n}_mavlink")
+    if m and _num(m.get("sim_rate")):
+        text += (f"; with MAVLink messages {m['sim_rate']:.3g}x, "
+                 f"{_f((m.get('cpu') or {}).get('cpu_ms_per_tick'), '.1f')} ms per tick")
+    return float(r["sim_rate"]), text
+
+
 def _harness_law_bound(doc: dict[str, Any], n: str) -> tuple[float | None, str]:
     """The exact harness' rtf if a tick cost only N control steps (estimate + control at
     N-1 neighbours, `control_step_us_p50`): simulated s per tick / (N x step)."""
@@ -650,6 +714,9 @@ def _goal_detail(doc: dict[str, Any], key: str) -> tuple[str, float | None, str]
         rep = ((doc.get("lockstep") or {}).get(n) or {}).get("repeats")
         how = f"median of {rep['runs']} runs, {min(rep['rtf']):.3g}-{max(rep['rtf']):.3g}" if rep else "1 run"
         bound, text = _lockstep_cpu_bound(doc, n)
+        sk_bound, sk_text = _skeleton_lockstep_floor(doc, n)
+        if sk_bound is not None:
+            return f"{_f(v, '.3g')}x ({how})", sk_bound, f"{sk_text}; the real run's {text}"
         return f"{_f(v, '.3g')}x ({how})", bound, text
     if key == "realtime_max_agents_20hz":
         rt = doc.get("realtime") or {}
@@ -671,11 +738,22 @@ def _goal_detail(doc: dict[str, Any], key: str) -> tuple[str, float | None, str]
             return sum(c.get(k) or 0.0 for k in ("agents_cores", "bridge_cores", "router_cores", "recorder_cores",
                                                  "ground_station_cores"))
 
+        sk = ((doc.get("skeleton") or {}).get("realtime") or {}).get(str(rt.get("goal_agents") or 30))
+        sk_text = ""
+        if sk and _num((sk.get("cpu") or {}).get("cpu_ms_per_agent_s")):
+            c = sk["cpu"]
+            roles = c.get("per_role_cores") or {}
+            sk_text = (f"; transport skeleton of {sk['n']} agents (no computation): {c['cpu_ms_per_agent_s']:.0f} ms "
+                       f"CPU per agent per s, CPU bound ~{c['cpu_bound_agents']:.0f} agents, "
+                       f"{_f(100 * (sk.get('agents') or {}).get('miss_rate') if _num((sk.get('agents') or {}).get('miss_rate')) else None, '.1f')}"
+                       f" % missed ({_roles_text(roles)} cores)")
         cand = [r for r in runs.values() if _num((r.get("cpu") or {}).get("machine_busy_cores"))
                 and r["cpu"]["machine_busy_cores"] < SATURATED_FRACTION * (r["cpu"].get("cores") or 1)
                 and own_cores(r["cpu"]) > 0]
         if not cand:
-            return measured, None, "- (every realtime run saturated the machine, or none ran)" if runs else "-"
+            sk_bound = (sk or {}).get("cpu", {}).get("cpu_bound_agents") if sk_text else None
+            return (measured, sk_bound, ("- (every realtime run saturated the machine, or none ran)" if runs else "-")
+                    + sk_text)
         r = max(cand, key=lambda r: r["uavs"])
         c = r["cpu"]
         ours = own_cores(c)
@@ -683,7 +761,7 @@ def _goal_detail(doc: dict[str, Any], key: str) -> tuple[str, float | None, str]
         return (measured, bound, f"CPU bound ~{bound:.0f} agents ({r['uavs']} agents: the run's processes "
                 f"{ours:.2f} cores, machine {c['machine_busy_cores']:.2f} of {c['cores']} busy; agents "
                 f"{_f(1e3 * c['agents_cores'] / r['uavs'] if _num(c.get('agents_cores')) else None, '.0f')} ms CPU "
-                "per agent per s)")
+                "per agent per s)" + sk_text)
     if key == "harness_rtf@3":
         bound, text = _harness_law_bound(doc, "3")
         arr = (doc.get("harness_array_rtf") or {}).get("3")
@@ -845,6 +923,21 @@ def table(doc: dict[str, Any]) -> str:
         add("realtime_max_agents_20hz", _f(doc.get("realtime_max_agents_20hz"), "d"),
             f"failed at {rt.get('failed_at')}, budget stop {rt.get('stopped_by_budget')}"
             + (f"; goal run skipped: {rt['goal_run_skipped']}" if rt.get("goal_run_skipped") else ""))
+    sk = doc.get("skeleton") or {}
+    for n, r in (sk.get("lockstep") or {}).items():
+        c = r.get("cpu") or {}
+        add(f"skeleton lockstep {n} (transport floor, {r.get('mav')}, secure): sim s / wall s", _f(r.get("sim_rate"), ".3g"),
+            f"CPU {_f(c.get('cpu_ms_per_tick'), '.1f')} ms/tick ({_roles_text(c.get('per_role_ms_per_tick') or {})}); "
+            f"CPU bound {_f(c.get('cpu_bound_sim_rate'), '.3g')}x; machine {_f(c.get('machine_busy_cores'), '.2f')} "
+            f"cores busy")
+    for n, r in (sk.get("realtime") or {}).items():
+        c = r.get("cpu") or {}
+        a = r.get("agents") or {}
+        add(f"skeleton realtime {n} agents (transport floor, secure): CPU ms per agent-s",
+            _f(c.get("cpu_ms_per_agent_s"), ".0f"),
+            f"CPU bound ~{_f(c.get('cpu_bound_agents'), '.0f')} agents; missed "
+            f"{_f(100 * a['miss_rate'] if _num(a.get('miss_rate')) else None, '.1f')} %; cores "
+            f"{_roles_text(c.get('per_role_cores') or {})}")
     if doc.get("agent_rss_mb") is not None:
         fl = doc.get("memory_floor_mb") or {}
         fk = fl.get("forked_from_preloaded_parent") or {}
