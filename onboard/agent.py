@@ -235,10 +235,10 @@ class OnboardAgent:
         self._ratelog.warning(key, "%s", text)
 
     # ------------------------------------------------------------------ Zenoh input
-    async def _states_task(self, sub: Any) -> None:
-        """Lockstep: every state as it comes (the tick waits for them)."""
-        async for sample in sub:
-            self._on_state(sample, self.now_s())
+    def on_state_sample(self, sample: Any) -> None:
+        """Lockstep: each state as zenoh hands it to the loop (the subscription's consumer:
+        no queue and no task between; the tick that waits for it is woken through `_wake`)."""
+        self._on_state(sample, self.now_s())
 
     def _take_states(self) -> None:
         """Realtime: the states that came since the last tick, taken by the tick itself
@@ -710,8 +710,9 @@ class OnboardAgent:
             congestion = "block" if self.lockstep else "drop"
             self._pub = node.publisher(keys.state(self.swarm, self.uav_id), congestion=congestion)
             subs = [
-                # not our own; realtime: taken by the tick (`_take_states`)
-                node.subscribe(keys.all_states(self.swarm), maxsize=4096, remote_only=True, polled=not self.lockstep),
+                # not our own; lockstep: handed to `on_state_sample`, realtime: taken by the tick (`_take_states`)
+                node.subscribe(keys.all_states(self.swarm), maxsize=4096, remote_only=True, polled=not self.lockstep,
+                               consumer=self.on_state_sample if self.lockstep else None),
                 node.liveliness_subscribe(keys.all_alive(self.swarm), history=True),
                 node.subscribe(keys.all_obstacles(self.swarm), maxsize=1024),
                 node.liveliness_subscribe(keys.all_gcs_alive(self.swarm), history=True),
@@ -724,7 +725,6 @@ class OnboardAgent:
             node.declare_queryable(keys.cmd_swarm(self.swarm), self._on_swarm_cmd)
             token = node.liveliness_token(keys.alive(self.swarm, self.uav_id))
             tasks = [
-                *([asyncio.create_task(self._states_task(subs[0]), name="states")] if self.lockstep else []),
                 asyncio.create_task(self._liveliness_task(subs[1]), name="liveliness"),
                 asyncio.create_task(self._obstacles_task(subs[2]), name="obstacles"),
                 *([] if clock_sub is None else [asyncio.create_task(self._clock_task(clock_sub), name="sim_clock")]),

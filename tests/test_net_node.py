@@ -280,6 +280,35 @@ async def test_polled_subscription_takes_samples_without_a_wake_up(pair: tuple[Z
     assert sub.handoffs == 0 and sub.qsize() == 0
 
 
+async def test_consumer_gets_each_item_in_the_hand_off_and_survives_its_own_errors() -> None:
+    """GIVEN a Subscription with a consumer, fed 200 items from another thread while the loop
+    is blocked, the consumer raising on every 50th item
+    WHEN the loop runs again
+    THEN the consumer saw every item in order in one hand-off (no queue: nothing to get()),
+    the 4 errors are counted and logged and the items after them still delivered."""
+    loop = asyncio.get_running_loop()
+    counters = _Counters()
+    seen: list[int] = []
+
+    def consume(i: int) -> None:
+        seen.append(i)
+        if i % 50 == 49:
+            raise ValueError(f"bad {i}")
+
+    sub: Subscription[int] = Subscription(loop, "k", maxsize=10, convert=int, counters=counters, consumer=consume)
+    th = threading.Thread(target=lambda: [sub._on_zenoh(i) for i in range(200)])
+    th.start()
+    th.join(5)
+    while sub.received < 200:
+        await asyncio.sleep(0.001)
+    assert seen == list(range(200)) and sub.handoffs == 1
+    assert counters.snapshot().get("consumer_errors") == 4 and sub.qsize() == 0 and sub.dropped == 0
+    sub.close()
+    sub._on_zenoh(7)
+    await asyncio.sleep(0.01)
+    assert seen[-1] == 199  # nothing after close
+
+
 def test_callback_after_loop_closed_is_counted_not_raised() -> None:
     """GIVEN a Subscription whose loop has been closed WHEN zenoh delivers a sample
     THEN nothing is raised into zenoh's thread and it is counted as a late callback."""

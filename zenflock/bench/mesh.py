@@ -9,7 +9,7 @@ first block of each is warm-up), so machine noise hits them alike:
 - "mesh": the agent's own code on both sides (an `onboard.agent.OnboardAgent` built from
   the default scenario, not started): `_publish_state` (State from the estimate, encode,
   put through `ZenohNode`'s publisher) -> the peer's `ZenohNode` subscription hands the
-  sample to the asyncio loop -> `_states_task` decodes it, checks it and stores it in the
+  sample to the asyncio loop -> `on_state_sample` decodes it, checks it and stores it in the
   core's neighbour table. That is the moment the state is available; the peer then
   publishes its own state the same way back. One-way = publish -> decoded state usable.
 - "raw_async": plain `session.declare_publisher().put(payload)` of the same bytes; the
@@ -122,9 +122,8 @@ class Side:
             async with ZenohNode(settings, name=f"bench-{self.role}") as node:
                 agent.node = node
                 agent._pub = node.publisher(keys.state(SWARM, uid), congestion="block")
-                sub = node.subscribe(keys.all_states(SWARM), maxsize=4096)
-                states = asyncio.create_task(agent._states_task(sub))
-                tasks = [states]
+                node.subscribe(keys.all_states(SWARM), maxsize=4096, consumer=agent.on_state_sample)  # as lockstep
+                tasks: list[asyncio.Task[Any]] = []
                 # raw asyncio path
                 pending: dict[str, asyncio.Future[bytes] | None] = {"f": None}
                 apub = raw.declare_publisher(f"{RAW}/async/{self.peer}", express=True,

@@ -133,6 +133,9 @@ class Subscription(Generic[T]):
 
     ``polled=True``: no loop wake-up at all; the consumer takes what came with `poll()`
     from a loop of its own (the realtime agent's tick), each item with its arrival time.
+    ``consumer=f``: each item is handed to ``f(item)`` on the loop in the hand-off itself
+    (no queue, no task to wake: one loop iteration from zenoh's thread to the consumer);
+    an exception of `f` is logged and counted (``consumer_errors``), the next item goes on.
     """
 
     def __init__(
@@ -144,6 +147,7 @@ class Subscription(Generic[T]):
         convert: Callable[[Any], T],
         counters: _Counters | None = None,
         polled: bool = False,
+        consumer: Callable[[T], None] | None = None,
     ) -> None:
         if maxsize < 1:
             raise ValueError(f"maxsize must be >= 1, got {maxsize}")
@@ -162,6 +166,7 @@ class Subscription(Generic[T]):
         self._counters = counters or _Counters()
         self._undeclare: Callable[[], None] | None = None
         self.polled = polled
+        self._consumer = consumer
         self._arrivals: collections.deque[tuple[float, T]] = collections.deque()  # polled: (time.time(), item)
 
     # -- zenoh thread side --------------------------------------------------------
@@ -203,8 +208,21 @@ class Subscription(Generic[T]):
         self._flush_pending = False
         self.handoffs += 1
         inbox = self._inbox
+        consumer = self._consumer
+        if consumer is None:
+            while inbox:
+                self._push(inbox.popleft())
+            return
         while inbox:
-            self._push(inbox.popleft())
+            item = inbox.popleft()
+            if self._closed:
+                continue
+            self.received += 1
+            try:
+                consumer(item)
+            except Exception:  # a consumer bug must not lose the rest of the burst
+                self._counters.add("consumer_errors")
+                log.exception("the consumer of %s failed", self.key_expr)
 
     def _push(self, item: T) -> None:
         if self._closed:
@@ -583,10 +601,11 @@ class ZenohNode:
 
     # -- subscribe --------------------------------------------------------------------
     def subscribe(self, key_expr: str, *, maxsize: int = 256, remote_only: bool = False,
-                  polled: bool = False) -> Subscription[Sample]:
+                  polled: bool = False, consumer: Callable[[Sample], None] | None = None) -> Subscription[Sample]:
         """Subscribe to `key_expr`; items are `Sample` (key, payload, timestamp, kind).
         remote_only: samples put by this session itself are not delivered; polled: taken
-        by `Subscription.poll` from the consumer's own loop, no wake-up per sample."""
+        by `Subscription.poll` from the consumer's own loop, no wake-up per sample;
+        consumer: called with each sample on the loop as it is handed over (no queue)."""
         session = self._session_or_raise()
         sub: Subscription[Sample] = Subscription(
             self._loop_or_raise(),
@@ -595,6 +614,7 @@ class ZenohNode:
             convert=_to_sample,
             counters=self._counters,
             polled=polled,
+            consumer=consumer,
         )
         try:
             zsub = session.declare_subscriber(
