@@ -62,9 +62,10 @@ def test_v_scenarios_load_and_scale() -> None:
 def test_mesh_latency_keys(secure: bool) -> None:
     r = mesh.run(rounds=20, block=10, timeout_s=45.0, secure=secure)
     for k in ("mesh_latency_us_p50", "mesh_latency_us_p99", "raw_zenoh_latency_us_p50",
-              "raw_zenoh_blocking_latency_us_p50", "mesh_latency_ratio_vs_raw", "udp_async_latency_us_p50"):
+              "raw_zenoh_blocking_latency_us_p50", "mesh_latency_ratio_vs_raw", "udp_async_latency_us_p50",
+              "raw_zenoh_task_latency_us_p50", "mesh_latency_ratio_vs_raw_task"):
         assert _num(r[k]) and r[k] > 0, k
-    assert r["detail"]["rounds"]["mesh"] == 20  # plus one warm-up block, not counted
+    assert r["detail"]["rounds"]["mesh"] == r["detail"]["rounds"]["raw_task"] == 20  # plus one warm-up block
     assert sum(r["detail"]["lost"].values()) == 0
 
 

@@ -78,6 +78,9 @@ from zenflock.security.runtime import NetSecurity, check_endpoints, default_rout
 
 log = logging.getLogger("zenflock.up")
 
+#: times `zenflock up` sends a scripted command nobody answered (same message, same seq)
+SCRIPTED_ATTEMPTS = 2
+
 SHIPPED_BY_COUNT = {3: "default", 5: "v5", 10: "v10"}
 #: ``--uavs N`` not shipped: a V of N is generated; at least 3 (a V), at most the MAVLink ids.
 UAVS_MIN = 3
@@ -517,16 +520,32 @@ class Run:
             self._say(text)
 
     async def _send(self, gs: Any, c: Any, t0_stamp: float) -> None:
+        """Send one scripted command; a query nobody answered (no reply, or only zenoh's
+        "Timeout" error reply: seen once at a loaded start) is sent again, the same message
+        with the same seq, up to SCRIPTED_ATTEMPTS times: a receiver that did get it answers
+        a repeated seq with its first reply and does not execute it again."""
+        from ground_station.client import AgentRejectedError, NoReplyError
+
         msg = msgs.replace(c.message, effective_s=t0_stamp + c.at_s)  # every scripted kind carries it
         entry: dict[str, Any] = {"at_s": c.at_s, "kind": c.kind, "sent": True}
-        try:
-            replies = await gs.send(msg, check=True)
-            entry["replies"] = [getattr(r, "reason", str(r)) for r in replies]
-            entry["accepted"] = True
-        except ZenflockError as e:
-            entry["accepted"] = False
-            entry["reason"] = str(e)
-            log.warning("scripted %s command at %.1f s: %s", c.kind, c.at_s, e)
+        for attempt in range(1, SCRIPTED_ATTEMPTS + 1):
+            try:
+                replies = await gs.send(msg, check=True)
+                entry["replies"] = [getattr(r, "reason", str(r)) for r in replies]
+                entry["accepted"] = True
+                entry.pop("reason", None)
+                break
+            except ZenflockError as e:
+                entry["accepted"] = False
+                entry["reason"] = str(e)
+                unanswered = isinstance(e, NoReplyError) or (
+                    isinstance(e, AgentRejectedError) and e.replies
+                    and all(isinstance(r, str) and r == "error reply: Timeout" for r in e.replies))
+                if not unanswered or attempt == SCRIPTED_ATTEMPTS:
+                    log.warning("scripted %s command at %.1f s: %s", c.kind, c.at_s, e)
+                    break
+                entry["attempts"] = attempt + 1
+                log.warning("scripted %s command at %.1f s: %s; sending it again (same seq)", c.kind, c.at_s, e)
         self.commands_sent.append(entry)
         self._say(f"t={c.at_s:.1f} s: {c.kind} command -> {entry.get('replies', entry.get('reason'))}")
 

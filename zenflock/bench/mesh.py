@@ -15,6 +15,9 @@ first block of each is warm-up), so machine noise hits them alike:
 - "raw_async": plain `session.declare_publisher().put(payload)` of the same bytes; the
   subscriber callback hands `payload.to_bytes()` to the loop with
   `loop.call_soon_threadsafe` (the hand-off ZenohNode uses), the loop echoes it.
+- "raw_task": raw_async, but the echo is put by a task that the loop callback wakes (an
+  asyncio.Event), as the agent's code runs in a task woken by the sample: the floor of the
+  "mesh" path's structure (one task wake-up more than raw_async on the echo side).
 - "raw_blocking": the same, received with a blocking `recv()` on a FifoChannel in a
   thread that echoes at once (no asyncio).
 - "udp_async": the same bytes over an asyncio datagram endpoint (the MAVLink links' I/O),
@@ -49,7 +52,7 @@ SWARM = "zfbench"
 PING_ID, PONG_ID = 2, 3
 RAW = "zfbench/raw"
 CTL = "zfbench/ctl"
-MODES = ("mesh", "raw_async", "raw_blocking", "udp_async")
+MODES = ("mesh", "raw_async", "raw_task", "raw_blocking", "udp_async")
 
 
 def _agent(uav_id: int) -> Any:
@@ -125,11 +128,28 @@ class Side:
                 node.subscribe(keys.all_states(SWARM), maxsize=4096, consumer=agent.on_state_sample)  # as lockstep
                 tasks: list[asyncio.Task[Any]] = []
                 # raw asyncio path
-                pending: dict[str, asyncio.Future[bytes] | None] = {"f": None}
+                pending: dict[str, asyncio.Future[bytes] | None] = {"f": None, "t": None}
                 apub = raw.declare_publisher(f"{RAW}/async/{self.peer}", express=True,
                                              congestion_control=zenoh.CongestionControl.BLOCK)
                 bpub = raw.declare_publisher(f"{RAW}/block/{self.peer}", express=True,
                                              congestion_control=zenoh.CongestionControl.BLOCK)
+                tpub = raw.declare_publisher(f"{RAW}/task/{self.peer}", express=True,
+                                             congestion_control=zenoh.CongestionControl.BLOCK)
+                task_in: dict[str, bytes] = {}
+                task_ev = asyncio.Event()
+
+                def on_task_loop(p: bytes) -> None:
+                    if self.role == "pong":  # wake the echo task, as a state wakes the agent's tick
+                        task_in["p"] = p
+                        task_ev.set()
+                        return
+                    f = pending["t"]
+                    if f is not None and not f.done():
+                        f.set_result(p)
+
+                def on_task(sample: Any) -> None:  # zenoh thread: hand-off only
+                    with contextlib.suppress(RuntimeError):
+                        loop.call_soon_threadsafe(on_task_loop, sample.payload.to_bytes())
 
                 def on_async_loop(p: bytes) -> None:
                     if self.role == "pong":
@@ -144,6 +164,7 @@ class Side:
                         loop.call_soon_threadsafe(on_async_loop, sample.payload.to_bytes())
 
                 asub = raw.declare_subscriber(f"{RAW}/async/{self.me}", on_async)
+                tsub = raw.declare_subscriber(f"{RAW}/task/{self.me}", on_task)
                 bsub = raw.declare_subscriber(f"{RAW}/block/{self.me}", zenoh.handlers.FifoChannel(64))
                 csub = raw.declare_subscriber(CTL, lambda _s: loop.call_soon_threadsafe(self.stop.set))
                 # UDP path
@@ -165,13 +186,14 @@ class Side:
                         echo_thread = threading.Thread(target=self._blocking_echo, args=(bsub, bpub), daemon=True)
                         echo_thread.start()
                         tasks.append(asyncio.create_task(self._mesh_echo(agent, PING_ID)))
+                        tasks.append(asyncio.create_task(self._task_echo(task_ev, task_in, tpub)))
                         print(f"PONG READY {self.agent_ep} {self.raw_ep} {udp_port}", flush=True)
                         await self.stop.wait()
                         result = None
                     else:
                         print("PING READY", flush=True)
                         result = await self._drive(agent, apub, bpub, bsub, pending, proto, udp_pending,
-                                                   peer_udp, rounds, block)
+                                                   peer_udp, rounds, block, tpub=tpub)
                         raw.put(CTL, b"stop")
                 finally:
                     for t in tasks:
@@ -179,7 +201,7 @@ class Side:
                     await asyncio.gather(*tasks, return_exceptions=True)
                     if proto.transport is not None:
                         proto.transport.close()
-                    for s in (asub, csub, apub, bpub):
+                    for s in (asub, tsub, csub, apub, bpub, tpub):
                         with contextlib.suppress(Exception):
                             s.undeclare()
                     with contextlib.suppress(Exception):
@@ -197,6 +219,13 @@ class Side:
                 return
             bpub.put(s.payload.to_bytes())
 
+    @staticmethod
+    async def _task_echo(ev: asyncio.Event, box: dict[str, bytes], pub: Any) -> None:
+        while True:
+            await ev.wait()
+            ev.clear()
+            pub.put(box["p"])
+
     async def _mesh_echo(self, agent: Any, peer: int) -> None:
         seen = agent.states_received[peer]
         while True:
@@ -207,7 +236,8 @@ class Side:
             agent._publish_state(0.0)
 
     async def _drive(self, agent: Any, apub: Any, bpub: Any, bsub: Any, pending: dict, proto: _Udp,
-                     udp_pending: dict, peer_udp: int | None, rounds: int, block: int) -> dict[str, Any]:
+                     udp_pending: dict, peer_udp: int | None, rounds: int, block: int, *,
+                     tpub: Any) -> dict[str, Any]:
         loop = asyncio.get_running_loop()
         perf = time.perf_counter_ns
         payload = bytes(len(self._state_bytes(agent)))
@@ -237,6 +267,17 @@ class Side:
                 return None
             return perf() - t0
 
+        async def task_once(timeout_s: float = 2.0) -> int | None:
+            f = loop.create_future()
+            pending["t"] = f
+            t0 = perf()
+            tpub.put(payload)
+            try:
+                await asyncio.wait_for(f, timeout_s)
+            except TimeoutError:
+                return None
+            return perf() - t0
+
         async def udp_once(timeout_s: float = 2.0) -> int | None:
             f = loop.create_future()
             udp_pending["f"] = f
@@ -260,7 +301,7 @@ class Side:
 
         # discovery: retry each path until it answers once
         t_end = time.monotonic() + 20.0
-        for once in (mesh_once, async_once, udp_once):
+        for once in (mesh_once, async_once, task_once, udp_once):
             while await once(0.2) is None:
                 if time.monotonic() > t_end:
                     raise RuntimeError(f"ping: {once.__name__} got no answer in 20 s")
@@ -275,7 +316,8 @@ class Side:
                 if mode == "raw_blocking":
                     got = await loop.run_in_executor(None, blocking_block, block)
                 else:
-                    once = {"mesh": mesh_once, "raw_async": async_once, "udp_async": udp_once}[mode]
+                    once = {"mesh": mesh_once, "raw_async": async_once, "raw_task": task_once,
+                            "udp_async": udp_once}[mode]
                     got = [await once() for _ in range(block)]
                 ok = [g for g in got if g is not None]
                 lost[mode] += len(got) - len(ok)
@@ -384,6 +426,8 @@ def _run_pair(a_ep: str, r_ep: str, udp: int, keys: list[str], *, rounds: int, b
         "mesh_latency_us_p99": res["mesh"]["one_way_us_p99"],
         "raw_zenoh_latency_us_p50": raw_async,
         "raw_zenoh_latency_us_p99": res["raw_async"]["one_way_us_p99"],
+        "raw_zenoh_task_latency_us_p50": res["raw_task"]["one_way_us_p50"],
+        "mesh_latency_ratio_vs_raw_task": mesh / res["raw_task"]["one_way_us_p50"],
         "raw_zenoh_blocking_latency_us_p50": res["raw_blocking"]["one_way_us_p50"],
         "raw_zenoh_blocking_latency_us_p99": res["raw_blocking"]["one_way_us_p99"],
         "udp_async_latency_us_p50": res["udp_async"]["one_way_us_p50"],

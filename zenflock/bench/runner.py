@@ -698,7 +698,9 @@ def _goal_detail(doc: dict[str, Any], key: str) -> tuple[str, float | None, str]
         return (f"{_f(v, '.2f')} ({_f(doc.get('mesh_latency_us_p50'), '.0f')} / "
                 f"{_f(doc.get('raw_zenoh_latency_us_p50'), '.0f')} us; {_of_runs(runs)})",
                 doc.get("raw_zenoh_latency_us_p50"),
-                f"raw zenoh asyncio {_f(doc.get('raw_zenoh_latency_us_p50'), '.0f')} us, blocking "
+                f"raw zenoh asyncio {_f(doc.get('raw_zenoh_latency_us_p50'), '.0f')} us, the same + the echo "
+                f"by a woken task (the agent's structure) {_f(doc.get('raw_zenoh_task_latency_us_p50'), '.0f')} us "
+                f"(mesh / that {_f(doc.get('mesh_latency_ratio_vs_raw_task'), '.2f')}), blocking "
                 f"{_f(doc.get('raw_zenoh_blocking_latency_us_p50'), '.0f')} us, raw UDP "
                 f"{_f(doc.get('udp_async_latency_us_p50'), '.0f')} us")
     if key == "mesh_latency_secure_vs_insecure":
@@ -867,7 +869,8 @@ def table(doc: dict[str, Any]) -> str:
     med = f", median of {runs} runs" if runs > 1 else ""
     if doc.get("mesh_latency_us_p50") is not None:
         add(f"mesh latency one-way p50 / p99 us{med}", f"{_f(doc['mesh_latency_us_p50'])} / {_f(doc['mesh_latency_us_p99'])}",
-            f"raw zenoh asyncio {_f(doc['raw_zenoh_latency_us_p50'])}, blocking {_f(doc['raw_zenoh_blocking_latency_us_p50'])}, "
+            f"raw zenoh asyncio {_f(doc['raw_zenoh_latency_us_p50'])}, with a task wake "
+            f"{_f(doc.get('raw_zenoh_task_latency_us_p50'))}, blocking {_f(doc['raw_zenoh_blocking_latency_us_p50'])}, "
             f"UDP {_f(doc['udp_async_latency_us_p50'])}")
         per_run = [r["mesh_latency_ratio_vs_raw"] for r in (doc.get("mesh_runs") or {}).get("plain") or [] if r]
         add("mesh latency ratio vs raw (asyncio)", _f(doc["mesh_latency_ratio_vs_raw"], ".2f"),
