@@ -44,6 +44,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Awaitable, Callable
 from typing import Any
 
 from zenflock.bench.measure import Dist, free_tcp_port, spread
@@ -256,27 +257,23 @@ class Side:
                 return None
             return perf() - t0
 
-        async def async_once(timeout_s: float = 2.0) -> int | None:
-            f = loop.create_future()
-            pending["f"] = f
-            t0 = perf()
-            apub.put(payload)
-            try:
-                await asyncio.wait_for(f, timeout_s)
-            except TimeoutError:
-                return None
-            return perf() - t0
+        def raw_round_trip(slot: str, pub: Any) -> Callable[..., Awaitable[int | None]]:
+            """One round trip of a raw path: put on `pub`, wait for the echo that the loop
+            callback hands to the future in pending[slot]."""
+            async def once(timeout_s: float = 2.0) -> int | None:
+                f = loop.create_future()
+                pending[slot] = f
+                t0 = perf()
+                pub.put(payload)
+                try:
+                    await asyncio.wait_for(f, timeout_s)
+                except TimeoutError:
+                    return None
+                return perf() - t0
+            once.__name__ = f"raw_{slot}_once"
+            return once
 
-        async def task_once(timeout_s: float = 2.0) -> int | None:
-            f = loop.create_future()
-            pending["t"] = f
-            t0 = perf()
-            tpub.put(payload)
-            try:
-                await asyncio.wait_for(f, timeout_s)
-            except TimeoutError:
-                return None
-            return perf() - t0
+        async_once, task_once = raw_round_trip("f", apub), raw_round_trip("t", tpub)
 
         async def udp_once(timeout_s: float = 2.0) -> int | None:
             f = loop.create_future()
