@@ -307,6 +307,8 @@ async def test_consumer_gets_each_item_in_the_hand_off_and_survives_its_own_erro
     sub._on_zenoh(7)
     await asyncio.sleep(0.01)
     assert seen[-1] == 199  # nothing after close
+    with pytest.raises(ValueError, match="polled or has a consumer"):
+        Subscription(loop, "k", convert=int, polled=True, consumer=consume)
 
 
 def test_callback_after_loop_closed_is_counted_not_raised() -> None:

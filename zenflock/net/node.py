@@ -151,6 +151,8 @@ class Subscription(Generic[T]):
     ) -> None:
         if maxsize < 1:
             raise ValueError(f"maxsize must be >= 1, got {maxsize}")
+        if polled and consumer is not None:
+            raise ValueError("a subscription is polled or has a consumer, not both")
         self.key_expr = key_expr
         self.maxsize = maxsize
         self.received = 0
