@@ -1,4 +1,5 @@
-"""Formations of formations: the swarm's formations, their leaders' graph and groups.
+"""Formations of formations: the swarm's formations, the law one level up, its stability
+and the deconfliction between groups.
 
 zenflock's extension of the paper's Assumption 2 ("the communication between the leader of
 one formation and the leader of another formation is bidirectional"); see
@@ -9,6 +10,25 @@ positive up (ENU), relative to the formation's own leader (d_i, Eq. 19) or, for 
 formation's leader, relative to the lead formation's leader (D_F).
 
 A single-formation scenario is a `FormationSet` of one formation with id `MAIN`.
+
+The law one level up (zenflock's extension; the paper flies one formation). Notation: l_F
+the leader of formation F, L the lead formation of F's group, hh = h - offset (Eq. 19).
+Altitudes h up (ENU, m), vertical speeds m/s, accelerations m/s^2 positive up.
+
+    lead leader l_L:        flies its command; the paper's zero leader input (Theorem 3)
+    follower i of F:        Eq. 18 on F's graph with l_F as the leader N+1 and d_i (Eq. 19)
+    following leader l_F:   Eq. 18 on the group's leaders' graph with l_L as the leader N+1
+                            and D_F in the role of d_i (D_L = 0):
+        f_F = -sum_{G in N_lead(F)} a_FG [gamma0 (hh_F - hh_G) + gamma1 (hh_F' - hh_G')]
+
+`law_terms` says what each UAV's law sums over, `vertical_accels` evaluates it through
+`onboard.core.consensus.consensus_accel` (the function the agent flies), `cascade_matrix`
+linearises exactly that (Eqs. 25-27 one level up) and `is_hurwitz` checks it.
+
+Deconfliction between groups (zenflock's extension, TCAS's coordinated resolution advisory
+applied to formations; docs/formations.md "Deconfliction"): `closest_approach`,
+`group_radius_m` and `Deconflictor`. Horizontal positions are ENU (x east, y north) in m,
+velocities m/s.
 """
 
 from __future__ import annotations
@@ -18,7 +38,12 @@ import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
+import numpy as np
+
+from onboard.core.consensus import consensus_accel
 from onboard.core.graph import FormationGraph
+from onboard.core.slots import slot_offset
+from zenflock.params import VerticalParams
 
 MAIN = "main"  # id of the one formation of a legacy single-formation scenario
 
@@ -202,6 +227,7 @@ class FormationSet:
     by formation id, normalised (a < b). Within a group (a lead formation and the formations
     that follow it) the leaders' graph must have a spanning tree rooted at the lead
     formation's leader; edges between groups carry no consensus (the deconfliction link).
+    Immutable and hashable (`with_leader` returns a new set).
     """
 
     __slots__ = ("_by_id", "_of_uav", "formations", "leader_edges")
@@ -248,10 +274,10 @@ class FormationSet:
             if a == b:
                 raise FormationError(a, "leader edge is a self loop")
             norm.add((a, b) if a < b else (b, a))
-        self.formations = tuple(sorted(fl, key=lambda f: f.id))
-        self.leader_edges = frozenset(norm)
-        self._by_id = by_id
-        self._of_uav = of_uav
+        object.__setattr__(self, "formations", tuple(sorted(fl, key=lambda f: f.id)))
+        object.__setattr__(self, "leader_edges", frozenset(norm))
+        object.__setattr__(self, "_by_id", by_id)
+        object.__setattr__(self, "_of_uav", of_uav)
         for group in self.groups():
             g = self.leaders_graph(group[0])
             if not g.has_spanning_tree_from_leader():
@@ -259,6 +285,9 @@ class FormationSet:
                 cut = [fid for fid in group if by_id[fid].leader_id not in reach]
                 raise FormationError(cut[0], f"the leaders' graph of group {group[0]!r} has no spanning tree rooted "
                                              f"at its leader: formation(s) {cut} cannot be reached from {group[0]!r}")
+
+    def __setattr__(self, name: str, value: object) -> None:
+        raise AttributeError(f"FormationSet is immutable (cannot set {name!r}); build a new one")
 
     def __repr__(self) -> str:
         return f"FormationSet({list(self.formations)!r}, leader_edges={sorted(self.leader_edges)!r})"
@@ -356,3 +385,278 @@ class FormationSet:
         offs = {u: f.offset_of(u) - d_new for u in f.members if u != new}
         nf = f._replace(leader_id=new, altitude_offsets=offs)
         return FormationSet([nf if g.id == fid else g for g in self.formations], self.leader_edges)
+
+
+# ------------------------------------------------------------------ the law one level up
+
+@dataclass(frozen=True, slots=True)
+class VerticalTerms:
+    """What the vertical consensus law (Eq. 18) of one UAV sums over, and its slot.
+
+    uav_id: the UAV; leader_id: the UAV in the role of the paper's leader N+1 (l_F for a
+    follower of F, the lead leader l_L for a following formation's leader); d_m: the own
+    offset (m, up) from that leader (d_i of Eq. 19, or D_F); neighbours: (UAV id, its offset
+    in the same reference, m) of every graph neighbour j with a_ij = 1, sorted by id, the
+    leader with offset 0 when linked; slot_m: (along_m, right_m) of this UAV in leader_id's
+    frame (`onboard.core.slots`), the horizontal reference (`horizontal.slot_accel`).
+    level: "follower" (inside a formation) or "leader" (a following formation's leader).
+    """
+
+    uav_id: int
+    leader_id: int
+    d_m: float
+    neighbours: tuple[tuple[int, float], ...]
+    slot_m: tuple[float, float]
+    level: str
+
+    @property
+    def slot_reference(self) -> tuple[int, tuple[float, float]]:
+        """(reference UAV id, (along_m, right_m)): whom the horizontal slot guidance tracks."""
+        return (self.leader_id, self.slot_m)
+
+
+def law_terms(fs: FormationSet, uav_id: int) -> VerticalTerms | None:
+    """The terms of UAV uav_id's vertical law (see the module docstring), None for a lead leader.
+
+    A follower of F: leader l_F, own offset d_i, neighbours F's graph neighbours with their
+    d_j (l_F: 0), slot `slot_offset(k, F.spacing_m)` with k its index among F's followers in
+    ascending id order (the start assignment, as `horizontal.slot_offsets`). The leader of a
+    following formation F: leader l_L, own offset D_F, neighbours its leaders'-graph
+    neighbours with their D_G (l_L: 0), slot F.slot_m relative to l_L (zenflock's extension).
+    """
+    f = fs.formation_of(uav_id)
+    uid = int(uav_id)
+    if uid != f.leader_id:
+        g = f.graph()
+        nb = tuple((j, f.offset_of(j)) for j in g.neighbours(uid))
+        k = f.followers.index(uid)
+        return VerticalTerms(uid, f.leader_id, f.offset_of(uid), nb, slot_offset(k, f.spacing_m), "follower")
+    if f.follows is None:
+        return None
+    lead = fs.get(f.follows)
+    lg = fs.leaders_graph(lead.id)
+    nb = tuple((j, fs.formation_of(j).altitude_offset_m) for j in lg.neighbours(uid))
+    return VerticalTerms(uid, lead.leader_id, f.altitude_offset_m, nb, f.slot_m, "leader")
+
+
+def vertical_accels(
+    fs: FormationSet, h: Mapping[int, float], vh: Mapping[int, float], gamma0: float, gamma1: float
+) -> dict[int, float]:
+    """Eq. 18's formation acceleration (m/s^2, up) of every UAV of the swarm, by `law_terms`.
+
+    h: altitude (m, up) and vh: vertical speed (m/s, up) of every UAV; gamma0 (1/s^2),
+    gamma1 (1/s): consensus gains. Lead leaders get 0 (the paper's zero leader input of
+    Theorem 3: the consensus does not move them). Each other UAV's value is
+    `consensus_accel` over its terms: f_i = -sum_j a_ij [gamma0 (hh_i - hh_j) + gamma1 (vh_i - vh_j)].
+    No collision-avoidance term (f_ca of Eq. 21 is added by the caller).
+    """
+    out: dict[int, float] = {}
+    for uid in fs.uav_ids:
+        t = law_terms(fs, uid)
+        if t is None:
+            out[uid] = 0.0
+            continue
+        # Eq. 18 with Eq. 19 (hh = h - d), neighbours in the same reference as d_m
+        out[uid] = consensus_accel(h_m=h[uid], vh_mps=vh[uid], d_m=t.d_m,
+                                   neighbours=[(h[j], vh[j], d_j) for j, d_j in t.neighbours],
+                                   gamma0=gamma0, gamma1=gamma1)
+    return out
+
+
+def target_offset_m(fs: FormationSet, uav_id: int) -> float:
+    """The altitude (m, up) UAV uav_id converges to relative to its group's lead leader
+    (Eq. 33 one level up): 0 for the lead leader, D_F for a following leader, d_i for a
+    follower of the lead formation, D_F + d_i for a follower of a following formation F."""
+    f = fs.formation_of(uav_id)
+    return f.altitude_offset_m + f.offset_of(int(uav_id))
+
+
+def cascade_order(fs: FormationSet) -> tuple[int, ...]:
+    """The state order of `cascade_matrix`: per group (groups() order) the following leaders
+    in formation id order, then the followers of each formation of the group (lead first,
+    then by id, each in ascending UAV id). Lead leaders are not states."""
+    order: list[int] = []
+    for group in fs.groups():
+        order += [fs.get(fid).leader_id for fid in group[1:]]
+        for fid in group:
+            order += list(fs.get(fid).followers)
+    return tuple(order)
+
+
+def cascade_matrix(fs: FormationSet, gamma0: float, gamma1: float) -> tuple[np.ndarray, tuple[int, ...]]:
+    """The closed vertical loop (Eq. 27 one level up) as the code computes it: (A, order).
+
+    State x = [e, e'] over the UAVs of `order` (`cascade_order`, n of them, A is 2n x 2n),
+    e_i = h_i - h_{l_L} - target_offset_m(i) (m), e_i' its rate (m/s), relative to the lead
+    leader of i's group, whose input is zero (Theorem 3). x' = A x. A is obtained by finite
+    differences of `vertical_accels` around the formation's equilibrium (lead leaders at rest
+    at 0 m, every other UAV at its target): exact, the law is linear, so a unit step gives
+    the column. It is block lower triangular (leaders' level first, then each formation's
+    followers driven by their leader): see docs/formations.md "Stability".
+    """
+    order = cascade_order(fs)
+    n = len(order)
+    idx = {u: k for k, u in enumerate(order)}
+    h0 = {u: (target_offset_m(fs, u) if u in idx else 0.0) for u in fs.uav_ids}
+    v0 = {u: 0.0 for u in fs.uav_ids}
+    a0 = vertical_accels(fs, h0, v0, gamma0, gamma1)
+    A = np.zeros((2 * n, 2 * n))
+    A[:n, n:] = np.eye(n)  # e' = e'
+    for k, u in enumerate(order):
+        for col, (h, v) in ((k, ({**h0, u: h0[u] + 1.0}, v0)), (n + k, (h0, {**v0, u: 1.0}))):
+            a = vertical_accels(fs, h, v, gamma0, gamma1)
+            A[n:, col] = [a[w] - a0[w] for w in order]  # e'' = h'' (the lead leader's h'' is 0)
+    return A, order
+
+
+def is_hurwitz(A: np.ndarray, *, tol: float = 1e-9) -> bool:
+    """True when every eigenvalue of A has real part < -tol * max(1, ||A||_2).
+
+    The tolerance is relative to A's size: a zero eigenvalue of a defective (Jordan) block
+    comes out of the eigen-solver at about sqrt(machine eps) * ||A|| ~ 1e-8 ||A|| at most in
+    magnitude, so it may read as slightly negative; 1e-9 ||A|| is far below any stable
+    eigenvalue of a connected graph with sensible gains (those are ~1e-2 or larger).
+    Use a larger tol when A has repeated eigenvalues near zero. An empty A (a swarm of lead
+    leaders only) is Hurwitz.
+    """
+    A = np.asarray(A, dtype=float)
+    if A.size == 0:
+        return True
+    scale = max(1.0, float(np.linalg.norm(A, 2)))
+    return bool(np.max(np.linalg.eigvals(A).real) < -tol * scale)
+
+
+# ------------------------------------------------------------------ deconfliction between groups
+
+LeadState = tuple[float, float, float, float, float]  # (x_m, y_m, h_m, vx_mps, vy_mps), ENU
+
+
+def closest_approach(
+    p1: tuple[float, float], v1: tuple[float, float], p2: tuple[float, float], v2: tuple[float, float]
+) -> tuple[float, float]:
+    """Horizontal closest point of approach at constant velocity: (t_cpa_s, d_cpa_m).
+
+    p1, p2: ENU positions (m); v1, v2: ENU velocities (m/s). With r = p2 - p1, w = v2 - v1:
+    t_cpa = -r.w / |w|^2 clipped at >= 0 (0 when the pair does not close, or has the same
+    velocity), d_cpa = |r + w t_cpa|.
+    """
+    rx, ry = p2[0] - p1[0], p2[1] - p1[1]
+    wx, wy = v2[0] - v1[0], v2[1] - v1[1]
+    w2 = wx * wx + wy * wy
+    t = 0.0 if w2 < 1e-12 else max(0.0, -(rx * wx + ry * wy) / w2)
+    d = math.hypot(rx + wx * t, ry + wy * t)
+    if not (math.isfinite(t) and math.isfinite(d)):
+        raise ValueError(f"closest_approach: non-finite input {p1} {v1} {p2} {v2}")
+    return t, d
+
+
+def group_radius_m(fs: FormationSet, lead_fid: str) -> float:
+    """Horizontal radius (m) of the group's footprint around its lead leader.
+
+    The largest distance from the lead leader of: every follower slot of the lead
+    formation (`slot_offset` by rank), every following formation's leader slot (slot_m) and
+    every follower slot of it (slot_m + its slot_offset, in the same frame: a following
+    formation flies the lead leader's heading in steady formation). No UAV size: the
+    deconfliction margin (2r) adds it.
+    """
+    group = fs.group_of(lead_fid)
+    if group[0] != lead_fid:
+        raise FormationError(lead_fid, f"is not a lead formation (it follows {fs.get(lead_fid).follows!r})")
+    r = 0.0
+    for fid in group:
+        f = fs.get(fid)
+        ax, ay = f.slot_m
+        r = max(r, math.hypot(ax, ay))
+        for k in range(len(f.followers)):
+            sx, sy = slot_offset(k, f.spacing_m)
+            r = max(r, math.hypot(ax + sx, ay + sy))
+    return r
+
+
+class Deconflictor:
+    """Coordinated vertical resolution between groups, as every lead leader computes it.
+
+    zenflock's extension (beyond the paper; TCAS's coordinated resolution advisory applied
+    to formations). Each group is a disc of radius r_G (`group_radius_m`) around its lead
+    leader. For every pair of lead formations (A < B by id) the constant-velocity closest
+    approach (`closest_approach`) is predicted from the lead leaders' states; a resolution
+    starts when t_cpa <= lookahead_s and d_cpa < r_A + r_B + margin_m: the lower formation
+    id climbs +vertical_gap_m/2, the other descends -vertical_gap_m/2. It is kept
+    (hysteresis: a prediction that clears before the pass does not end it) until the closest
+    approach has passed (t_cpa == 0, the pair no longer closing) and the discs are farther
+    apart than r_A + r_B + margin_m. Several resolutions of one formation combine by the
+    largest climb plus the largest descent: a formation asked to climb by one and to
+    descend by another holds its altitude (so three formations in mutual conflict take
+    three layers gap/2 apart, ordered by id). A pair with a member missing from `update`'s
+    states keeps its resolution state (no release without seeing the pass).
+
+    Deterministic: the result depends only on the sequence of (t_s, states), pairs are
+    visited in id order, so every lead leader running it on the same states computes the
+    same adjustments. Defaults: lookahead 40 s (a head-on closure at 112 m/s starts ~4.5 km
+    out), gap 15 m, margin 2r (r = VerticalParams.safe_radius_m).
+    """
+
+    def __init__(
+        self,
+        radii_m: Mapping[str, float],
+        *,
+        lookahead_s: float = 40.0,
+        vertical_gap_m: float = 15.0,
+        margin_m: float = 2.0 * VerticalParams().safe_radius_m,
+    ) -> None:
+        for name, v in (("lookahead_s", lookahead_s), ("vertical_gap_m", vertical_gap_m), ("margin_m", margin_m)):
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"Deconflictor: {name} must be finite and >= 0, got {v}")
+        for fid, r in radii_m.items():
+            if not (math.isfinite(r) and r >= 0.0):
+                raise FormationError(fid, f"group radius must be finite and >= 0, got {r}")
+        self.radii_m = dict(sorted(radii_m.items()))
+        self.lookahead_s = float(lookahead_s)
+        self.vertical_gap_m = float(vertical_gap_m)
+        self.margin_m = float(margin_m)
+        self.active: set[tuple[str, str]] = set()  # pairs (a < b) under resolution
+        self.last_t_s: float | None = None
+
+    @classmethod
+    def for_set(cls, fs: FormationSet, **kw: float) -> Deconflictor:
+        """A Deconflictor over every lead formation of fs, radii by `group_radius_m`."""
+        return cls({g[0]: group_radius_m(fs, g[0]) for g in fs.groups()}, **kw)
+
+    def update(self, t_s: float, leads: Mapping[str, LeadState]) -> dict[str, float]:
+        """Altitude adjustment (m, up, added to the commanded altitude) of every lead
+        formation in `leads` (id -> (x_m, y_m, h_m, vx_mps, vy_mps) of its lead leader, ENU).
+
+        t_s: time (s), non-decreasing. Raises FormationError for an unknown formation and
+        ValueError for time going back or a non-finite state.
+        """
+        if not math.isfinite(t_s) or (self.last_t_s is not None and t_s < self.last_t_s):
+            raise ValueError(f"Deconflictor: t_s {t_s} is not finite or before {self.last_t_s}")
+        for fid, st in leads.items():
+            if fid not in self.radii_m:
+                raise FormationError(fid, f"is not a lead formation of the deconflictor ({list(self.radii_m)})")
+            if len(st) != 5 or not all(math.isfinite(float(x)) for x in st):
+                raise ValueError(f"Deconflictor: state of {fid!r} is not 5 finite numbers: {st}")
+        self.last_t_s = float(t_s)
+        ids = sorted(leads)
+        for k, a in enumerate(ids):
+            xa, ya, _, vxa, vya = leads[a]
+            for b in ids[k + 1:]:
+                xb, yb, _, vxb, vyb = leads[b]
+                sep_m = self.radii_m[a] + self.radii_m[b] + self.margin_m
+                t_cpa, d_cpa = closest_approach((xa, ya), (vxa, vya), (xb, yb), (vxb, vyb))
+                pair = (a, b)
+                if pair in self.active:
+                    # hysteresis: released only once the pass is behind and the discs are clear
+                    if t_cpa == 0.0 and math.hypot(xb - xa, yb - ya) > sep_m:
+                        self.active.discard(pair)
+                elif t_cpa <= self.lookahead_s and d_cpa < sep_m:
+                    self.active.add(pair)
+        climb = dict.fromkeys(ids, 0.0)
+        descend = dict.fromkeys(ids, 0.0)
+        half = 0.5 * self.vertical_gap_m
+        for a, b in sorted(self.active):
+            if a in climb:
+                climb[a] = max(climb[a], half)  # the lower id climbs
+            if b in descend:
+                descend[b] = min(descend[b], -half)  # the other descends
+        return {fid: climb[fid] + descend[fid] for fid in ids}
