@@ -9,7 +9,10 @@ A file is a top-level table of run settings, one table per parameter group of
 `[expect]`, and arrays of tables `[[uav]]`, `[[obstacle]]` (`zenflock.messages.ObstacleSpec`
 plus `appear_s`), `[[command]]` (the wire commands of `zenflock.messages`, by `kind`),
 `[[fault]]`; `edges = [[i, j], ...]` lists the bidirectional communication graph (default:
-complete).
+complete). A swarm of several formations (docs/formations.md, issue 16) declares them as
+`[[formations]]` tables and links their leaders with `leader_edges = [["A", "B"], ...]`;
+each formation then says its own graph and leader, so top-level `edges` and `role` in
+`[[uav]]` are refused.
 
 Each type is declared once, as a dataclass with `param()` metadata (type, unit, lo, hi,
 doc) or as a msgspec Struct of the wire schema; the file format is derived from those
@@ -17,7 +20,9 @@ declarations (`file_type`: a strict msgspec Struct per type, unknown keys refuse
 suggestion) and msgspec validates a whole file in one pass (`scenario_json_schema()` is
 its JSON Schema). Then the cross-field rules: unique UAV ids, exactly one leader, edges
 between known UAVs with a spanning tree rooted at the leader, scripted commands inside
-the run.
+the run; with `[[formations]]`: every UAV in exactly one formation, and the formations and
+the leaders' graph valid as `onboard.core.formations.FormationSet` (its FormationError
+becomes a ConfigError naming the formation's field, e.g. `formations[1].follows`).
 
 Every failure is a ConfigError naming the file and the field, e.g.
     default.toml: 'uav[2].h_m': expected a number, got string 'abc'
@@ -42,6 +47,8 @@ from typing import Annotated, Any, ClassVar, Literal, Union
 
 import msgspec
 
+from onboard.core.formations import Formation, FormationError, FormationSet
+from onboard.core.graph import FormationGraph
 from onboard.core.types import LeaderCommand as CoreLeaderCommand
 from onboard.core.types import Role
 from zenflock import keys
@@ -51,6 +58,7 @@ from zenflock.frames import GeodeticOrigin
 from zenflock.params import (
     AirframeParams,
     FormationParams,
+    FormationShape,
     GuidanceParams,
     SafetyParams,
     SensorParams,
@@ -86,11 +94,61 @@ class UavSpec:
     x_m: float = _req(unit="m", lo=-1e6, hi=1e6, doc="initial east position")
     y_m: float = _req(unit="m", lo=-1e6, hi=1e6, doc="initial north position")
     h_m: float = _req(unit="m", lo=-500.0, hi=30000.0, doc="initial altitude (ENU h)")
-    role: Role = param("follower", choices=("leader", "follower"), doc="exactly one leader per scenario")  # noqa: RUF009 (param is a field specifier)
+    role: Role = param("follower", choices=("leader", "follower"),  # noqa: RUF009 (param is a field specifier)
+                       doc="exactly one leader per scenario; refused with [[formations]], where it is derived: "
+                           "'leader' for every formation's leader")
     heading_deg: float = param(0.0, unit="deg", lo=0.0, hi=360.0, doc="initial heading, clockwise from north")
     airspeed_mps: float = param(56.0, unit="m/s", lo=0.0, hi=300.0, doc="initial airspeed")
     plant: PlantKind | None = param(None, choices=("point-mass", "jsbsim"), doc="this UAV's plant (default: the scenario's `plant`)")  # noqa: RUF009 (param is a field specifier)
     aircraft: str | None = param(None, doc="this UAV's JSBSim aircraft (default: the scenario's `aircraft`)")
+
+
+_FORMATION_PARAM = {f.name: f.metadata for f in dataclasses.fields(FormationParams)}  # bounds declared once
+
+
+@dataclass(frozen=True, slots=True)
+class FormationDecl:
+    """One `[[formations]]` table: a leader-follower formation of a multi-formation swarm
+    and, when it follows another formation, its leader's place in that group
+    (docs/formations.md; `onboard.core.formations.Formation` is the validated value).
+
+    Frame of slot_m: the lead leader's (along_m, right_m), along < 0 = behind, right > 0 =
+    right of its track. Resolved on load: an unset shape, spacing_m or altitude_offsets_m
+    takes the `[formation]` table's (its offsets of this formation's followers), unset edges
+    the complete graph among the members; edges normalised (i < j, sorted).
+    """
+
+    id: str = _req(doc="formation id, [A-Za-z0-9_-]{1,32}, unique in the scenario")
+    members: tuple[int, ...] = _req(lo=1, hi=254, doc="UAV ids of the formation, its leader included; "
+                                    "every [[uav]] is a member of exactly one formation")
+    leader: int = _req(lo=1, hi=254, doc="the member that leads the formation (role 'leader')")
+    shape: FormationShape | None = param(None, choices=_FORMATION_PARAM["shape"]["choices"],  # noqa: RUF009 (param is a field specifier)
+                                         doc="'triangle' (3 members) or 'v' (default: [formation].shape)")
+    spacing_m: float | None = param(None, unit="m", lo=_FORMATION_PARAM["spacing_m"]["lo"],
+                                    hi=_FORMATION_PARAM["spacing_m"]["hi"],
+                                    doc="triangle side / V arm spacing (default: [formation].spacing_m)")
+    altitude_offsets_m: dict[int, float] | None = param(  # noqa: RUF009 (param is a field specifier)
+        None, unit="m", doc="desired altitude offset d_i of follower i from this formation's leader, keyed by "
+                            "UAV id (default: the [formation] table's, for this formation's followers)")
+    edges: tuple[tuple[int, int], ...] | None = param(
+        None, lo=1, hi=254, doc="the followers' graph (leader's links included): bidirectional links [i, j] "
+                                "among the members; normalised; default complete")
+    follows: str | None = param(None, doc="id of the lead formation whose leader this formation's leader "
+                                          "follows (unset: a lead formation, flying its own command)")
+    slot_m: tuple[float, float] = param((0.0, 0.0), unit="m", lo=-1e4, hi=1e4,
+                                        doc="[along_m, right_m] of this formation's leader in the lead leader's "
+                                            "frame (a following formation; [0, 40] = 40 m to its right)")
+    altitude_offset_m: float = param(0.0, unit="m", lo=-1e4, hi=1e4,
+                                     doc="D_F: this formation's leader's altitude offset from the lead leader "
+                                         "(a following formation)")
+
+    def to_core(self) -> Formation:
+        """The validated core Formation (FormationError when it cannot fly)."""
+        dflt = FormationParams()  # what a resolved declaration has filled in already
+        return Formation(self.id, self.members, self.leader, self.edges, shape=self.shape or dflt.shape,
+                         spacing_m=dflt.spacing_m if self.spacing_m is None else self.spacing_m,
+                         altitude_offsets=self.altitude_offsets_m or {}, follows=self.follows,
+                         slot_m=self.slot_m, altitude_offset_m=self.altitude_offset_m)
 
 
 @dataclass(frozen=True, slots=True)
@@ -205,7 +263,16 @@ class Scenario:
     sensors: SensorParams = field(default_factory=SensorParams, metadata={"doc": "sensor noise and rates"})
     wind: WindParams = field(default_factory=WindParams, metadata={"doc": "wind"})
     safety: SafetyParams = field(default_factory=SafetyParams, metadata={"doc": "safety criteria"})
-    edges: tuple[tuple[int, int], ...] | None = param(None, lo=1, hi=254, doc="bidirectional links [i, j]; normalised (i < j, sorted); default complete")
+    edges: tuple[tuple[int, int], ...] | None = param(
+        None, lo=1, hi=254, doc="bidirectional links [i, j]; normalised (i < j, sorted); default complete. Refused "
+                                "with [[formations]], where it is resolved to the swarm's communication graph "
+                                "(every formation's edges and the leaders' graph between their leaders' UAV ids)")
+    formations: tuple[FormationDecl, ...] = field(default=(), metadata={
+        "doc": "the swarm's formations, as [[formations]] tables (sorted by id); none = one formation "
+               "(the [formation] table, edges, the [[uav]] roles)", "key": "formations"})
+    leader_edges: tuple[tuple[str, str], ...] = param(
+        (), doc="the leaders' graph: bidirectional links [A, B] between formation leaders, by formation id "
+                "(Assumption 2); normalised (A < B, sorted); with [[formations]] only")
     leader_command: LeaderCommandSpec = field(default_factory=LeaderCommandSpec, metadata={"doc": "the leader's initial command"})
     obstacles: tuple[ScenarioObstacle, ...] = field(default=(), metadata={"doc": "obstacles, as [[obstacle]] tables", "key": "obstacle"})
     commands: tuple[ScriptedCommand, ...] = field(default=(), metadata={
@@ -214,12 +281,51 @@ class Scenario:
     faults: tuple[FaultSpec, ...] = field(default=(), metadata={"doc": "faults of the run, as [[fault]] tables (sorted by at_s)", "key": "fault"})
 
     @property
+    def is_multi_formation(self) -> bool:
+        """True when the scenario declares [[formations]] (even a single one)."""
+        return bool(self.formations)
+
+    @property
     def leader_id(self) -> int:
+        """The leader: with [[formations]], the leader of the first lead formation (ids sorted)."""
+        if self.formations:
+            return next(f.leader for f in sorted(self.formations, key=lambda f: f.id) if f.follows is None)
         return next(u.id for u in self.uavs if u.role == "leader")
 
     @property
     def follower_ids(self) -> tuple[int, ...]:
+        """Every UAV whose role is 'follower' (with [[formations]]: no formation's leader)."""
         return tuple(sorted(u.id for u in self.uavs if u.role == "follower"))
+
+    def formation_set(self) -> FormationSet:
+        """The validated formations of the swarm (`onboard.core.formations.FormationSet`).
+
+        A scenario without [[formations]] is one formation with id MAIN: its leader, `edges`
+        and the [formation] table (the leader's own altitude offset, which the law ignores,
+        left out). Raises FormationError only for a Scenario that did not come through the
+        loader."""
+        if self.formations:
+            return FormationSet([d.to_core() for d in self.formations], self.leader_edges)
+        lead = self.leader_id
+        graph = (FormationGraph.complete(self.uav_ids, lead) if self.edges is None
+                 else FormationGraph(lead, self.uav_ids, self.edges))
+        fp = self.formation
+        offsets = {int(u): d for u, d in fp.altitude_offsets_m.items() if int(u) != lead}
+        return FormationSet.single(graph, shape=fp.shape, spacing_m=fp.spacing_m, altitude_offsets=offsets)
+
+    def initial_command_of(self, fid: str) -> LeaderCommandSpec:
+        """The initial command of lead formation fid's leader: `leader_command` for the first
+        lead formation (the one `leader_id` leads; MAIN in a single-formation scenario), for
+        any other lead formation its leader's initial altitude, heading and airspeed held.
+        FormationError for an unknown or a following formation (its leader flies a slot)."""
+        fs = self.formation_set()
+        f = fs.get(fid)
+        if f.follows is not None:
+            raise FormationError(fid, f"follows {f.follows!r}: its leader flies a slot, not a command")
+        if f.leader_id == self.leader_id:
+            return self.leader_command
+        u = self.uav(f.leader_id)
+        return LeaderCommandSpec(altitude_m=u.h_m, heading_deg=u.heading_deg, airspeed_mps=u.airspeed_mps)
 
     @property
     def uav_ids(self) -> tuple[int, ...]:
@@ -242,7 +348,7 @@ class Scenario:
         raise KeyError(uav_id)
 
     def neighbours(self, uav_id: int) -> tuple[int, ...]:
-        """Graph neighbours of uav_id (sorted)."""
+        """Neighbours of uav_id in `edges`, the swarm's communication graph (sorted)."""
         edges = self.edges or ()
         return tuple(sorted({j for i, j in edges if i == uav_id} | {i for i, j in edges if j == uav_id}))
 
@@ -403,6 +509,15 @@ def scenario_from_dict(data: dict[str, Any], *, source: str | None = None, defau
     except msgspec.ValidationError as e:
         err = schema_error(str(e), data, SCENARIO_FILE)
         raise _err(err.field, err.reason, source) from None
+    if parsed.formations is not msgspec.UNSET and parsed.formations:
+        # Only the file value knows what was written, not defaulted: the formations say both.
+        if parsed.edges is not msgspec.UNSET:
+            raise _err("edges", "refused with [[formations]]: each formation declares its own `edges` and "
+                       "`leader_edges` links their leaders", source)
+        for i, u in enumerate(parsed.uavs):
+            if u.role is not msgspec.UNSET:
+                raise _err(f"uav[{i}].role", "refused with [[formations]]: each formation's `leader` says who "
+                           "leads (role 'leader'); every other member is a follower", source)
     sc: Scenario = _build(parsed)
     for i, c in enumerate(sc.commands):
         try:
@@ -426,47 +541,19 @@ def _resolve(sc: Scenario, source: str | None) -> Scenario:
         if u.id in first:
             raise _err(f"uav[{i}].id", f"duplicate id {u.id} (also uav[{first[u.id]}])", source)
         first[u.id] = i
-    leaders = [i for i, u in enumerate(sc.uavs) if u.role == "leader"]
-    if len(leaders) != 1:
-        if not leaders:
-            raise _err("uav", "no UAV has role 'leader'; exactly one is required", source)
-        ids = ", ".join(str(sc.uavs[i].id) for i in leaders)
-        raise _err(f"uav[{leaders[1]}].role", f"{len(leaders)} leaders (ids {ids}); exactly one is required", source)
-    leader = sc.uavs[leaders[0]]
     ids = set(first)
-
-    # Graph: known ids, no self loops, normalised; a spanning tree rooted at the leader.
-    if sc.edges is None:
-        srt = sorted(ids)
-        edges = tuple((a, b) for k, a in enumerate(srt) for b in srt[k + 1:])
+    if sc.leader_edges and not sc.formations:
+        raise _err("leader_edges", "links formation leaders: it needs [[formations]]", source)
+    if sc.formations:
+        sc = _resolve_formations(sc, ids, source)
     else:
-        norm: set[tuple[int, int]] = set()
-        for k, (a, b) in enumerate(sc.edges):
-            for u in (a, b):
-                if u not in ids:
-                    raise _err(f"edges[{k}]", f"unknown UAV id {u} (ids: {sorted(ids)})", source)
-            if a == b:
-                raise _err(f"edges[{k}]", f"self-loop on UAV {a}", source)
-            norm.add((min(a, b), max(a, b)))
-        edges = tuple(sorted(norm))
-    reached = {leader.id}
-    frontier = [leader.id]
-    while frontier:
-        u = frontier.pop()
-        for a, b in edges:
-            for x, y in ((a, b), (b, a)):
-                if x == u and y not in reached:
-                    reached.add(y)
-                    frontier.append(y)
-    if reached != ids:
-        lost = ", ".join(str(u) for u in sorted(ids - reached))
-        raise _err("edges", f"UAV(s) {lost} cannot be reached from the leader {leader.id}: "
-                   "the graph has no spanning tree rooted at the leader", source)
+        sc = dataclasses.replace(sc, edges=_resolve_single_graph(sc, ids, source))
+    leader = sc.uav(sc.leader_id)
 
     for uid in sc.formation.altitude_offsets_m:
         if uid not in ids:
             raise _err(f"formation.altitude_offsets_m.{uid}", f"unknown UAV id {uid}", source)
-    if sc.formation.shape == "triangle" and len(ids) != 3:
+    if not sc.formations and sc.formation.shape == "triangle" and len(ids) != 3:
         raise _err("formation.shape", f"'triangle' needs 3 UAVs, the scenario has {len(ids)} (use 'v')", source)
     af = sc.airframe
     if not af.airspeed_min_mps <= af.airspeed_nominal_mps <= af.airspeed_max_mps:
@@ -511,8 +598,161 @@ def _resolve(sc: Scenario, source: str | None) -> Scenario:
         heading_deg=leader.heading_deg if lc.heading_deg is None else lc.heading_deg,
         airspeed_mps=leader.airspeed_mps if lc.airspeed_mps is None else lc.airspeed_mps,
     )
-    return dataclasses.replace(sc, edges=edges, leader_command=lc,
+    return dataclasses.replace(sc, leader_command=lc,
                                faults=tuple(sorted(sc.faults, key=lambda f: (f.at_s, f.uav))))
+
+
+def _resolve_single_graph(sc: Scenario, ids: set[int], source: str | None) -> tuple[tuple[int, int], ...]:
+    """One formation: exactly one [[uav]] leader; `edges` between known UAVs, no self loops,
+    normalised (default complete), with a spanning tree rooted at the leader."""
+    leaders = [i for i, u in enumerate(sc.uavs) if u.role == "leader"]
+    if len(leaders) != 1:
+        if not leaders:
+            raise _err("uav", "no UAV has role 'leader'; exactly one is required", source)
+        ids = ", ".join(str(sc.uavs[i].id) for i in leaders)
+        raise _err(f"uav[{leaders[1]}].role", f"{len(leaders)} leaders (ids {ids}); exactly one is required", source)
+    leader = sc.uavs[leaders[0]]
+
+    # Graph: known ids, no self loops, normalised; a spanning tree rooted at the leader.
+    if sc.edges is None:
+        srt = sorted(ids)
+        edges = tuple((a, b) for k, a in enumerate(srt) for b in srt[k + 1:])
+    else:
+        norm: set[tuple[int, int]] = set()
+        for k, (a, b) in enumerate(sc.edges):
+            for u in (a, b):
+                if u not in ids:
+                    raise _err(f"edges[{k}]", f"unknown UAV id {u} (ids: {sorted(ids)})", source)
+            if a == b:
+                raise _err(f"edges[{k}]", f"self-loop on UAV {a}", source)
+            norm.add((min(a, b), max(a, b)))
+        edges = tuple(sorted(norm))
+    reached = {leader.id}
+    frontier = [leader.id]
+    while frontier:
+        u = frontier.pop()
+        for a, b in edges:
+            for x, y in ((a, b), (b, a)):
+                if x == u and y not in reached:
+                    reached.add(y)
+                    frontier.append(y)
+    if reached != ids:
+        lost = ", ".join(str(u) for u in sorted(ids - reached))
+        raise _err("edges", f"UAV(s) {lost} cannot be reached from the leader {leader.id}: "
+                   "the graph has no spanning tree rooted at the leader", source)
+    return edges
+
+
+def _formation_field(d: FormationDecl) -> str:
+    """The field of declaration d that Formation refuses: Formation is built from d's
+    fields added one at a time, in the order it checks them (shape 'v', which fits any
+    member count, until the shape is added); the first addition that fails is at fault."""
+    def refused(*args: Any, **kw: Any) -> bool:
+        try:
+            Formation(*args, **kw)
+        except FormationError:
+            return True
+        return False
+
+    if refused(d.id, (d.leader,), d.leader, shape="v"):
+        return "id"
+    if not d.members or refused(d.id, d.members, d.members[0], shape="v"):
+        return "members"
+    kw: dict[str, Any] = {"shape": "v"}
+    if refused(d.id, d.members, d.leader, **kw):
+        return "leader"
+    for name, arg, value in (("edges", "edges", d.edges), ("shape", "shape", d.shape),
+                             ("spacing_m", "spacing_m", d.spacing_m),
+                             ("altitude_offsets_m", "altitude_offsets", d.altitude_offsets_m or {}),
+                             ("follows", "follows", d.follows), ("slot_m", "slot_m", d.slot_m),
+                             ("altitude_offset_m", "altitude_offset_m", d.altitude_offset_m)):
+        kw[arg] = value
+        if refused(d.id, d.members, d.leader, **kw):
+            return name
+    return "id"  # unreachable for a refused declaration
+
+
+def _leader_edges_field(cores: list[Formation], leader_edges: Sequence[tuple[str, str]]) -> str:
+    """The field a FormationSet refuses: `formations[k].follows` when it refuses even a
+    complete leaders' graph (who follows whom is wrong), else the first `leader_edges[i]`
+    that a complete graph cannot take (an unknown id or a self loop), else `leader_edges`
+    (the graph lacks a spanning tree rooted at a lead leader)."""
+    fids = [f.id for f in cores]
+    complete = [(a, b) for k, a in enumerate(fids) for b in fids[k + 1:]]
+    try:
+        FormationSet(cores, complete)
+    except FormationError:
+        return "follows"
+    for i, e in enumerate(leader_edges):
+        try:
+            FormationSet(cores, [*complete, e])
+        except FormationError:
+            return f"leader_edges[{i}]"
+    return "leader_edges"
+
+
+def _resolve_formations(sc: Scenario, ids: set[int], source: str | None) -> Scenario:
+    """Several formations (docs/formations.md): every [[uav]] a member of exactly one
+    formation, each formation and the set valid (`onboard.core.formations`), the
+    formations' defaults filled in and sorted by id; roles derived ('leader' for every
+    formation's leader); `edges` = the swarm's communication graph, every formation's
+    edges and the leaders' graph mapped to the leaders' UAV ids."""
+    where: dict[str, int] = {}
+    owner: dict[int, int] = {}
+    for k, d in enumerate(sc.formations):
+        if d.id in where:
+            raise _err(f"formations[{k}].id", f"duplicate formation id {d.id!r} (also formations[{where[d.id]}])",
+                       source)
+        where[d.id] = k
+        for u in d.members:
+            if u not in ids:
+                raise _err(f"formations[{k}].members", f"formation {d.id!r}: UAV {u} is not a [[uav]] "
+                           f"(ids: {sorted(ids)})", source)
+            if u in owner:
+                also = "twice in it" if owner[u] == k else \
+                    f"also in formation {sc.formations[owner[u]].id!r} (formations[{owner[u]}])"
+                raise _err(f"formations[{k}].members", f"formation {d.id!r}: UAV {u} is listed {also}; "
+                           "every UAV is a member of exactly one formation", source)
+            owner[u] = k
+    for i, u in enumerate(sc.uavs):
+        if u.id not in owner:
+            raise _err(f"uav[{i}].id", f"UAV {u.id} is a member of no formation (add it to the members "
+                       "of one of the [[formations]])", source)
+
+    fp = sc.formation
+    table_offsets = {int(u): d for u, d in fp.altitude_offsets_m.items()}
+    decls: list[FormationDecl] = []
+    cores: list[Formation] = []
+    for k, d in enumerate(sc.formations):
+        d = dataclasses.replace(
+            d, shape=fp.shape if d.shape is None else d.shape,
+            spacing_m=fp.spacing_m if d.spacing_m is None else d.spacing_m,
+            altitude_offsets_m=({u: x for u, x in table_offsets.items() if u in d.members and u != d.leader}
+                                if d.altitude_offsets_m is None else d.altitude_offsets_m))
+        try:
+            core = d.to_core()
+        except FormationError as e:
+            raise _err(f"formations[{k}].{_formation_field(d)}", str(e), source) from None
+        cores.append(core)
+        decls.append(dataclasses.replace(d, members=core.members, edges=tuple(sorted(core.edges)),
+                                         altitude_offsets_m=dict(core.altitude_offsets)))
+    try:
+        fs = FormationSet(cores, sc.leader_edges)
+    except FormationError as e:
+        name = _leader_edges_field(cores, sc.leader_edges)
+        if name == "follows":
+            name = f"formations[{where[e.formation]}].follows" if e.formation in where else "formations"
+        raise _err(name, str(e), source) from None
+
+    leaders = {f.leader_id for f in fs.formations}
+    uavs = tuple(dataclasses.replace(u, role="leader" if u.id in leaders else "follower") for u in sc.uavs)
+    edges = {e for f in fs.formations for e in f.edges}
+    for a, b in fs.leader_edges:
+        la, lb = fs.get(a).leader_id, fs.get(b).leader_id
+        edges.add((min(la, lb), max(la, lb)))
+    return dataclasses.replace(sc, uavs=uavs, edges=tuple(sorted(edges)),
+                               formations=tuple(sorted(decls, key=lambda d: d.id)),
+                               leader_edges=tuple(sorted(fs.leader_edges)))
 
 
 def _plain(v: Any) -> Any:
@@ -532,8 +772,17 @@ def _plain(v: Any) -> Any:
 
 
 def scenario_to_dict(sc: Scenario) -> dict[str, Any]:
-    """A plain TOML-able dict (file keys, no None) that `scenario_from_dict` loads back equal."""
+    """A plain TOML-able dict (file keys, no None) that `scenario_from_dict` loads back equal.
+
+    With [[formations]], `edges` and the UAVs' `role` are left out: the loader derives them."""
     out = _plain(dataclasses.replace(sc, commands=()))
+    if sc.formations:
+        out.pop("edges", None)
+        for u in out["uav"]:
+            u.pop("role", None)
+    else:  # the file of one formation, exactly as before
+        out.pop("formations", None)
+        out.pop("leader_edges", None)
     out.pop(_COMMAND_KEY, None)
     commands = []
     for c in sc.commands:
@@ -609,7 +858,9 @@ def check_scenario_main(argv: Sequence[str] | None = None) -> int:
         except ConfigError as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
-        print(f"{arg}: ok ({sc.name}: {len(sc.uavs)} UAVs, leader {sc.leader_id}, "
+        forms = (f"{len(sc.formations)} formations ({', '.join(f.id for f in sc.formations)}), "
+                 if sc.formations else "")
+        print(f"{arg}: ok ({sc.name}: {len(sc.uavs)} UAVs, {forms}leader {sc.leader_id}, "
               f"{len(sc.edges or ())} edges, {len(sc.obstacles)} obstacles, "
               f"{len(sc.commands)} commands, {sc.duration_s:g} s, {sc.clock})")
     return 0
