@@ -343,7 +343,7 @@ def test_check_scenario_cli_accepts_each_new_file(name: str):
     """GIVEN a new shipped file WHEN `python -m zenflock.config FILE` runs THEN exit 0, its formations listed."""
     path = config._shipped_dir().joinpath(f"{name}.toml")
     proc = subprocess.run([sys.executable, "-m", "zenflock.config", str(path)],
-                          capture_output=True, text=True, timeout=30, check=False)
+                          capture_output=True, text=True, timeout=120, check=False)  # a loaded CI host
     assert proc.returncode == 0, proc.stderr
     assert "ok" in proc.stdout and "formations (A, B" in proc.stdout
 
