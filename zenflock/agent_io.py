@@ -7,7 +7,6 @@ between them but the transport. Frame: local ENU metres and m/s; times on the ru
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from typing import Any
 
@@ -23,10 +22,9 @@ def own_state_message(core: Any, *, seq: int, valid: bool = True) -> msgs.State:
     airspeed estimates where finite, and whom it takes for the leader."""
     own = core.own
     est = core.estimator
-    ks = dataclasses.replace(own, valid=valid and own.valid)
     return msgs.from_kinematic(
-        ks, role="leader" if core.is_leader else "follower",
-        cov_diag=tuple(float(v) for v in est.covariance_diag()),  # type: ignore[arg-type]
+        own, role="leader" if core.is_leader else "follower", valid=valid and own.valid,
+        cov_diag=est.covariance_diag(),  # type: ignore[arg-type]
         heading_deg=est.heading_deg if math.isfinite(est.heading_deg) else None,
         airspeed_mps=est.airspeed_mps if math.isfinite(est.airspeed_mps) and est.airspeed_mps >= 0 else None,
         seq=seq, leader_id=core.leader_id,

@@ -40,7 +40,7 @@ from typing import Annotated, Any, ClassVar, Literal, Union
 import msgspec
 from msgspec import Meta, Struct
 
-from onboard.core.types import KINEMATIC_FIELDS, KinematicState, Obstacle, Role
+from onboard.core.types import KINEMATIC_FIELDS, KinematicState, Obstacle, Role, kinematic_state
 from onboard.core.types import LeaderCommand as CoreLeaderCommand
 from zenflock.errors import SchemaError
 from zenflock.keys import UAV_ID_MAX, UAV_ID_MIN, uav_id_from_key
@@ -614,11 +614,10 @@ assert set(KINEMATIC_FIELDS) <= set(Kinematic.__struct_fields__), "wire and core
 
 def to_kinematic(msg: State | Truth) -> KinematicState:
     """The core's KinematicState from a State (or Truth) message."""
-    return KinematicState(
-        uav_id=msg.uav_id, stamp_s=msg.stamp_s, x_m=msg.x_m, y_m=msg.y_m, h_m=msg.h_m,
-        vx_mps=msg.vx_mps, vy_mps=msg.vy_mps, vh_mps=msg.vh_mps,
-        valid=msg.valid if isinstance(msg, State) else True,
-    )
+    # every received state goes through here: the positional builder (the frozen __init__
+    # with keywords costs ~4x; the decoded message's values are already validated)
+    return kinematic_state(msg.uav_id, msg.stamp_s, msg.x_m, msg.y_m, msg.h_m, msg.vx_mps, msg.vy_mps,
+                           msg.vh_mps, msg.valid if isinstance(msg, State) else True)
 
 
 def from_kinematic(
@@ -630,15 +629,16 @@ def from_kinematic(
     airspeed_mps: float | None = None,
     seq: int | None = None,
     leader_id: int | None = None,
+    valid: bool | None = None,
 ) -> State:
     """A State message from a KinematicState. heading defaults to the course over
-    ground, airspeed to the ground speed (the estimator knows no wind)."""
+    ground, airspeed to the ground speed (the estimator knows no wind), valid to ks.valid."""
     return State(
         uav_id=ks.uav_id, role=role, stamp_s=ks.stamp_s,
         x_m=ks.x_m, y_m=ks.y_m, h_m=ks.h_m, vx_mps=ks.vx_mps, vy_mps=ks.vy_mps, vh_mps=ks.vh_mps,
         heading_deg=ks.heading_deg if heading_deg is None else heading_deg,
         airspeed_mps=ks.ground_speed_mps if airspeed_mps is None else airspeed_mps,
-        valid=ks.valid, cov_diag=tuple(cov_diag),  # type: ignore[arg-type]
+        valid=ks.valid if valid is None else valid, cov_diag=tuple(cov_diag),  # type: ignore[arg-type]
         seq=seq, leader_id=leader_id,
     )
 

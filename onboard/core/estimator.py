@@ -372,7 +372,7 @@ class OwnStateEstimator:
 
     def covariance_diag(self) -> tuple[float, ...]:
         """Diagonal of P: variances of [x, y, h, vx, vy, vh, b_baro] (m^2, m^2/s^2)."""
-        return tuple(np.diag(self.kf.P).tolist())
+        return tuple(self.kf.P.diagonal().tolist())  # Python floats
 
     @property
     def heading_deg(self) -> float:

@@ -91,6 +91,8 @@ def _kinematic_state_builder() -> Callable[[int, float, float, float, float, flo
 
 
 _kinematic_state = _kinematic_state_builder()
+#: Public name of the positional builder: decoders of the wire's states build them this way.
+kinematic_state = _kinematic_state
 
 
 @dataclass(frozen=True, slots=True)

@@ -18,6 +18,10 @@ first block of each is warm-up), so machine noise hits them alike:
 - "raw_task": raw_async, but the echo is put by a task that the loop callback wakes (an
   asyncio.Event), as the agent's code runs in a task woken by the sample: the floor of the
   "mesh" path's structure (one task wake-up more than raw_async on the echo side).
+- "raw_codec": raw_task with the codec every State hop needs: the sender encodes (and
+  validates) the State `_publish_state` builds, the receiver decodes and validates it as a
+  State before it wakes anyone. The floor of the "mesh" path with the brief's JSON payload
+  and validation: what is left between it and "mesh" is zenflock's own per-hop work.
 - "raw_blocking": the same, received with a blocking `recv()` on a FifoChannel in a
   thread that echoes at once (no asyncio).
 - "udp_async": the same bytes over an asyncio datagram endpoint (the MAVLink links' I/O),
@@ -47,13 +51,14 @@ import time
 from collections.abc import Awaitable, Callable
 from typing import Any
 
+from zenflock import messages as msgs
 from zenflock.bench.measure import Dist, free_tcp_port, spread
 
 SWARM = "zfbench"
 PING_ID, PONG_ID = 2, 3
 RAW = "zfbench/raw"
 CTL = "zfbench/ctl"
-MODES = ("mesh", "raw_async", "raw_task", "raw_blocking", "udp_async")
+MODES = ("mesh", "raw_async", "raw_task", "raw_codec", "raw_blocking", "udp_async")
 
 
 def _agent(uav_id: int) -> Any:
@@ -126,31 +131,46 @@ class Side:
             async with ZenohNode(settings, name=f"bench-{self.role}") as node:
                 agent.node = node
                 agent._pub = node.publisher(keys.state(SWARM, uid), congestion="block")
-                node.subscribe(keys.all_states(SWARM), maxsize=4096, consumer=agent.on_state_sample)  # as lockstep
+                node.subscribe(keys.all_states(SWARM), maxsize=4096, remote_only=True,
+                               consumer=agent.on_state_sample)  # as the lockstep agent
                 tasks: list[asyncio.Task[Any]] = []
                 # raw asyncio path
-                pending: dict[str, asyncio.Future[bytes] | None] = {"f": None, "t": None}
+                pending: dict[str, asyncio.Future[bytes] | None] = {"f": None, "t": None, "c": None}
                 apub = raw.declare_publisher(f"{RAW}/async/{self.peer}", express=True,
                                              congestion_control=zenoh.CongestionControl.BLOCK)
                 bpub = raw.declare_publisher(f"{RAW}/block/{self.peer}", express=True,
                                              congestion_control=zenoh.CongestionControl.BLOCK)
                 tpub = raw.declare_publisher(f"{RAW}/task/{self.peer}", express=True,
                                              congestion_control=zenoh.CongestionControl.BLOCK)
+                cpub = raw.declare_publisher(f"{RAW}/codec/{self.peer}", express=True,
+                                             congestion_control=zenoh.CongestionControl.BLOCK)
                 task_in: dict[str, bytes] = {}
                 task_ev = asyncio.Event()
+                codec_in: dict[str, bytes] = {}
+                codec_ev = asyncio.Event()
 
-                def on_task_loop(p: bytes) -> None:
-                    if self.role == "pong":  # wake the echo task, as a state wakes the agent's tick
-                        task_in["p"] = p
-                        task_ev.set()
-                        return
-                    f = pending["t"]
-                    if f is not None and not f.done():
-                        f.set_result(p)
+                def woken_path(slot: str, box: dict[str, bytes], ev: asyncio.Event,
+                               codec: bool) -> Callable[[Any], None]:
+                    """The zenoh callback of a raw path whose echo is put by a woken task;
+                    `codec`: the received bytes are decoded and validated as a State first."""
+                    def on_loop(p: bytes) -> None:
+                        if codec:
+                            msgs.decode(p, msgs.State)
+                        if self.role == "pong":  # wake the echo task, as a state wakes the agent's tick
+                            box["p"] = p
+                            ev.set()
+                            return
+                        f = pending[slot]
+                        if f is not None and not f.done():
+                            f.set_result(p)
 
-                def on_task(sample: Any) -> None:  # zenoh thread: hand-off only
-                    with contextlib.suppress(RuntimeError):
-                        loop.call_soon_threadsafe(on_task_loop, sample.payload.to_bytes())
+                    def on_sample(sample: Any) -> None:  # zenoh thread: hand-off only
+                        with contextlib.suppress(RuntimeError):
+                            loop.call_soon_threadsafe(on_loop, sample.payload.to_bytes())
+                    return on_sample
+
+                on_task = woken_path("t", task_in, task_ev, codec=False)
+                on_codec = woken_path("c", codec_in, codec_ev, codec=True)
 
                 def on_async_loop(p: bytes) -> None:
                     if self.role == "pong":
@@ -166,6 +186,7 @@ class Side:
 
                 asub = raw.declare_subscriber(f"{RAW}/async/{self.me}", on_async)
                 tsub = raw.declare_subscriber(f"{RAW}/task/{self.me}", on_task)
+                codec_sub = raw.declare_subscriber(f"{RAW}/codec/{self.me}", on_codec)
                 bsub = raw.declare_subscriber(f"{RAW}/block/{self.me}", zenoh.handlers.FifoChannel(64))
                 csub = raw.declare_subscriber(CTL, lambda _s: loop.call_soon_threadsafe(self.stop.set))
                 # UDP path
@@ -188,13 +209,16 @@ class Side:
                         echo_thread.start()
                         tasks.append(asyncio.create_task(self._mesh_echo(agent, PING_ID)))
                         tasks.append(asyncio.create_task(self._task_echo(task_ev, task_in, tpub)))
+                        state_msg = self._state_message(agent)
+                        tasks.append(asyncio.create_task(self._task_echo(
+                            codec_ev, codec_in, cpub, make=lambda: msgs.encode(state_msg))))
                         print(f"PONG READY {self.agent_ep} {self.raw_ep} {udp_port}", flush=True)
                         await self.stop.wait()
                         result = None
                     else:
                         print("PING READY", flush=True)
                         result = await self._drive(agent, apub, bpub, bsub, pending, proto, udp_pending,
-                                                   peer_udp, rounds, block, tpub=tpub)
+                                                   peer_udp, rounds, block, tpub=tpub, cpub=cpub)
                         raw.put(CTL, b"stop")
                 finally:
                     for t in tasks:
@@ -202,7 +226,7 @@ class Side:
                     await asyncio.gather(*tasks, return_exceptions=True)
                     if proto.transport is not None:
                         proto.transport.close()
-                    for s in (asub, tsub, csub, apub, bpub, tpub):
+                    for s in (asub, tsub, codec_sub, csub, apub, bpub, tpub, cpub):
                         with contextlib.suppress(Exception):
                             s.undeclare()
                     with contextlib.suppress(Exception):
@@ -221,11 +245,13 @@ class Side:
             bpub.put(s.payload.to_bytes())
 
     @staticmethod
-    async def _task_echo(ev: asyncio.Event, box: dict[str, bytes], pub: Any) -> None:
+    async def _task_echo(ev: asyncio.Event, box: dict[str, bytes], pub: Any,
+                         make: Callable[[], bytes] | None = None) -> None:
+        """Echo what came (or, with `make`, what make() returns) when woken."""
         while True:
             await ev.wait()
             ev.clear()
-            pub.put(box["p"])
+            pub.put(box["p"] if make is None else make())
 
     async def _mesh_echo(self, agent: Any, peer: int) -> None:
         seen = agent.states_received[peer]
@@ -238,7 +264,7 @@ class Side:
 
     async def _drive(self, agent: Any, apub: Any, bpub: Any, bsub: Any, pending: dict, proto: _Udp,
                      udp_pending: dict, peer_udp: int | None, rounds: int, block: int, *,
-                     tpub: Any) -> dict[str, Any]:
+                     tpub: Any, cpub: Any) -> dict[str, Any]:
         loop = asyncio.get_running_loop()
         perf = time.perf_counter_ns
         payload = bytes(len(self._state_bytes(agent)))
@@ -257,14 +283,17 @@ class Side:
                 return None
             return perf() - t0
 
-        def raw_round_trip(slot: str, pub: Any) -> Callable[..., Awaitable[int | None]]:
+        state_msg = self._state_message(agent)
+
+        def raw_round_trip(slot: str, pub: Any, codec: bool = False) -> Callable[..., Awaitable[int | None]]:
             """One round trip of a raw path: put on `pub`, wait for the echo that the loop
-            callback hands to the future in pending[slot]."""
+            callback hands to the future in pending[slot]; `codec`: the bytes put are a
+            State encoded (and validated) now, as `_publish_state` does."""
             async def once(timeout_s: float = 2.0) -> int | None:
                 f = loop.create_future()
                 pending[slot] = f
                 t0 = perf()
-                pub.put(payload)
+                pub.put(msgs.encode(state_msg) if codec else payload)
                 try:
                     await asyncio.wait_for(f, timeout_s)
                 except TimeoutError:
@@ -274,6 +303,7 @@ class Side:
             return once
 
         async_once, task_once = raw_round_trip("f", apub), raw_round_trip("t", tpub)
+        codec_once = raw_round_trip("c", cpub, codec=True)
 
         async def udp_once(timeout_s: float = 2.0) -> int | None:
             f = loop.create_future()
@@ -298,7 +328,7 @@ class Side:
 
         # discovery: retry each path until it answers once
         t_end = time.monotonic() + 20.0
-        for once in (mesh_once, async_once, task_once, udp_once):
+        for once in (mesh_once, async_once, task_once, codec_once, udp_once):
             while await once(0.2) is None:
                 if time.monotonic() > t_end:
                     raise RuntimeError(f"ping: {once.__name__} got no answer in 20 s")
@@ -314,7 +344,7 @@ class Side:
                     got = await loop.run_in_executor(None, blocking_block, block)
                 else:
                     once = {"mesh": mesh_once, "raw_async": async_once, "raw_task": task_once,
-                            "udp_async": udp_once}[mode]
+                            "raw_codec": codec_once, "udp_async": udp_once}[mode]
                     got = [await once() for _ in range(block)]
                 ok = [g for g in got if g is not None]
                 lost[mode] += len(got) - len(ok)
@@ -332,15 +362,16 @@ class Side:
         return out
 
     @staticmethod
-    def _state_bytes(agent: Any) -> bytes:
-        """The bytes `_publish_state` puts (same seq width as during the run)."""
-        from zenflock import messages as msgs
+    def _state_message(agent: Any) -> Any:
+        """The State `_publish_state` builds (`own_state_message`, same seq width as during the run)."""
+        from zenflock.agent_io import own_state_message
 
-        own = agent.core.own
-        est = agent.core.estimator
-        st = msgs.from_kinematic(own, role="follower", cov_diag=est.covariance_diag(), heading_deg=est.heading_deg,
-                                 airspeed_mps=est.airspeed_mps, seq=agent._state_seq + 1000, leader_id=1)
-        return msgs.encode(st)
+        return own_state_message(agent.core, seq=agent._state_seq + 1000)
+
+    @classmethod
+    def _state_bytes(cls, agent: Any) -> bytes:
+        """The bytes `_publish_state` puts."""
+        return msgs.encode(cls._state_message(agent))
 
 
 # ---------------------------------------------------------------------- the bench side
@@ -425,6 +456,9 @@ def _run_pair(a_ep: str, r_ep: str, udp: int, keys: list[str], *, rounds: int, b
         "raw_zenoh_latency_us_p99": res["raw_async"]["one_way_us_p99"],
         "raw_zenoh_task_latency_us_p50": res["raw_task"]["one_way_us_p50"],
         "mesh_latency_ratio_vs_raw_task": mesh / res["raw_task"]["one_way_us_p50"],
+        "raw_zenoh_codec_latency_us_p50": res["raw_codec"]["one_way_us_p50"],
+        "mesh_latency_ratio_vs_raw_codec": mesh / res["raw_codec"]["one_way_us_p50"],
+        "raw_codec_ratio_vs_raw": res["raw_codec"]["one_way_us_p50"] / raw_async,
         "raw_zenoh_blocking_latency_us_p50": res["raw_blocking"]["one_way_us_p50"],
         "raw_zenoh_blocking_latency_us_p99": res["raw_blocking"]["one_way_us_p99"],
         "udp_async_latency_us_p50": res["udp_async"]["one_way_us_p50"],
