@@ -67,12 +67,22 @@ def test_mesh_latency_keys(secure: bool) -> None:
         assert _num(r[k]) and r[k] > 0, k
     assert r["detail"]["rounds"]["mesh"] == r["detail"]["rounds"]["raw_task"] == 20  # plus one warm-up block
     assert sum(r["detail"]["lost"].values()) == 0
+    # the codec floor: raw_task plus the State's encode and decode, measured as many rounds
+    assert r["detail"]["rounds"]["raw_codec"] == 20 and _num(r["raw_zenoh_codec_latency_us_p50"])
 
 
 def test_memory_floor_keys() -> None:
     r = swarm.memory_floor(forked=0, sets=("python",))
     assert set(r) == {"python"}
     assert all(_num(r["python"][k]) for k in ("rss_mb", "pss_mb", "uss_mb"))
+
+
+def test_memory_floor_of_a_secure_mesh() -> None:
+    # two forked peers of a secure zenoh mesh: both measured, each above the bare interpreter
+    r = swarm.memory_floor(forked=0, sets=("python",), mesh=2)
+    m = r["forked_secure_mesh"]
+    assert m["peers"] == 2
+    assert m["rss_mb"] > r["python"]["rss_mb"] and _num(m["pss_mb"]) and _num(m["uss_mb"])
 
 
 def test_window_loop_stats_counts_missed_ticks() -> None:

@@ -219,6 +219,7 @@ def estimator(*, steps: int = 2000, blocks: int = 5, seed: int = 2) -> dict[str,
             medians[name].append(Dist.of_ns(s).p50_us)
     fp, npd, wr = (Dist.of_ns(runs[k]) for k in ("filterpy", "numpy", "wrapper"))
     return {
+        **filterpy_sim_second(seq, F, B, Q, x0, P0),
         "what": "predict + GPS update, 7 states, 6 measurements",
         "filterpy_us_p50": fp.p50_us, "filterpy_us_p99": fp.p99_us,
         "numpy_us_p50": npd.p50_us, "numpy_us_p99": npd.p99_us,
@@ -228,6 +229,46 @@ def estimator(*, steps: int = 2000, blocks: int = 5, seed: int = 2) -> dict[str,
         "steps_compared": len(seq),
         "noise_block_spread": {k: spread(v) for k, v in medians.items()},
     }
+
+
+def filterpy_sim_second(seq: list[tuple], F: np.ndarray, B: np.ndarray, Q: np.ndarray, x0: np.ndarray,
+                        P0: np.ndarray) -> dict[str, Any]:
+    """CPU (ms) filterpy alone spends on one UAV's estimate per simulated second at the
+    default scenario's rates: a predict per control tick, a GPS update per fix and a baro
+    update per sample, as filterpy calls with the estimator's matrices (its scalar
+    S^-1 hook `kf.inv` included). The floor of the exact harness: N UAVs cannot run faster
+    than 1000 / (N x this) simulated s per wall s on the estimator the project names."""
+    from filterpy.kalman import KalmanFilter
+
+    from onboard.core.estimator import _H_BARO, _H_GPS, _inv
+    from zenflock.params import SensorParams
+
+    kf = KalmanFilter(dim_x=7, dim_z=6, dim_u=3)
+    kf.x, kf.P = x0.copy(), P0.copy()
+    kf.inv = _inv
+    z_baro, r_baro = np.array([[600.0]]), np.array([[1.0]])
+    perf = time.perf_counter_ns
+    t_pred: list[int] = []
+    t_gps: list[int] = []
+    t_baro: list[int] = []
+    for _dt, u, _fix, z, R in seq:
+        t0 = perf()
+        kf.predict(u=u, B=B, F=F, Q=Q)
+        t1 = perf()
+        kf.update(z, R=R, H=_H_GPS)
+        t2 = perf()
+        kf.update(z_baro, R=r_baro, H=_H_BARO)
+        t3 = perf()
+        t_pred.append(t1 - t0)
+        t_gps.append(t2 - t1)
+        t_baro.append(t3 - t2)
+    sp = SensorParams()
+    control_hz = 50.0  # the default scenario's control_rate_hz
+    pred, gps, baro = (Dist.of_ns(v).p50_us for v in (t_pred, t_gps, t_baro))
+    ms = (control_hz * pred + sp.gps_rate_hz * gps + sp.baro_rate_hz * baro) / 1e3
+    return {"filterpy_predict_us_p50": pred, "filterpy_gps_update_us_p50": gps, "filterpy_baro_update_us_p50": baro,
+            "filterpy_ms_per_sim_s": ms,
+            "filterpy_rates_hz": {"predict": control_hz, "gps": sp.gps_rate_hz, "baro": sp.baro_rate_hz}}
 
 
 # ---------------------------------------------------------------------- messages

@@ -81,6 +81,9 @@ class Sizes:
     #: agents of the realtime goal: flown even when the search stopped below it (0: never)
     realtime_goal_agents: int = 30
     memory_forked: int = 3
+    #: peers of the memory floor's secure zenoh mesh (`swarm.memory_floor(mesh=)`): the
+    #: realtime goal's agents, the size the agent RSS goal is read at (0: none)
+    memory_mesh: int = 30
     #: the bare-interpreter import sets of the memory floor (`swarm._FLOOR_SETS`; () = all)
     memory_sets: tuple[str, ...] = ()
     #: lockstep runs repeated with --insecure (plain tcp/, no ACL, unsigned MAVLink), each
@@ -97,7 +100,8 @@ FULL = Sizes()
 QUICK = Sizes(control_neighbours=(2, 5), control_iterations=50, estimator_steps=50, message_iterations=50,
               mesh_rounds=40, mesh_block=20, mesh_repeats=1, harness=((3, 0.2), (10, 0.1)),
               harness_array=((3, 0.2), (10, 0.1)), lockstep=(), lockstep_repeats=(), realtime_steps=(),
-              realtime_goal_agents=0, memory_forked=1, memory_sets=("python", "agent_imports"), lockstep_insecure=(),
+              realtime_goal_agents=0, memory_forked=1, memory_sets=("python", "agent_imports"), memory_mesh=0,
+              lockstep_insecure=(),
               skeleton_lockstep=(), skeleton_realtime=())
 
 #: issue 15's table: figure key -> (comparison, goal, what it is)
@@ -169,6 +173,7 @@ def run_all(sizes: Sizes, *, budget_s: float, workdir: Path, partial: Path | Non
             # 6b. memory floor
             sets = {"sets": sizes.memory_sets} if sizes.memory_sets else {}
             out["memory_floor_mb"] = _section("memory floor", lambda: swarm.memory_floor(forked=sizes.memory_forked,
+                                                                                         mesh=sizes.memory_mesh,
                                                                                          **sets), errors)
         if "swarm" in parts:
             swarm_part(out, sizes, errors, workdir=workdir, t_start=t_start, budget_s=budget_s)
@@ -674,7 +679,14 @@ def _harness_law_bound(doc: dict[str, Any], n: str) -> tuple[float | None, str]:
         return None, "-"
     tick_s = sim_s / (ticks - 1)
     bound = tick_s / (int(n) * step * 1e-6)
-    return bound, f"exact path's law alone {bound:.3g}x ({n} x {step:.0f} us control step per {tick_s * 1e3:.0f} ms tick)"
+    text = f"exact path's law alone {bound:.3g}x ({n} x {step:.0f} us control step per {tick_s * 1e3:.0f} ms tick)"
+    fp_ms = (doc.get("estimator") or {}).get("filterpy_ms_per_sim_s")
+    if _num(fp_ms) and fp_ms > 0:
+        # the floor outside zenflock's code: filterpy's own calls for N UAVs' estimates
+        fp_bound = 1e3 / (int(n) * fp_ms)
+        return fp_bound, (f"filterpy alone {fp_bound:.3g}x ({n} x {fp_ms:.2f} ms of predicts and updates per "
+                          f"simulated s); {text}")
+    return bound, text
 
 
 def _of_runs(k: int, what: str = "runs") -> str:
@@ -784,8 +796,12 @@ def _goal_detail(doc: dict[str, Any], key: str) -> tuple[str, float | None, str]
         imp = (fl.get("agent_imports") or {}).get(f"{kind}_mb")
         fk = (fl.get("forked_from_preloaded_parent") or {}).get(f"{kind}_mb")
         py = (fl.get("python") or {}).get(f"{kind}_mb")
-        return (f"{_f(v)} MB ({doc.get('agent_memory_at_uavs')} agents)", imp,
-                f"bare interpreter with the agent's imports {_f(imp)} MB (python alone {_f(py)}; "
+        mesh = fl.get("forked_secure_mesh") or {}
+        mv = mesh.get(f"{kind}_mb")
+        floor = mv if _num(mv) else imp
+        return (f"{_f(v)} MB ({doc.get('agent_memory_at_uavs')} agents)", floor,
+                (f"forked + secure zenoh mesh of {mesh.get('peers')} {_f(mv)} MB; " if _num(mv) else "")
+                + f"bare interpreter with the agent's imports {_f(imp)} MB (python alone {_f(py)}; "
                 f"forked from a preloaded parent {_f(fk)})")
     return _f(v, ".3g"), None, "-"
 

@@ -386,6 +386,47 @@ for k in kids:
 """
 
 
+#: N children forked like `_FORKED`, each then a secure zenoh peer of a full mesh of N (its
+#: UAV identity, mTLS, listening and connected to the earlier ones), subscribed to every
+#: key and publishing a State-sized sample at 20 Hz for a few seconds: the interpreter,
+#: the imports and the transport of an agent in an N-agent swarm, none of its own work.
+_FORKED_MESH = r"""
+import gc, os, signal, sys, time
+import onboard.agent, zenoh
+from zenflock.bench.micro import control_step
+from zenflock.net.zconfig import to_config
+from zenflock.security.pki import uav_identity
+from zenflock.security.runtime import NetSecurity
+ports = {ports!r}
+keys_dir = {keys_dir!r}
+gc.freeze()
+kids = []
+for i, port in enumerate(ports):
+    pid = os.fork()
+    if pid == 0:
+        control_step(10, iterations=300, warmup=10)
+        st = NetSecurity.secure(keys_dir, "zfmem").peer(
+            uav_identity(i + 1), listen=[f"tls/127.0.0.1:{{port}}"],
+            connect=[f"tls/127.0.0.1:{{p}}" for p in ports[:i]], acl=False)
+        s = zenoh.open(to_config(st))
+        sub = s.declare_subscriber("zfmem/**", lambda _s: None)
+        pub = s.declare_publisher(f"zfmem/uav/{{i + 1}}/state")
+        t_end = time.time() + 6.0
+        while time.time() < t_end:
+            pub.put(bytes(491))
+            time.sleep(0.05)
+        os.write(1, b"K\n")
+        signal.pause()
+        os._exit(0)
+    kids.append(pid)
+print(" ".join(map(str, kids)), flush=True)
+sys.stdin.readline()
+for k in kids:
+    os.kill(k, signal.SIGKILL)
+    os.waitpid(k, 0)
+"""
+
+
 def _probe_memory(code: str, *, expect_lines: int = 1, kids: bool = False) -> list[dict[str, float]]:
     p = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                          stderr=subprocess.DEVNULL, text=True, start_new_session=True)
@@ -408,10 +449,11 @@ def _probe_memory(code: str, *, expect_lines: int = 1, kids: bool = False) -> li
             p.wait()
 
 
-def memory_floor(*, forked: int = 3, sets: tuple[str, ...] = tuple(_FLOOR_SETS)) -> dict[str, Any]:
+def memory_floor(*, forked: int = 3, sets: tuple[str, ...] = tuple(_FLOOR_SETS), mesh: int = 0) -> dict[str, Any]:
     """RSS/PSS/USS (MB) of bare interpreters importing parts of the agent's stack (`sets`
-    of `_FLOOR_SETS`), and of `forked` processes (0: none) forked from one parent that
-    imported the agent and ran `gc.freeze()`, each then running the control law."""
+    of `_FLOOR_SETS`), of `forked` processes (0: none) forked from one parent that
+    imported the agent and ran `gc.freeze()`, each then running the control law, and of
+    `mesh` such processes joined in a secure zenoh full mesh (`_FORKED_MESH`; 0: none)."""
     out: dict[str, Any] = {}
     for name in sets:
         imports = _FLOOR_SETS[name]
@@ -422,4 +464,21 @@ def memory_floor(*, forked: int = 3, sets: tuple[str, ...] = tuple(_FLOOR_SETS))
     if kids:
         out["forked_from_preloaded_parent"] = {k: _median([m[k] for m in kids]) for k in ("rss_mb", "pss_mb", "uss_mb")}
         out["forked_from_preloaded_parent"]["children"] = len(kids)
+    if mesh > 0:
+        import shutil
+        import tempfile
+
+        from zenflock.bench.measure import free_tcp_port
+        from zenflock.security.pki import init_keys
+
+        keys_dir = tempfile.mkdtemp(prefix="zfmem-keys-")
+        try:
+            init_keys(keys_dir, uav_ids=list(range(1, mesh + 1)))
+            ports = [free_tcp_port() for _ in range(mesh)]
+            peers = _probe_memory(_FORKED_MESH.format(ports=ports, keys_dir=keys_dir), kids=True)
+        finally:
+            shutil.rmtree(keys_dir, ignore_errors=True)
+        if peers:
+            out["forked_secure_mesh"] = {k: _median([m[k] for m in peers]) for k in ("rss_mb", "pss_mb", "uss_mb")}
+            out["forked_secure_mesh"]["peers"] = len(peers)
     return out
