@@ -709,7 +709,11 @@ def _goal_detail(doc: dict[str, Any], key: str) -> tuple[str, float | None, str]
         runs = len([x for x in (doc.get("mesh_runs") or {}).get("plain") or [] if x])
         return (f"{_f(v, '.2f')} ({_f(doc.get('mesh_latency_us_p50'), '.0f')} / "
                 f"{_f(doc.get('raw_zenoh_latency_us_p50'), '.0f')} us; {_of_runs(runs)})",
-                doc.get("raw_zenoh_latency_us_p50"),
+                doc.get("raw_codec_ratio_vs_raw"),
+                f"with the State's validated JSON encode + decode per hop (raw_codec) "
+                f"{_f(doc.get('raw_zenoh_codec_latency_us_p50'), '.0f')} us = "
+                f"{_f(doc.get('raw_codec_ratio_vs_raw'), '.2f')} x raw (mesh / that "
+                f"{_f(doc.get('mesh_latency_ratio_vs_raw_codec'), '.2f')}); "
                 f"raw zenoh asyncio {_f(doc.get('raw_zenoh_latency_us_p50'), '.0f')} us, the same + the echo "
                 f"by a woken task (the agent's structure) {_f(doc.get('raw_zenoh_task_latency_us_p50'), '.0f')} us "
                 f"(mesh / that {_f(doc.get('mesh_latency_ratio_vs_raw_task'), '.2f')}), blocking "
