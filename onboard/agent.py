@@ -32,12 +32,10 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
-from onboard.core.agent_core import AgentCore
 from onboard.core.delay import ClockOffsetEstimator, TwoWayClockOffset
-from onboard.core.graph import FormationGraph
 from zenflock import aio, keys
 from zenflock import messages as msgs
-from zenflock.agent_io import own_state_message, peer_input
+from zenflock.agent_io import core_for, own_state_message, peer_input
 from zenflock.command_path import AgentCommands
 from zenflock.config import Scenario, load_scenario
 from zenflock.errors import ConfigError, SchemaError, ZenflockError
@@ -153,13 +151,9 @@ class OnboardAgent:
         self.lockstep = opts.clock == "lockstep"
         self.dt_s = 1.0 / sc.control_rate_hz
         self.origin = GeodeticOrigin(lat_deg=sc.origin.lat_deg, lon_deg=sc.origin.lon_deg, alt_m=sc.origin.alt_m)
-        graph = FormationGraph(sc.leader_id, sc.uav_ids, sc.edges)
-        self.core = AgentCore(
-            uav_id=opts.uav_id, graph=graph, vertical=sc.vertical, formation=sc.formation,
-            guidance=sc.guidance, safety=sc.safety, airframe=sc.airframe, sensors=sc.sensors,
-            wind=sc.wind, initial_command=sc.leader_command.to_core(), control_period_s=self.dt_s,
-            neighbour_max_age_s=sc.neighbour_max_age_s, avoidance=opts.avoidance,  # type: ignore[arg-type]
-            neighbour_delay_ticks=opts.neighbour_delay_ticks,
+        # the one way a core is built (zenflock.agent_io.core_for): the harness builds it so too
+        self.core = core_for(
+            sc, opts.uav_id, avoidance=opts.avoidance, neighbour_delay_ticks=opts.neighbour_delay_ticks,
             peer_failsafe_delay_s=arduplane_failsafe_delays(sc.autopilot_of, sc.uav_ids),
         )
         self.dropped: dict[str, int] = defaultdict(int)
@@ -459,7 +453,7 @@ class OnboardAgent:
     def _sync_leader_role(self) -> None:
         """Serve cmd/leader exactly while this agent leads (the lead can pass to it, or it
         can learn on joining that another UAV leads)."""
-        if self.core.is_leader:
+        if self.core.serves_leader_key:
             self._declare_leader_queryable()
         elif self._leader_q is not None:
             self._leader_q.close()

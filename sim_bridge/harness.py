@@ -45,7 +45,7 @@ from sim_bridge.autopilot_mav import (
 )
 from sim_bridge.world import OBSTACLES_HEADER, TRUTH_HEADER, World, encode_sim_reply, obstacle_rows
 from zenflock import messages as msgs
-from zenflock.agent_io import own_state_message, peer_input
+from zenflock.agent_io import core_for, own_state_message, peer_input
 from zenflock.command_path import COMMAND_LEAD_S, AgentCommands
 from zenflock.config import Scenario
 from zenflock.errors import SchemaError
@@ -92,6 +92,8 @@ class HarnessResult:
         (any safe-region overlap with a lost airframe fails it)."""
         from zenflock.evaluation import (
             formation_events,
+            formation_set_errors,
+            formation_summaries,
             judged_samples,
             leader_segments,
             lost_airframe_separations,
@@ -103,8 +105,12 @@ class HarnessResult:
         pairs = pair_separations(self.truth, safe_radius_m=v.safe_radius_m, safe_height_m=v.safe_height_m,
                                  contact_radius_m=s.contact_radius_m)
         clear = obstacle_clearances(self.truth)
-        fe = formation_errors(self.truth, shape=sc.formation.shape, spacing_m=sc.formation.spacing_m,
-                              altitude_offsets_m=sc.formation.altitude_offsets_m, lost_at_s=self.lost_at_s)
+        multi = sc.is_multi_formation and not sc.formation_set().is_single
+        if multi:
+            fe = formation_set_errors(self.truth, sc.formation_set(), lost_at_s=self.lost_at_s)
+        else:
+            fe = formation_errors(self.truth, shape=sc.formation.shape, spacing_m=sc.formation.spacing_m,
+                                  altitude_offsets_m=sc.formation.altitude_offsets_m, lost_at_s=self.lost_at_s)
         events = formation_events(self.truth, self.lost_at_s)
         settled = judged_samples(self.truth.t_s, settle_time_s=s.settle_time_s, events_s=events)
         slot = fe["slot_error_m"][settled]
@@ -136,6 +142,8 @@ class HarnessResult:
                 self.truth, self.lost_at_s, safe_radius_m=v.safe_radius_m, safe_height_m=v.safe_height_m,
                 contact_radius_m=s.contact_radius_m),
         }
+        if multi:
+            out.update(formation_summaries(self.truth, sc.formation_set(), fe, settled, pairs))
         out["safety_failures"] = safety_failures(out, expect=sc.expect, max_formation_error_m=s.max_formation_error_m)
         out["passed"] = not out["safety_failures"]
         return out
@@ -175,13 +183,9 @@ class Harness:
         self.origin = GeodeticOrigin(lat_deg=sc.origin.lat_deg, lon_deg=sc.origin.lon_deg, alt_m=sc.origin.alt_m)
         self._state_seq = dict.fromkeys(self.ids, 0)
         self._t = 0.0
-        cmd0 = sc.leader_command
         for u in sorted(sc.uavs, key=lambda u: u.id):
-            core = AgentCore(
-                uav_id=u.id, graph=self.graph, vertical=sc.vertical, formation=sc.formation,
-                guidance=sc.guidance, safety=sc.safety, airframe=sc.airframe, sensors=sc.sensors, wind=sc.wind,
-                initial_command=cmd0, control_period_s=self.dt_s,
-                neighbour_max_age_s=sc.neighbour_max_age_s, avoidance=avoidance,
+            core = core_for(
+                sc, u.id, avoidance=avoidance,
                 neighbour_delay_ticks=self.delay.neighbour_ticks, predict_neighbours=self.delay.predict_neighbours,
                 peer_failsafe_delay_s=arduplane_failsafe_delays(self.world.autopilot_kind.__getitem__, self.ids),
             )
@@ -219,7 +223,7 @@ class Harness:
                 replies.append(msgs.decode(self.world.serve(payload, now_s=t, monotonic_s=t, reply=reply)))
             else:
                 for uid, cmds in self.commands.items():
-                    if c.kind == "leader" and not self.agents[uid].is_leader:
+                    if c.kind == "leader" and not self.agents[uid].serves_leader_key:
                         continue  # cmd/leader is served by the agent that leads
                     replies.append(msgs.decode(cmds.by_kind(c.kind)(payload, monotonic_s=t)))
             self.replies.append((c.at_s, c.kind, replies))

@@ -13,7 +13,29 @@ from typing import Any
 from onboard.core.types import KinematicState
 from zenflock import messages as msgs
 
-__all__ = ["own_state_message", "peer_input"]
+__all__ = ["core_for", "own_state_message", "peer_input"]
+
+
+def core_for(sc: Any, uav_id: int, **kw: Any) -> Any:
+    """The AgentCore of UAV uav_id in scenario sc, as the onboard agent and the harness
+    both build it: the scenario's graph, parameter groups and formations; its initial
+    command the one of its formation's lead (`Scenario.initial_command_of`: the scenario's
+    leader_command for the first lead formation). `kw`: AgentCore's run options
+    (avoidance, neighbour_delay_ticks, predict_neighbours, peer_failsafe_delay_s)."""
+    from onboard.core.agent_core import AgentCore
+    from onboard.core.graph import FormationGraph
+
+    fs = sc.formation_set()
+    cmd = sc.leader_command
+    if not fs.is_single:
+        lead = fs.lead_of(fs.formation_of(uav_id).id)
+        cmd = sc.initial_command_of(lead.id)
+    return AgentCore(
+        uav_id=uav_id, graph=FormationGraph(sc.leader_id, sc.uav_ids, sc.edges), vertical=sc.vertical,
+        formation=sc.formation, guidance=sc.guidance, safety=sc.safety, airframe=sc.airframe, sensors=sc.sensors,
+        wind=sc.wind, initial_command=cmd.to_core(), control_period_s=1.0 / sc.control_rate_hz,
+        neighbour_max_age_s=sc.neighbour_max_age_s, formations=fs, **kw,
+    )
 
 
 def own_state_message(core: Any, *, seq: int, valid: bool = True) -> msgs.State:

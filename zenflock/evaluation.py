@@ -223,6 +223,69 @@ def formation_errors(tr: Trajectories, *, shape: str, spacing_m: float,
     return {"slot_error_m": slot_err, "altitude_error_m": alt_err}
 
 
+def formation_set_errors(tr: Trajectories, fs: Any, *,
+                         lost_at_s: Mapping[int, float] | None = None) -> dict[str, np.ndarray]:
+    """Slot error (m, horizontal) and altitude error (m) of every UAV of a multi-formation
+    swarm over time (`onboard.core.formations`): a follower against its slot in its own
+    formation leader's frame (`law_terms`: the start assignment, followers by ascending
+    id) and that leader's altitude plus d_i; a following formation's leader against its
+    formation-level slot in the lead leader's frame and the lead leader's altitude plus
+    D_F. NaN for lead leaders, for a UAV from the sample its agent was lost on, and while
+    its reference UAV is lost (re-slotting after a loss inside a formation is not modelled
+    here: those samples are NaN, not judged)."""
+    from onboard.core.formations import law_terms
+
+    slot_err = np.full((len(tr.t_s), len(tr.ids)), np.nan)
+    alt_err = np.full((len(tr.t_s), len(tr.ids)), np.nan)
+    lost = {int(u): float(t) for u, t in (lost_at_s or {}).items() if int(u) in tr.ids}
+    for uid in tr.ids:
+        terms = law_terms(fs, uid)
+        if terms is None:
+            continue
+        n, ref = tr.index(uid), tr.index(terms.leader_id)
+        gone = min(lost.get(uid, math.inf), lost.get(terms.leader_id, math.inf))
+        for k in range(len(tr.t_s)):
+            if float(tr.t_s[k]) >= gone - _T_EPS:
+                break
+            leader = tr.state(k, ref)
+            sx, sy = hz.slot_position(leader, terms.slot_m)
+            slot_err[k, n] = math.hypot(tr.pos_m[k, n, 0] - sx, tr.pos_m[k, n, 1] - sy)
+            alt_err[k, n] = tr.pos_m[k, n, 2] - (leader.h_m + terms.d_m)
+    return {"slot_error_m": slot_err, "altitude_error_m": alt_err}
+
+
+def formation_summaries(tr: Trajectories, fs: Any, fe: Mapping[str, np.ndarray], settled: np.ndarray,
+                        pairs: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
+    """Per formation of a multi-formation swarm: its leader, members, what it follows, the
+    largest and RMS slot error and the largest altitude error of its UAVs over the `settled`
+    samples (its followers', and its leader's formation-level slot if it follows), and the
+    smallest 3D distance inside it; beside them the smallest distance between two UAVs
+    of different formations."""
+    out: dict[str, Any] = {}
+    of = {u: fs.formation_of(u).id for u in tr.ids}
+
+    def mins(same: bool, fid: str | None = None) -> float:
+        ds = [p["min_distance_m"] for key, p in pairs.items()
+              for a, b in [map(int, key.split("-"))]
+              if (of[a] == of[b]) == same and (fid is None or of[a] == fid)]
+        return min(ds, default=math.inf)
+
+    for f in fs.formations:
+        cols = [tr.index(u) for u in f.members if u in tr.ids]
+        slot = fe["slot_error_m"][settled][:, cols]
+        alt = fe["altitude_error_m"][settled][:, cols]
+        ok = np.isfinite(slot).any()
+        out[f.id] = {
+            "leader": f.leader_id, "members": list(f.members), "follows": f.follows,
+            "max_formation_error_m": float(np.nanmax(slot)) if ok else None,
+            "rms_formation_error_m": float(np.sqrt(np.nanmean(slot**2))) if ok else None,
+            "max_altitude_error_m": float(np.nanmax(np.abs(alt))) if np.isfinite(alt).any() else None,
+            "min_distance_inside_m": mins(True, f.id),
+        }
+    return {"formations": out, "min_distance_between_formations_m": mins(False),
+            "min_distance_inside_formations_m": mins(True)}
+
+
 def _matched_errors(tr: Trajectories, k: int, lid: int, lost: Mapping[int, float], *, shape: str,
                     spacing_m: float, offsets: Mapping, spare: int, slot_err: np.ndarray,
                     alt_err: np.ndarray) -> None:

@@ -23,6 +23,7 @@ from onboard.core import horizontal as hz
 from onboard.core.controller import ControlOutput, FlightController
 from onboard.core.delay import DelayLine
 from onboard.core.estimator import OwnStateEstimator
+from onboard.core.formations import MAIN, Deconflictor, FormationSet
 from onboard.core.graph import FormationGraph
 from onboard.core.hazards import AirframeTrack, Hazard, LostLinkModel
 from onboard.core.measurements import AirspeedMeas, BaroAltitude, GpsFix, HeadingMeas, TrafficReport
@@ -197,6 +198,7 @@ class AgentCore:
         neighbour_delay_ticks: int = 0,
         predict_neighbours: bool = True,
         peer_failsafe_delay_s: dict[int, float] | None = None,
+        formations: FormationSet | None = None,
     ) -> None:
         """neighbour_delay_ticks: the lockstep delay model of issue 4 (it models delay, it is
         not the network): peers' states reach the law that many control ticks after they
@@ -204,8 +206,20 @@ class AgentCore:
         (the agent's delay compensation; off only to show the uncompensated law);
         peer_failsafe_delay_s: per peer, how long its autopilot flies the last setpoint after
         its agent falls silent (`LostLinkModel.failsafe_delay_s`; default 1 s, the stand-in;
-        an ArduPlane's forced attitude lapses after its GUIDED_TIMEOUT, 3 s)."""
+        an ArduPlane's forced attitude lapses after its GUIDED_TIMEOUT, 3 s);
+        formations: the swarm's formations (`onboard.core.formations`, zenflock's extension
+        of Assumption 2). None or a single formation: the paper's one formation on `graph`.
+        Several: this UAV flies the law of its level (`_formation_level`): a follower Eqs.
+        18-21 and its slot inside its own formation, the leader of a following formation the
+        same one level up (the leaders' graph, the lead leader as the paper's leader N+1,
+        D_F as d_i, its formation-level slot), a lead leader its command; every UAV avoids
+        every UAV outside its own formation's followers."""
         self.uav_id = uav_id
+        self.formations = formations if formations is not None and not formations.is_single else None
+        self.formation_id = MAIN
+        self.fixed_slot: tuple[float, float] | None = None
+        if self.formations is not None:
+            graph, formation = self._formation_level(self.formations, uav_id, formation)
         self.graph = graph
         self.airframe = airframe
         self.safety = safety
@@ -214,6 +228,17 @@ class AgentCore:
             uav_id=uav_id, graph=graph, vertical=vertical, formation=formation,
             guidance=guidance, safety=safety, avoidance=avoidance,
         )
+        self.deconflictor: Deconflictor | None = None
+        if self.formations is not None:
+            fs = self.formations
+            own_f = fs.formation_of(uav_id)
+            ctl = self.controller
+            ctl.n_all = len(fs.uav_ids)
+            ctl.exempt = frozenset(own_f.followers) if uav_id == own_f.leader_id else frozenset()
+            if own_f.is_lead and uav_id == own_f.leader_id:
+                ctl.group_footprint = self._group_footprint(fs, own_f.id)
+                if len(fs.groups()) > 1:
+                    self.deconflictor = Deconflictor.for_set(fs, margin_m=2.0 * vertical.safe_radius_m)
         self.estimator = OwnStateEstimator.for_models(sensors, wind)
         self.neighbours = NeighbourTable(max_age_s=neighbour_max_age_s, predict=predict_neighbours)
         self._peer_delay: DelayLine[list[tuple]] | None = DelayLine(neighbour_delay_ticks) if neighbour_delay_ticks > 0 else None
@@ -254,12 +279,56 @@ class AgentCore:
             "geofence_breaches": 0,
             "measurements": 0, "rejected_measurements": 0, "states_used": 0,
             "ticks": 0, "ticks_with_all_neighbours": 0, "leader_changes": 0, "leader_adoptions": 0,
+            "deconfliction_ticks": 0,
         }
+        self.deconfliction_m = 0.0  # the lead leader's altitude adjustment now (m, up)
+
+    def _formation_level(self, fs: FormationSet, uav_id: int,
+                         formation: FormationParams) -> tuple[FormationGraph, FormationParams]:
+        """(law graph, formation parameters) of uav_id's level in a multi-formation swarm.
+
+        The leader of a following formation F: the group's leaders' graph with the lead
+        leader as its leader, the formation-level offsets D_G as the d_j of Eq. 19 and the
+        fixed slot F.slot_m in the lead leader's frame. Everyone else: its own formation's
+        graph, shape, spacing and offsets d_i (a lead leader leads it)."""
+        f = fs.formation_of(uav_id)
+        self.formation_id = f.id
+        if uav_id == f.leader_id and not f.is_lead:
+            lead = fs.get(f.follows)  # type: ignore[arg-type]
+            offsets = {fs.get(g).leader_id: fs.get(g).altitude_offset_m for g in fs.group_of(lead.id)
+                       if g != lead.id}
+            self.fixed_slot = f.slot_m
+            return fs.leaders_graph(lead.id), dataclasses.replace(formation, altitude_offsets_m=offsets)
+        return f.graph(), dataclasses.replace(formation, shape=f.shape, spacing_m=f.spacing_m,
+                                              altitude_offsets_m=dict(f.altitude_offsets))
+
+    @staticmethod
+    def _group_footprint(fs: FormationSet, lead_fid: str) -> tuple[tuple[float, float], ...]:
+        """Slot points (along_m, right_m) in the lead leader's frame of the formations that
+        follow lead_fid: each one's leader slot and its followers' slots around it."""
+        pts: list[tuple[float, float]] = []
+        for fid in fs.group_of(lead_fid)[1:]:
+            f = fs.get(fid)
+            ax, ay = f.slot_m
+            pts.append((ax, ay))
+            for k in range(len(f.followers)):
+                sx, sy = slot_offset(k, f.spacing_m)
+                pts.append((ax + sx, ay + sy))
+        return tuple(pts)
 
     # ------------------------------------------------------------------ inputs
     @property
     def is_leader(self) -> bool:
         return self.leader_id == self.uav_id
+
+    @property
+    def serves_leader_key(self) -> bool:
+        """True when this UAV answers cmd/leader: it leads, and (several formations) its
+        formation is the one the key addresses, the first lead formation by id."""
+        if not self.is_leader:
+            return False
+        fs = self.formations
+        return fs is None or self.formation_id == fs.groups()[0][0]
 
     def on_measurement(self, m: Measurement) -> None:
         """Queue a sensor measurement; it is applied at the next `estimate`."""
@@ -484,8 +553,9 @@ class AgentCore:
         restarted former leader does not lead twice. If no peer names one, the scenario's
         leader stands. A peer naming a different live leader later also corrects a split
         view (the same rule)."""
+        members = self.graph.uav_ids  # only this UAV's own graph names its leader (several formations)
         claims = [lid for uid, lid in self.peer_leader.items() if uid not in self.neighbours.lost
-                  and (lid == self.uav_id or lid in self.neighbours.entries)]
+                  and (lid == self.uav_id or lid in self.neighbours.entries) and uid in members and lid in members]
         if not claims:
             return
         best = max(sorted(set(claims)), key=claims.count)
@@ -498,7 +568,8 @@ class AgentCore:
 
         The lead is sticky: it passes only when the UAV holding it is lost, never back.
         """
-        live = [u for u in self.live_ids() if u not in self.neighbours.lost]
+        members = self.graph.uav_ids  # the lead passes inside this UAV's own graph
+        live = [u for u in self.live_ids() if u not in self.neighbours.lost and u in members]
         if self.leader_id not in live and live:
             self.leader_id = min(live)
             self.counters["leader_changes"] += 1
@@ -628,17 +699,22 @@ class AgentCore:
             live_followers = [u for u in self.live_ids() if u != leader_id and u not in lost]
         hazards = self.hazards(t_s)
         self.hazards_now = hazards
+        if self.is_leader and self.deconflictor is not None:
+            cmd = self.deconflicted(t_s, cmd, own, peers)
         if self.is_leader:
             # called on every tick, hazards or not: a tick without one ends the separation,
             # so the next hazard starts a new one (with its turn hold) from the course flown then
             cmd = self.hazard_separation(cmd, own, hazards, peers)
         if self.lost_policy == "avoid" and (self.tracks or self.blocks):
             self._update_blocks(leader_state, hazards, len(live_followers))
-        plan = self.slot_plan.update(leader_id=self.leader_id, followers=live_followers, blocked=self.blocks,
-                                     spacing_m=self.controller.formation.spacing_m,
-                                     clearance_m=2.0 * self.controller.vertical.safe_radius_m + 1.0)
-        k = plan.get(self.uav_id)
-        slot = slot_offset(k, self.controller.formation.spacing_m) if k is not None else None
+        if self.fixed_slot is not None:  # a following formation's leader: its formation-level slot
+            slot: tuple[float, float] | None = self.fixed_slot
+        else:
+            plan = self.slot_plan.update(leader_id=self.leader_id, followers=live_followers, blocked=self.blocks,
+                                         spacing_m=self.controller.formation.spacing_m,
+                                         clearance_m=2.0 * self.controller.vertical.safe_radius_m + 1.0)
+            k = plan.get(self.uav_id)
+            slot = slot_offset(k, self.controller.formation.spacing_m) if k is not None else None
         out = self.controller.step(
             t_s=t_s, own=own, peers=peers, leader_id=self.leader_id, command=cmd,
             obstacles=self.sensed_obstacles(t_s), live_followers=live_followers,
@@ -653,6 +729,28 @@ class AgentCore:
         self._last_setpoint = out.setpoint
         self.last_output = out
         return out
+
+    def deconflicted(self, t_s: float, cmd: LeaderCommand, own: KinematicState,
+                     peers: Mapping[int, KinematicState]) -> LeaderCommand:
+        """A lead leader's command with the deconfliction between groups applied
+        (`formations.Deconflictor`, zenflock's extension): its altitude raised or lowered
+        by this group's resolution, from the lead leaders' states it has (its own and the
+        usable peers'). A group whose lead leader is not heard is left out of the update."""
+        fs = self.formations
+        assert fs is not None and self.deconflictor is not None
+        leads: dict[str, tuple[float, float, float, float, float]] = {}
+        for group in fs.groups():
+            lid = fs.get(group[0]).leader_id
+            st = own if lid == self.uav_id else peers.get(lid)
+            if st is not None:
+                leads[group[0]] = (st.x_m, st.y_m, st.h_m, st.vx_mps, st.vy_mps)
+        dz = self.deconflictor.update(t_s, leads).get(self.formation_id, 0.0)
+        self.deconfliction_m = dz
+        if dz == 0.0:
+            return cmd
+        self.counters["deconfliction_ticks"] += 1
+        return LeaderCommand(altitude_m=cmd.altitude_m + dz, heading_deg=cmd.heading_deg,
+                             airspeed_mps=cmd.airspeed_mps, waypoint=cmd.waypoint)
 
     def _track_leader_turn(self, leader: KinematicState | None) -> None:
         """Turn rate (deg/s) of the leader from its course history (`LeaderTurnTracker`)."""

@@ -92,6 +92,18 @@ class FlightController:
         self._slots: dict[int, tuple[float, float]] = {}
         self._footprint_key: tuple | None = None
         self._footprint_pts: tuple[tuple[float, float], ...] = ((0.0, 0.0),)
+        # Formations of formations (`onboard.core.formations`; zenflock's extension), set by
+        # AgentCore; the defaults are the paper's one formation on `graph`:
+        #: N_all of Eq. 10: the swarm's size (default: the graph's ids)
+        self.n_all: int | None = None
+        #: the UAVs this one's avoidance does not react to. None: the paper's one formation
+        #: (the leader reacts to none of its followers, a follower to everyone); a set: a
+        #: formation's leader is unaffected by its own followers (Assumption 2) and avoids
+        #: every other UAV, a follower avoids everyone (the empty set)
+        self.exempt: frozenset[int] | None = None
+        #: slot points (along_m, right_m) in the leader's frame of the formations that follow
+        #: this (lead) leader's: the group's footprint, steered clear of obstacles as one body
+        self.group_footprint: tuple[tuple[float, float], ...] = ()
 
     # ------------------------------------------------------------------ helpers
     def offset_of(self, uav_id: int, leader_id: int) -> float:
@@ -118,7 +130,7 @@ class FlightController:
         if self._footprint_key != key:
             self._footprint_key = key
             slots = hz.slot_offsets(followers, shape=self.formation.shape, spacing_m=self.formation.spacing_m)
-            self._footprint_pts = ((0.0, 0.0), *(slots[u] for u in sorted(slots)))
+            self._footprint_pts = ((0.0, 0.0), *(slots[u] for u in sorted(slots)), *self.group_footprint)
         return self._footprint_pts
 
     # ------------------------------------------------------------------ step
@@ -190,8 +202,12 @@ class FlightController:
         n_apf = 0
         if self.avoidance == "composite":
             own_id = own.uav_id
-            others = [] if is_leader else [(uid, s.h_m, (s.x_m, s.y_m)) for uid, s in peers.items()
-                                           if uid != own_id]
+            ex = self.exempt
+            if ex is None:
+                others = [] if is_leader else [(uid, s.h_m, (s.x_m, s.y_m)) for uid, s in peers.items()
+                                               if uid != own_id]
+            else:
+                others = [(uid, s.h_m, (s.x_m, s.y_m)) for uid, s in peers.items() if uid != own_id and uid not in ex]
             others += [(h.state.uav_id, h.state.h_m, (h.state.x_m, h.state.y_m)) for h in hazards]
             n_apf = len(others)
             if others:
@@ -199,7 +215,7 @@ class FlightController:
                 # airframes included), not the states at hand, so a stale or missing peer drops
                 # its own pair term and leaves the others' unchanged (an aircraft outside the
                 # scenario, should one be known, still counts)
-                n_all = max(len(self.graph.uav_ids), n_apf + 1)
+                n_all = max(self.n_all or len(self.graph.uav_ids), n_apf + 1)
                 f_ca = apf_force_on(own.uav_id, own.h_m, (own.x_m, own.y_m), others, n_all, self.vertical)
                 ah += f_ca
         ah = max(-self.vertical.max_accel_mps2, min(self.vertical.max_accel_mps2, ah))
@@ -236,8 +252,14 @@ class FlightController:
                 vertical_margin_m=self.vertical.safe_height_m, influence_m=g.follower_obstacle_influence_m,
             )
         nbr = (0.0, 0.0)
-        if self.avoidance != "off" and not is_leader:
-            nbr = hz.neighbour_accel(own, peers, params=g, safe_height_m=self.vertical.safe_height_m)
+        if self.avoidance != "off":
+            if self.exempt is None:
+                if not is_leader:
+                    nbr = hz.neighbour_accel(own, peers, params=g, safe_height_m=self.vertical.safe_height_m)
+            else:
+                near = {u: s for u, s in peers.items() if u not in self.exempt} if self.exempt else peers
+                if near:
+                    nbr = hz.neighbour_accel(own, near, params=g, safe_height_m=self.vertical.safe_height_m)
         if self.avoidance != "off" and hazards:
             ha = hz.hazard_accel(own, hazards, params=g, safe_height_m=self.vertical.safe_height_m)
             nbr = (nbr[0] + ha[0], nbr[1] + ha[1])

@@ -28,13 +28,13 @@ import numpy as np
 
 from onboard.core.agent_core import AgentCore
 from onboard.core.estimator import OwnStateEstimator
-from onboard.core.graph import FormationGraph
 from onboard.core.measurements import GpsFix
 from onboard.core.types import KinematicState
 from sim_bridge.plant import AirframeState
 from sim_bridge.sensors import SensorSuite
 from zenflock import keys
 from zenflock import messages as msgs
+from zenflock.agent_io import core_for
 from zenflock.bench.measure import Dist, spread
 from zenflock.bench.scenarios import AIRSPEED_MPS, v_scenario
 
@@ -48,14 +48,7 @@ def _truth(uav_id: int, x0: float, y0: float, h0: float, t_s: float) -> Kinemati
 
 def make_core(n_uavs: int) -> tuple[AgentCore, Any]:
     sc = v_scenario(n_uavs)
-    graph = FormationGraph(sc.leader_id, sc.uav_ids, sc.edges)
-    core = AgentCore(
-        uav_id=OWN_ID, graph=graph, vertical=sc.vertical, formation=sc.formation, guidance=sc.guidance,
-        safety=sc.safety, airframe=sc.airframe, sensors=sc.sensors, wind=sc.wind,
-        initial_command=sc.leader_command.to_core(), control_period_s=1.0 / sc.control_rate_hz,
-        neighbour_max_age_s=sc.neighbour_max_age_s,
-    )
-    return core, sc
+    return core_for(sc, OWN_ID), sc  # the agents' own way of building a core
 
 
 def control_step(neighbours: int, *, iterations: int = 2000, warmup: int = 100, seed: int = 1) -> dict[str, Any]:
