@@ -34,14 +34,15 @@ def core_for(sc: Any, uav_id: int, **kw: Any) -> Any:
         uav_id=uav_id, graph=FormationGraph(sc.leader_id, sc.uav_ids, sc.edges), vertical=sc.vertical,
         formation=sc.formation, guidance=sc.guidance, safety=sc.safety, airframe=sc.airframe, sensors=sc.sensors,
         wind=sc.wind, initial_command=cmd.to_core(), control_period_s=1.0 / sc.control_rate_hz,
-        neighbour_max_age_s=sc.neighbour_max_age_s, formations=fs, **kw,
+        neighbour_max_age_s=sc.neighbour_max_age_s, formations=fs, deconfliction=sc.deconfliction, **kw,
     )
 
 
 def own_state_message(core: Any, *, seq: int, valid: bool = True) -> msgs.State:
     """The State an agent publishes after its estimate: the core's own estimate (invalid
     when `valid` is False or the estimate is), its role, covariance diagonal, heading and
-    airspeed estimates where finite, and whom it takes for the leader."""
+    airspeed estimates where finite, whom it takes for the leader and, in a swarm of several
+    formations, its formation's id (None in a single-formation swarm: today's payload)."""
     own = core.own
     est = core.estimator
     return msgs.from_kinematic(
@@ -49,7 +50,7 @@ def own_state_message(core: Any, *, seq: int, valid: bool = True) -> msgs.State:
         cov_diag=est.covariance_diag(),  # type: ignore[arg-type]
         heading_deg=est.heading_deg if math.isfinite(est.heading_deg) else None,
         airspeed_mps=est.airspeed_mps if math.isfinite(est.airspeed_mps) and est.airspeed_mps >= 0 else None,
-        seq=seq, leader_id=core.leader_id,
+        seq=seq, leader_id=core.leader_id, formation=None if core.formations is None else core.formation_id,
     )
 
 

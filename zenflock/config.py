@@ -57,6 +57,7 @@ from zenflock.errors import ConfigError, SchemaError
 from zenflock.frames import GeodeticOrigin
 from zenflock.params import (
     AirframeParams,
+    DeconflictionParams,
     FormationParams,
     FormationShape,
     GuidanceParams,
@@ -263,6 +264,8 @@ class Scenario:
     sensors: SensorParams = field(default_factory=SensorParams, metadata={"doc": "sensor noise and rates"})
     wind: WindParams = field(default_factory=WindParams, metadata={"doc": "wind"})
     safety: SafetyParams = field(default_factory=SafetyParams, metadata={"doc": "safety criteria"})
+    deconfliction: DeconflictionParams = field(default_factory=DeconflictionParams, metadata={
+        "doc": "deconfliction between groups of formations (docs/formations.md)"})
     edges: tuple[tuple[int, int], ...] | None = param(
         None, lo=1, hi=254, doc="bidirectional links [i, j]; normalised (i < j, sorted); default complete. Refused "
                                 "with [[formations]], where it is resolved to the swarm's communication graph "

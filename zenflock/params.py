@@ -94,6 +94,17 @@ class GuidanceParams:
 
 
 @dataclass(frozen=True, slots=True)
+class DeconflictionParams:
+    """Deconfliction between groups of formations (zenflock's extension, beyond the paper;
+    `onboard.core.formations.Deconflictor`): coordinated vertical layers taken before two
+    groups meet, computed alike by every lead leader from the lead leaders' states."""
+
+    enabled: bool = param(True, doc="lead leaders deconflict their groups (only with several groups and avoidance on)")
+    lookahead_s: float = param(40.0, unit="s", lo=0.0, hi=600.0, doc="a predicted closest approach this soon starts a resolution")
+    vertical_gap_m: float = param(15.0, unit="m", lo=0.0, hi=1000.0, doc="vertical gap between the two groups' layers (each moves half of it)")
+
+
+@dataclass(frozen=True, slots=True)
 class AirframeParams:
     """Point-mass fixed-wing airframe and its autopilot stand-in limits (Sec. VI-A)."""
 

@@ -31,6 +31,7 @@ from onboard.core.slots import SlotPlan, slot_offset
 from onboard.core.types import AccelSetpoint, KinematicState, LeaderCommand, Obstacle
 from zenflock.params import (
     AirframeParams,
+    DeconflictionParams,
     FormationParams,
     GuidanceParams,
     SafetyParams,
@@ -199,6 +200,7 @@ class AgentCore:
         predict_neighbours: bool = True,
         peer_failsafe_delay_s: dict[int, float] | None = None,
         formations: FormationSet | None = None,
+        deconfliction: DeconflictionParams | None = None,
     ) -> None:
         """neighbour_delay_ticks: the lockstep delay model of issue 4 (it models delay, it is
         not the network): peers' states reach the law that many control ticks after they
@@ -213,7 +215,9 @@ class AgentCore:
         18-21 and its slot inside its own formation, the leader of a following formation the
         same one level up (the leaders' graph, the lead leader as the paper's leader N+1,
         D_F as d_i, its formation-level slot), a lead leader its command; every UAV avoids
-        every UAV outside its own formation's followers."""
+        every UAV outside its own formation's followers; deconfliction: how lead leaders of
+        several groups deconflict them (default DeconflictionParams(); never with avoidance
+        "off")."""
         self.uav_id = uav_id
         self.formations = formations if formations is not None and not formations.is_single else None
         self.formation_id = MAIN
@@ -237,8 +241,12 @@ class AgentCore:
             ctl.exempt = frozenset(own_f.followers) if uav_id == own_f.leader_id else frozenset()
             if own_f.is_lead and uav_id == own_f.leader_id:
                 ctl.group_footprint = self._group_footprint(fs, own_f.id)
-                if len(fs.groups()) > 1:
-                    self.deconflictor = Deconflictor.for_set(fs, margin_m=2.0 * vertical.safe_radius_m)
+                ctl.turn_limit = self.group_turn_limit(ctl.group_footprint, airframe)
+                dc = deconfliction or DeconflictionParams()
+                if len(fs.groups()) > 1 and dc.enabled and avoidance != "off":  # "off": no avoidance of any kind
+                    self.deconflictor = Deconflictor.for_set(fs, lookahead_s=dc.lookahead_s,
+                                                             vertical_gap_m=dc.vertical_gap_m,
+                                                             margin_m=2.0 * vertical.safe_radius_m)
         self.estimator = OwnStateEstimator.for_models(sensors, wind)
         self.neighbours = NeighbourTable(max_age_s=neighbour_max_age_s, predict=predict_neighbours)
         self._peer_delay: DelayLine[list[tuple]] | None = DelayLine(neighbour_delay_ticks) if neighbour_delay_ticks > 0 else None
@@ -301,6 +309,24 @@ class AgentCore:
             return fs.leaders_graph(lead.id), dataclasses.replace(formation, altitude_offsets_m=offsets)
         return f.graph(), dataclasses.replace(formation, shape=f.shape, spacing_m=f.spacing_m,
                                               altitude_offsets_m=dict(f.altitude_offsets))
+
+    @staticmethod
+    def group_turn_limit(points: tuple[tuple[float, float], ...],
+                         airframe: AirframeParams) -> tuple[float, float] | None:
+        """(max turn rate rad/s, max turn-rate change rad/s^2) of a lead leader whose group
+        has slot points (along_m, right_m) beyond its own formation, None without any.
+
+        In a turn at rate omega a slot r = |right_m| to the side flies omega r faster or
+        slower than the leader: omega <= min(yaw-rate limit, (v_max - v)/r, (v - v_min)/r)
+        keeps both within the airframe's envelope (v = cruise), and omega may change by at
+        most a_along / r per second, the rate at which that slot can change its speed."""
+        r = max((abs(p[1]) for p in points), default=0.0)
+        if r <= 0.0:
+            return None
+        a = airframe
+        v = a.airspeed_nominal_mps
+        w_max = min(math.radians(a.yaw_rate_limit_dps), (a.airspeed_max_mps - v) / r, (v - a.airspeed_min_mps) / r)
+        return max(w_max, 0.0), a.accel_along_limit_mps2 / r
 
     @staticmethod
     def _group_footprint(fs: FormationSet, lead_fid: str) -> tuple[tuple[float, float], ...]:

@@ -104,6 +104,10 @@ class FlightController:
         #: slot points (along_m, right_m) in the leader's frame of the formations that follow
         #: this (lead) leader's: the group's footprint, steered clear of obstacles as one body
         self.group_footprint: tuple[tuple[float, float], ...] = ()
+        #: (max turn rate rad/s, max turn-rate change rad/s^2) of a lead leader whose group
+        #: is wider than its own formation (`AgentCore`): None = the paper's leader, unlimited
+        self.turn_limit: tuple[float, float] | None = None
+        self._turn_prev: tuple[float, float] | None = None  # (t_s, turn rate rad/s) last flown
 
     # ------------------------------------------------------------------ helpers
     def offset_of(self, uav_id: int, leader_id: int) -> float:
@@ -224,6 +228,8 @@ class FlightController:
         slot_err = None
         if is_leader or leader_state is None:
             track = hz.leader_accel(own, command, params=g, airspeed_mps=airspeed_mps)
+            if is_leader and self.turn_limit is not None:
+                track = self._limited_turn(own, track, t_s)
         else:
             key = (tuple(followers), self.formation.shape, self.formation.spacing_m)
             if self._slot_key != key:  # slots change only with the live set or the formation
@@ -280,6 +286,28 @@ class FlightController:
             hazards=len(hazards),
         )
         return ControlOutput(AccelSetpoint(stamp_s=t_s, ax_mps2=ax, ay_mps2=ay, ah_mps2=ah), diag)
+
+    def _limited_turn(self, own: KinematicState, track: tuple[float, float], t_s: float) -> tuple[float, float]:
+        """A lead leader's course-keeping acceleration (m/s^2, ENU) with its turn rate
+        omega = a_n / V limited to |omega| <= w_max and |d omega / dt| <= alpha
+        (`turn_limit`): the group's outermost slot, r m to the side, must change its speed
+        by omega r in a turn, which the airframe's envelope and along-track acceleration
+        limit (zenflock's extension: the paper's formation is 10 m wide). The along-track
+        part is kept; obstacle avoidance is added after this, unlimited."""
+        assert self.turn_limit is not None
+        w_max, alpha = self.turn_limit
+        speed = max(own.ground_speed_mps, 1.0)
+        f, r = hz.forward_right(own.heading_deg)
+        a_t = track[0] * f[0] + track[1] * f[1]
+        w = (track[0] * r[0] + track[1] * r[1]) / speed
+        w = max(-w_max, min(w_max, w))
+        if self._turn_prev is not None and t_s > self._turn_prev[0]:
+            t0, w0 = self._turn_prev
+            step = alpha * (t_s - t0)
+            w = max(w0 - step, min(w0 + step, w))
+        self._turn_prev = (t_s, w)
+        a_n = w * speed
+        return a_t * f[0] + a_n * r[0], a_t * f[1] + a_n * r[1]
 
     def _altitude_hold(self, own: KinematicState, target_m: float) -> float:
         """Altitude hold with a climb-rate limit: vh_des = clip(kp/kd (h* - h)), ah = kd (vh_des - vh)."""
