@@ -1,8 +1,8 @@
 """`zenflock-gcs`: the ground station command line (a Zenoh client of the router).
 
     zenflock-gcs [--keys DIR | --insecure | --config F.json5] [--connect EP] [--swarm ID] [--scenario S] COMMAND
-      status [--json]                     one row per UAV (liveliness + state + status)
-      watch [--rate HZ] [--once]          live view (positions, separations, alerts)
+      status [--json]                     one row per UAV (liveliness + state + status), by formation
+      watch [--rate HZ] [--once]          live view (positions, separations, slot errors, alerts)
       leader [--altitude M] [--heading DEG] [--airspeed MPS] [--goto X,Y]
       formation --shape {triangle,v} --spacing M [--offset ID=M ...]
       hold | rtl | resume
@@ -24,7 +24,8 @@ sent, naming the identity and the one to use (exit 2).
 
 Frame: local ENU (x east, y north, h up) in metres, headings degrees clockwise from north.
 `--scenario` (a shipped name or a TOML file) gives the limits commands are checked
-against and the default swarm id. Exit codes: 0 accepted / done, 1 rejected (locally or
+against, the default swarm id and, with several formations, the formations whose slot
+errors status and watch compute (`ground_station.formation_view`). Exit codes: 0 accepted / done, 1 rejected (locally or
 by an agent), no reply or no router, 2 bad argument or scenario (the message names it).
 Expected errors print one line on stderr, never a traceback.
 """
@@ -101,7 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--identity", default=None, choices=("gcs", "observer", "replay"),
                    help="certificate to use (default: gcs; record: observer; replay: replay)")
     p.add_argument("--swarm", default=None, help=f"swarm id (default: the scenario's, else {DEFAULT_SWARM!r})")
-    p.add_argument("--scenario", default=None, help="shipped scenario name or TOML file: limits and swarm id")
+    p.add_argument("--scenario", default=None, help="shipped scenario name or TOML file: limits, swarm id, formations")
     p.add_argument("--timeout", type=_positive, default=2.0, metavar="S", help="reply timeout (s), default 2")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -288,17 +289,40 @@ def _stop_event() -> asyncio.Event:
     return stop
 
 
-def _status_table(rows: Sequence[Any]) -> str:
-    head = (f"{'id':>3} {'role':<8} {'alive':<5} {'leader':>6} {'x_m':>9} {'y_m':>9} {'h_m':>7} "
-            f"{'v_mps':>5} {'hdg':>5} {'age_s':>6} {'health':<8} {'mode':<10}")
-    lines = [head]
-    for r in rows:
-        alive = "?" if r.alive is None else ("yes" if r.alive else "NO")
-        lines.append(
-            f"{r.uav_id:>3} {r.role or '-':<8} {alive:<5} {r.leader_id or '-':>6} {fmt_opt(r.x_m):>9} "
+def _status_line(r: Any, *, slot: bool) -> str:
+    alive = "?" if r.alive is None else ("yes" if r.alive else "NO")
+    # grouped by formation: a formation's leader is its leader, also when it follows another's
+    role = "leader" if slot and r.formation_leader_id == r.uav_id else r.role
+    line = (f"{r.uav_id:>3} {role or '-':<8} {alive:<5} {r.leader_id or '-':>6} {fmt_opt(r.x_m):>9} "
             f"{fmt_opt(r.y_m):>9} {fmt_opt(r.h_m):>7} {fmt_opt(r.airspeed_mps):>5} "
             f"{fmt_opt(r.heading_deg, '.0f'):>5} {fmt_opt(r.state_age_s, '.2f'):>6} {r.health or '-':<8} "
             f"{r.mode or '-':<10}")
+    return line + (f" {fmt_opt(r.slot_error_m, '.2f'):>6}" if slot else "")
+
+
+def status_table(rows: Sequence[Any], *, formations: Any = None, colour: bool = False) -> str:
+    """The `status` table: one line per UAV; in a swarm of several formations (rows with a
+    `formation`) grouped by formation, each headed by its leader (and what it follows) and
+    with each UAV's slot error (m), coloured by formation when `colour`."""
+    head = (f"{'id':>3} {'role':<8} {'alive':<5} {'leader':>6} {'x_m':>9} {'y_m':>9} {'h_m':>7} "
+            f"{'v_mps':>5} {'hdg':>5} {'age_s':>6} {'health':<8} {'mode':<10}")
+    if not any(r.formation is not None for r in rows):
+        return "\n".join([head, *(_status_line(r, slot=False) for r in rows)])
+    from ground_station.formation_view import ansi_colour
+
+    groups: dict[str, list[Any]] = {}
+    for r in rows:
+        groups.setdefault(r.formation or "?", []).append(r)
+    follows = {f.id: f.follows for f in formations.formations} if formations is not None else {}
+    lines = [head + f" {'slot_m':>6}"]
+    for fid, members in sorted(groups.items()):
+        leader = next((r.formation_leader_id for r in members if r.formation_leader_id is not None), None)
+        what = f"follows {follows[fid]}" if follows.get(fid) else ("lead" if fid in follows else "")
+        title = f"formation {fid}  leader {leader if leader is not None else '?'}" + (f"  ({what})" if what else "")
+        lines.append(ansi_colour(title, fid, groups) if colour else title)
+        for r in members:
+            line = _status_line(r, slot=True)
+            lines.append(ansi_colour(line, fid, groups) if colour else line)
     return "\n".join(lines)
 
 
@@ -320,7 +344,7 @@ async def _run_network(ns: argparse.Namespace, limits: Limits, swarm: str) -> in
             elif not rows:
                 print(f"no UAV seen in swarm {swarm!r}")
             else:
-                print(_status_table(rows))
+                print(status_table(rows, formations=limits.formations, colour=sys.stdout.isatty()))
             return 0 if rows else 1
         if cmd == "watch":
             from ground_station.watch import watch

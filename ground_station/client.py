@@ -35,6 +35,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ground_station.formation_view import formation_table, is_multi_formation
+from onboard.core.formations import FormationSet
 from zenflock import keys
 from zenflock.errors import CommandRejectedError, ConfigError, SchemaError, ZenflockError
 from zenflock.messages import (
@@ -165,6 +167,9 @@ class StatusRow:
     mode: str | None
     neighbour_ages_s: Mapping[int, float]
     notes: tuple[str, ...]
+    formation: str | None = None  # its formation (None: a single-formation swarm)
+    formation_leader_id: int | None = None  # its formation's leader (`formation_view`)
+    slot_error_m: float | None = None  # from its slot (m): computed with the scenario, else its Status's
 
     @property
     def position(self) -> tuple[float, float, float] | None:
@@ -177,9 +182,16 @@ class StatusRow:
         return self.h_m
 
 
-def status_rows(view: SwarmView, *, now: float | None = None) -> list[StatusRow]:
-    """The `status` table of a view (pure)."""
+def status_rows(view: SwarmView, *, now: float | None = None,
+                formations: FormationSet | None = None) -> list[StatusRow]:
+    """The `status` table of a view (pure); `formations`: the scenario's set of several
+    formations, if known (the slot errors, `ground_station.formation_view`)."""
     now = time.monotonic() if now is None else now
+    table = formation_table({u: v.state for u, v in view.uavs.items()},
+                            statuses={u: v.status for u, v in view.uavs.items()},
+                            alive={u: v.alive for u, v in view.uavs.items()}, formations=formations)
+    multi = is_multi_formation(table)
+    of = {u: r for r in table for u in r.members}
     rows = []
     for uid in view.ids():
         v = view.uavs[uid]
@@ -195,6 +207,9 @@ def status_rows(view: SwarmView, *, now: float | None = None) -> list[StatusRow]
             health=st.health if st else None, mode=st.mode if st else None,
             neighbour_ages_s=dict(st.neighbour_ages_s) if st else {},
             notes=tuple(st.notes) if st else (),
+            formation=of[uid].id if multi and uid in of else None,
+            formation_leader_id=of[uid].leader_id if uid in of else None,
+            slot_error_m=of[uid].slot_error_m.get(uid) if uid in of else None,
         ))
     return rows
 
@@ -390,7 +405,7 @@ class GroundStation:
         """One row per UAV known from liveliness, states or status replies: waits (at most
         `timeout_s`) for the live UAVs' states while querying their status."""
         await asyncio.gather(self.wait_for_states(timeout_s), self.query_status(timeout_s))
-        return status_rows(self.view)
+        return status_rows(self.view, formations=self.limits.formations)
 
     # ------------------------------------------------------------------ commands
     def next_seq(self) -> int:

@@ -8,6 +8,12 @@ means l < 2 r and |dh| <= dh_safe (both cylinders intersect: a near miss), "cont
 distance below safety.contact_radius_m. Formation error: each follower's horizontal
 distance from its slot (`onboard.core.horizontal.slot_offsets`) in the leader's frame.
 
+A swarm of several formations (states carrying `formation`, or a scenario with several):
+the UAV table is grouped by formation, each group headed by its leader, with each UAV's
+slot error, and coloured by formation on a terminal; the formation section gives every
+formation's leader and its UAVs' slot and altitude errors (`ground_station.formation_view`);
+leader disagreement is judged inside each formation. One formation shows as before.
+
 `render_frame` is pure (view in, text out); `watch` is the loop around it.
 """
 
@@ -20,7 +26,13 @@ import sys
 import time
 from typing import TextIO
 
-from ground_station.client import GroundStation, SwarmView, fmt_opt, status_rows
+from ground_station.client import GroundStation, StatusRow, SwarmView, fmt_opt, status_rows
+from ground_station.formation_view import (
+    FormationRow,
+    ansi_colour,
+    formation_table,
+    is_multi_formation,
+)
 from onboard.core import horizontal as hz
 from onboard.core.types import KinematicState
 from zenflock.validate import Limits
@@ -85,6 +97,28 @@ def formation_rows(view: SwarmView, limits: Limits) -> dict[int, tuple[float, fl
     return out
 
 
+def formations_of(view: SwarmView, limits: Limits) -> list[FormationRow]:
+    """The formations of a view (`formation_view.formation_table`), with the scenario's
+    formations when `limits` carries them."""
+    return formation_table({u: v.state for u, v in view.uavs.items()},
+                           statuses={u: v.status for u, v in view.uavs.items()},
+                           alive={u: v.alive for u, v in view.uavs.items()}, formations=limits.formations)
+
+
+def _leader_disagreements(view: SwarmView, groups: list[FormationRow]) -> list[str]:
+    """Inside each formation, the distinct leaders its live members' Status name (a
+    following formation's leader names the lead leader, outside it: not counted)."""
+    out = []
+    multi = is_multi_formation(groups)
+    for g in groups:
+        named = {st.leader_id for u in g.members if (v := view.uavs.get(u)) is not None and v.alive is not False
+                 and (st := v.status) is not None and st.leader_id is not None
+                 and (not multi or st.leader_id in g.members)}
+        if len(named) > 1:
+            out.append(f"LEADER DISAGREEMENT{f' in formation {g.id}' if multi else ''}: {sorted(named)}")
+    return out
+
+
 def alerts(view: SwarmView, limits: Limits, *, now: float) -> list[str]:
     """Human-readable alerts of a view, most severe first."""
     out: list[str] = []
@@ -114,11 +148,7 @@ def alerts(view: SwarmView, limits: Limits, *, now: float) -> list[str]:
             out.append(f"STALE NEIGHBOURS at uav {uid}: {', '.join(stale)}")
         if st.mode not in ("formation", ""):
             out.append(f"MODE uav {uid}: {st.mode}")
-    leaders = {view.uavs[u].status.leader_id for u in view.ids()  # type: ignore[union-attr]
-               if view.uavs[u].status is not None and view.uavs[u].alive is not False
-               and view.uavs[u].status.leader_id is not None}  # type: ignore[union-attr]
-    if len(leaders) > 1:
-        out.append(f"LEADER DISAGREEMENT: {sorted(leaders)}")
+    out += _leader_disagreements(view, formations_of(view, limits))
     return out
 
 
@@ -127,18 +157,28 @@ def render_frame(view: SwarmView, *, swarm: str, limits: Limits, now: float | No
     """One frame of the watch view as text (with an ANSI clear-screen prefix if `ansi`)."""
     now = time.monotonic() if now is None else now
     lid = view.leader_id()
+    groups = formations_of(view, limits)
+    multi = is_multi_formation(groups)
+    fids = [g.id for g in groups]
+    leaders = ("leaders=" + " ".join(f"{g.id}:{g.leader_id if g.leader_id is not None else '?'}" for g in groups)
+               if multi else f"leader={lid if lid is not None else '?'}")
     lines = [f"zenflock watch  swarm={swarm}  {time.strftime('%H:%M:%S')}  "
-             f"leader={lid if lid is not None else '?'}  uavs={len(view.ids())} alive={len(view.alive_ids())}"]
+             f"{leaders}  uavs={len(view.ids())} alive={len(view.alive_ids())}"]
     lines.append("")
     lines.append(f"{'id':>3} {'role':<8} {'alive':<5} {'x_m':>9} {'y_m':>9} {'h_m':>7} {'hdg':>5} "
-                 f"{'v_mps':>5} {'age_s':>5} {'health':<8} {'mode':<10} neighbour ages (s)")
-    for row in status_rows(view, now=now):
-        ages = " ".join(f"{n}:{a:.2f}" for n, a in sorted(row.neighbour_ages_s.items())) or "-"
-        alive = "?" if row.alive is None else ("yes" if row.alive else "NO")
-        lines.append(
-            f"{row.uav_id:>3} {row.role or '-':<8} {alive:<5} {fmt_opt(row.x_m):>9} {fmt_opt(row.y_m):>9} "
-            f"{fmt_opt(row.h_m):>7} {fmt_opt(row.heading_deg, '.0f'):>5} {fmt_opt(row.airspeed_mps):>5} "
-            f"{fmt_opt(row.state_age_s, '.2f'):>5} {row.health or '-':<8} {row.mode or '-':<10} {ages}")
+                 f"{'v_mps':>5} {'age_s':>5} {'health':<8} {'mode':<10} "
+                 + (f"{'slot_m':>6} " if multi else "") + "neighbour ages (s)")
+    rows = {r.uav_id: r for r in status_rows(view, now=now, formations=limits.formations)}
+    if not multi:
+        lines += [_uav_line(r, slot=False) for r in rows.values()]
+    for g in groups if multi else ():
+        follows = f", follows {g.follows}" if g.follows else ""
+        title = f"formation {g.id} (leader {g.leader_id if g.leader_id is not None else '?'}{follows})"
+        lines.append(ansi_colour(title, g.id, fids) if ansi else title)
+        for u in g.members:
+            if u in rows:
+                line = _uav_line(rows[u], slot=True)
+                lines.append(ansi_colour(line, g.id, fids) if ansi else line)
     pairs = pair_rows(view, limits)
     if pairs:
         lines.append("")
@@ -147,7 +187,20 @@ def render_frame(view: SwarmView, *, swarm: str, limits: Limits, now: float | No
         lines.append(f"{'pair':>7} {'d3_m':>8} {'l_m':>8} {'dh_m':>7}")
         for pair, d3, lr, dh, flag in pairs:
             lines.append(f"{pair:>7} {d3:>8.2f} {lr:>8.2f} {dh:>+7.2f}  {flag}")
-    form = formation_rows(view, limits)
+    form = {} if multi else formation_rows(view, limits)
+    for g in groups if multi else ():
+        if not g.slot_error_m:
+            continue
+        lines.append("")
+        follows = f", follows {g.follows}" if g.follows else ""
+        title = (f"formation {g.id} (leader {g.leader_id if g.leader_id is not None else '?'}{follows}): "
+                 "slot error / altitude error")
+        lines.append(ansi_colour(title, g.id, fids) if ansi else title)
+        for u, e_slot in sorted(g.slot_error_m.items()):
+            e_alt = g.altitude_error_m.get(u)
+            mark = " (reported)" if u in g.reported else ""
+            lines.append(f"{u:>7} {e_slot:>8.2f} m " + (f"{e_alt:>+7.2f} m" if e_alt is not None else f"{'-':>7}  ")
+                         + mark)
     if form:
         lines.append("")
         lines.append(f"formation {limits.formation.shape} spacing {limits.formation.spacing_m:g} m "
@@ -164,6 +217,16 @@ def render_frame(view: SwarmView, *, swarm: str, limits: Limits, now: float | No
     lines.extend(f"  ! {a}" for a in al)
     text = "\n".join(lines) + "\n"
     return (CLEAR + text) if ansi else text
+
+
+def _uav_line(row: StatusRow, *, slot: bool) -> str:
+    ages = " ".join(f"{n}:{a:.2f}" for n, a in sorted(row.neighbour_ages_s.items())) or "-"
+    alive = "?" if row.alive is None else ("yes" if row.alive else "NO")
+    role = "leader" if slot and row.formation_leader_id == row.uav_id else row.role  # its formation's
+    return (f"{row.uav_id:>3} {role or '-':<8} {alive:<5} {fmt_opt(row.x_m):>9} {fmt_opt(row.y_m):>9} "
+            f"{fmt_opt(row.h_m):>7} {fmt_opt(row.heading_deg, '.0f'):>5} {fmt_opt(row.airspeed_mps):>5} "
+            f"{fmt_opt(row.state_age_s, '.2f'):>5} {row.health or '-':<8} {row.mode or '-':<10} "
+            + (f"{fmt_opt(row.slot_error_m, '.2f'):>6} " if slot else "") + ages)
 
 
 async def watch(gs: GroundStation, *, rate_hz: float = 4.0, once: bool = False,

@@ -42,6 +42,8 @@ def _strategy(t: msgspec.inspect.Type) -> st.SearchStrategy[Any]:
         lo, hi = _bounds(t, FLOAT_LIMIT)
         return st.floats(min_value=lo, max_value=hi, allow_nan=False, allow_infinity=False)
     if isinstance(t, ins.StrType):
+        if t.pattern is not None:  # e.g. a formation id
+            return st.from_regex(t.pattern, fullmatch=True)
         return st.text(max_size=12)
     if isinstance(t, ins.LiteralType):
         return st.sampled_from(t.values)
@@ -118,4 +120,8 @@ SAMPLES: list[m.Message] = [
     m.ClockPong(uav_id=2, stamp_s=1797000000.25, t1_s=1797000000.125),
     m.LeaderAnnouncement(uav_id=2, stamp_s=30.0, leader_id=2, rule="lowest_live_id", epoch=1,
                          previous_leader_id=1),
+    # issue 16: a State of a swarm of several formations, a Status with the agent's slot error
+    msgspec.structs.replace(STATE, uav_id=5, leader_id=4, formation="B"),
+    m.Status(uav_id=5, stamp_s=3.0, role="follower", health="ok", loop=m.LoopStats(),
+             links=m.LinkFlags(autopilot=True, ground=True, leader_path=True), leader_id=4, slot_error_m=0.42),
 ]

@@ -31,7 +31,12 @@ recorder's channel schemas). The scenario files of `zenflock.config` reuse these
 (scripted commands, obstacles) and the same error wording.
 
 Schema versions: SimCommand/2 adds `effective_s`; a SimCommand without it is written as
-SimCommand/1, so /1 readers keep working and /1 messages round-trip as /1.
+SimCommand/1, so /1 readers keep working and /1 messages round-trip as /1. A reader that
+ignored effective_s would execute the command at the wrong time, hence the new version.
+An optional member that a reader may ignore without misreading the rest keeps the version:
+State/1's `formation` (issue 16; absent in a single-formation swarm, so its payloads are
+byte-identical to before, and a reader without it sees one flat swarm) and Status/1's
+`slot_error_m`.
 """
 
 import json
@@ -88,6 +93,8 @@ Airspeed = Annotated[float, quantity("m/s", "airspeed", ge=0.0)]
 Variance = Annotated[float, Meta(ge=0.0)]
 Cov7 = tuple[Variance, Variance, Variance, Variance, Variance, Variance, Variance]
 ObstacleId = Annotated[str, Meta(description="obstacle id (one key chunk: no '/', '*', '$', '#', '?')")]
+FormationId = Annotated[str, Meta(pattern=r"^[A-Za-z0-9_-]{1,32}$",
+                                  description="formation id (onboard.core.formations: [A-Za-z0-9_-]{1,32})")]
 EastM = Annotated[float, quantity("m", "east position of the centre", ge=-1e7, le=1e7)]
 NorthM = Annotated[float, quantity("m", "north position of the centre", ge=-1e7, le=1e7)]
 EastMps = Annotated[float, quantity("m/s", "velocity towards east", ge=-500.0, le=500.0)]
@@ -146,7 +153,11 @@ class State(Kinematic, tag="zenflock.State/1"):
 
     cov_diag: variances of (x, y, h, vx, vy, vh, baro bias) in m^2, (m/s)^2 and m^2.
     valid=False: the estimate is not to be used (no fix, shutting down).
-    seq: publication counter; leader_id: the leader this agent follows.
+    seq: publication counter; leader_id: the leader this agent follows (in a swarm of
+    several formations: its formation's leader; for a following formation's leader, the
+    lead formation's leader it follows). formation: the id of the agent's formation in a
+    swarm of several formations (docs/formations.md); None, and so absent on the wire, in a
+    single-formation swarm, whose payloads are those of before formations existed.
     """
 
     role: Role
@@ -156,6 +167,7 @@ class State(Kinematic, tag="zenflock.State/1"):
     cov_diag: Cov7
     seq: Seq | None = None
     leader_id: UavId | None = None
+    formation: FormationId | None = None
 
 
 class Alive(Message, tag="zenflock.Alive/1"):
@@ -201,7 +213,9 @@ class Status(Message, tag="zenflock.Status/1"):
     peer's (s). neighbour_age_errors_s: realtime, reported age minus the age on the host's
     unskewed clock (from the sender's Zenoh HLC stamp), when known (issue 4, item 5).
     dropped / rejected: input messages dropped (queue full, stale...) or rejected
-    (schema, signing, out of range...) since start, by reason.
+    (schema, signing, out of range...) since start, by reason. slot_error_m: the agent's
+    horizontal distance (m) from its slot in its leader's frame at its last control step
+    (the controller's diagnostics), None for a lead leader or when unknown (and absent).
     """
 
     uav_id: UavId
@@ -218,6 +232,7 @@ class Status(Message, tag="zenflock.Status/1"):
     notes: Annotated[tuple[str, ...], Meta(description="human-readable reasons for a degraded health")] = always(())
     clock_offsets_s: dict[int, float] = always({})
     neighbour_age_errors_s: dict[int, float] = always({})
+    slot_error_m: Annotated[float, quantity("m", "distance from the own slot, leader frame", ge=0.0)] | None = None
 
 
 class LeaderCommand(Message, tag="zenflock.LeaderCommand/1"):
@@ -630,6 +645,7 @@ def from_kinematic(
     seq: int | None = None,
     leader_id: int | None = None,
     valid: bool | None = None,
+    formation: str | None = None,
 ) -> State:
     """A State message from a KinematicState. heading defaults to the course over
     ground, airspeed to the ground speed (the estimator knows no wind), valid to ks.valid."""
@@ -639,7 +655,7 @@ def from_kinematic(
         heading_deg=ks.heading_deg if heading_deg is None else heading_deg,
         airspeed_mps=ks.ground_speed_mps if airspeed_mps is None else airspeed_mps,
         valid=ks.valid if valid is None else valid, cov_diag=tuple(cov_diag),  # type: ignore[arg-type]
-        seq=seq, leader_id=leader_id,
+        seq=seq, leader_id=leader_id, formation=formation,
     )
 
 

@@ -19,6 +19,7 @@ import typing
 from collections.abc import Collection
 from dataclasses import dataclass, field
 
+from onboard.core.formations import FormationSet
 from zenflock import keys
 from zenflock.errors import CommandRejectedError, SchemaError
 from zenflock.messages import (
@@ -204,6 +205,8 @@ class Limits:
     """The parameter groups the checks need, with the scenario's values (or defaults).
 
     uav_ids: the swarm's UAVs when known (enables the triangle and offset-key checks).
+    formations: the swarm's `onboard.core.formations.FormationSet` when it has several
+    formations (the ground station's grouping and slot errors), else None.
     """
 
     safety: SafetyParams = field(default_factory=SafetyParams)
@@ -212,14 +215,17 @@ class Limits:
     vertical: VerticalParams = field(default_factory=VerticalParams)
     uav_ids: tuple[int, ...] | None = None
     neighbour_max_age_s: float = 0.5
+    formations: FormationSet | None = None
 
     @classmethod
     def from_scenario(cls, sc: object) -> Limits:
         """The limits of a loaded `zenflock.config.Scenario`."""
+        fs = sc.formation_set()  # type: ignore[attr-defined]
         return cls(
             safety=sc.safety, airframe=sc.airframe, formation=sc.formation,  # type: ignore[attr-defined]
             vertical=sc.vertical, uav_ids=tuple(sc.uav_ids),  # type: ignore[attr-defined]
             neighbour_max_age_s=sc.neighbour_max_age_s,  # type: ignore[attr-defined]
+            formations=None if fs.is_single else fs,
         )
 
     def check(self, msg: object) -> None:

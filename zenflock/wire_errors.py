@@ -228,6 +228,8 @@ def _reason(text: str, value: Any, tp: Any, *, top: bool) -> str:
         if isinstance(value, float) and not math.isfinite(value):
             return f"non-finite number {value!r} is not allowed"
         return "number out of range"
+    if (m := re.fullmatch(r"Expected `str` matching regex '(.*)'", text)) is not None and isinstance(value, str):
+        return f"{value[:60]!r} does not match {m[1]}"
     if text.startswith("Expected `"):
         return f"expected {_what(tp)}, got {kind_of(value)}"
     return text[:1].lower() + text[1:]
