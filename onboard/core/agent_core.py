@@ -23,7 +23,7 @@ from onboard.core import horizontal as hz
 from onboard.core.controller import ControlOutput, FlightController
 from onboard.core.delay import DelayLine
 from onboard.core.estimator import OwnStateEstimator
-from onboard.core.formations import MAIN, Deconflictor, FormationSet
+from onboard.core.formations import MAIN, Deconflictor, FormationSet, law_terms
 from onboard.core.graph import FormationGraph
 from onboard.core.hazards import AirframeTrack, Hazard, LostLinkModel
 from onboard.core.measurements import AirspeedMeas, BaroAltitude, GpsFix, HeadingMeas, TrafficReport
@@ -233,20 +233,10 @@ class AgentCore:
             guidance=guidance, safety=safety, avoidance=avoidance,
         )
         self.deconflictor: Deconflictor | None = None
+        self._deconfliction = deconfliction or DeconflictionParams()
+        self._deconflict = avoidance != "off" and self._deconfliction.enabled  # "off": no avoidance of any kind
         if self.formations is not None:
-            fs = self.formations
-            own_f = fs.formation_of(uav_id)
-            ctl = self.controller
-            ctl.n_all = len(fs.uav_ids)
-            ctl.exempt = frozenset(own_f.followers) if uav_id == own_f.leader_id else frozenset()
-            if own_f.is_lead and uav_id == own_f.leader_id:
-                ctl.group_footprint = self._group_footprint(fs, own_f.id)
-                ctl.turn_limit = self.group_turn_limit(ctl.group_footprint, airframe)
-                dc = deconfliction or DeconflictionParams()
-                if len(fs.groups()) > 1 and dc.enabled and avoidance != "off":  # "off": no avoidance of any kind
-                    self.deconflictor = Deconflictor.for_set(fs, lookahead_s=dc.lookahead_s,
-                                                             vertical_gap_m=dc.vertical_gap_m,
-                                                             margin_m=2.0 * vertical.safe_radius_m)
+            self._configure_level(self.formations)
         self.estimator = OwnStateEstimator.for_models(sensors, wind)
         self.neighbours = NeighbourTable(max_age_s=neighbour_max_age_s, predict=predict_neighbours)
         self._peer_delay: DelayLine[list[tuple]] | None = DelayLine(neighbour_delay_ticks) if neighbour_delay_ticks > 0 else None
@@ -287,9 +277,72 @@ class AgentCore:
             "geofence_breaches": 0,
             "measurements": 0, "rejected_measurements": 0, "states_used": 0,
             "ticks": 0, "ticks_with_all_neighbours": 0, "leader_changes": 0, "leader_adoptions": 0,
-            "deconfliction_ticks": 0,
+            "deconfliction_ticks": 0, "formation_changes": 0,
         }
         self.deconfliction_m = 0.0  # the lead leader's altitude adjustment now (m, up)
+
+    def _configure_level(self, fs: FormationSet) -> None:
+        """The controller's settings of this UAV's level in fs (see `__init__`): N_all, whom
+        its avoidance leaves out (a leader's own followers), a lead leader's group
+        footprint and turn limit, and the deconflictor of the lead leaders."""
+        own_f = fs.formation_of(self.uav_id)
+        ctl = self.controller
+        ctl.n_all = len(fs.uav_ids)
+        ctl.exempt = frozenset(own_f.followers) if self.uav_id == own_f.leader_id else frozenset()
+        ctl.group_footprint, ctl.turn_limit = (), None
+        if own_f.is_lead and self.uav_id == own_f.leader_id:
+            ctl.group_footprint = self._group_footprint(fs, own_f.id)
+            ctl.turn_limit = self.group_turn_limit(ctl.group_footprint, self.airframe)
+        ctl._footprint_key = None  # the footprint's cache: the group may have changed
+        ctl._turn_prev = None
+        leads = tuple(g[0] for g in fs.groups())
+        if self._deconflict and len(leads) > 1 and self.uav_id == own_f.leader_id and own_f.is_lead:
+            if self.deconflictor is None or tuple(self.deconflictor.radii_m) != tuple(sorted(leads)):
+                dc = self._deconfliction
+                self.deconflictor = Deconflictor.for_set(fs, lookahead_s=dc.lookahead_s, vertical_gap_m=dc.vertical_gap_m,
+                                                         margin_m=2.0 * ctl.vertical.safe_radius_m)
+        else:
+            self.deconflictor = None
+
+    def _set_formations(self, fs: FormationSet) -> None:
+        """Fly the formations fs from now on (after a succession or a change of lead): this
+        UAV's law graph, formation parameters, slot and controller settings of its level."""
+        self.formations = fs
+        graph, formation = self._formation_level(fs, self.uav_id, self.controller.formation)
+        self.graph = graph
+        self.controller.graph = graph
+        self.controller.formation = formation
+        if graph.leader_id != self.leader_id:
+            self.counters["leader_changes"] += 1
+        self.leader_id = graph.leader_id
+        self._configure_level(fs)
+        self.counters["formation_changes"] += 1
+
+    def _formation_leader_lost(self, uav_id: int) -> None:
+        """A formation's leader was lost (liveliness): that formation's lead passes to its
+        lowest-numbered member not lost (the brief's succession rule, per formation); if it
+        was the lead formation of a group with following formations, the group's lead (the
+        leaders' graph and the command) passes to the first following formation by id, which
+        the former lead formation then follows at the place it had (`FormationSet.rerooted`).
+        Every agent applies the same rule to the same liveliness events."""
+        fs = self.formations
+        assert fs is not None
+        f = fs.formation_of(uav_id)
+        if uav_id != f.leader_id:
+            return
+        lost = self.neighbours.lost
+        live = [u for u in f.members if u != uav_id and u not in lost]
+        successor = min(live) if live else None
+        # the successor's start slot in its formation (known to every agent alike) anchors the
+        # formation's place: it flies on where it is, the lost airframe holds its course
+        terms = law_terms(fs, successor) if successor is not None else None
+        anchor = terms.slot_m if terms is not None else (0.0, 0.0)
+        new = fs.with_leader(f.id, successor, anchor_m=anchor) if successor is not None else fs
+        group = fs.group_of(f.id)
+        if f.is_lead and len(group) > 1:
+            new = new.rerooted(group[1], anchor_m=anchor)
+        if new is not fs:
+            self._set_formations(new)
 
     def _formation_level(self, fs: FormationSet, uav_id: int,
                          formation: FormationParams) -> tuple[FormationGraph, FormationParams]:
@@ -301,6 +354,7 @@ class AgentCore:
         graph, shape, spacing and offsets d_i (a lead leader leads it)."""
         f = fs.formation_of(uav_id)
         self.formation_id = f.id
+        self.fixed_slot = None
         if uav_id == f.leader_id and not f.is_lead:
             lead = fs.get(f.follows)  # type: ignore[arg-type]
             offsets = {fs.get(g).leader_id: fs.get(g).altitude_offset_m for g in fs.group_of(lead.id)
@@ -409,7 +463,9 @@ class AgentCore:
             k = self.slot_plan.assignment.get(uav_id)
             if k is not None and uav_id != self.leader_id:
                 self.blocks[k] = uav_id
-        if uav_id == self.leader_id:
+        if self.formations is not None:
+            self._formation_leader_lost(uav_id)  # every formation's succession, and the group's lead
+        elif uav_id == self.leader_id:
             self.elect_leader()
 
     def on_traffic(self, report: TrafficReport) -> bool:

@@ -368,12 +368,14 @@ class FormationSet:
                  for a, b in self.leader_edges if a in inside and b in inside]
         return FormationGraph(lead.leader_id, [self._by_id[f].leader_id for f in group], edges)
 
-    def with_leader(self, fid: str, new_leader_id: int) -> FormationSet:
+    def with_leader(self, fid: str, new_leader_id: int, *, anchor_m: tuple[float, float] = (0.0, 0.0)) -> FormationSet:
         """The set after a succession inside formation fid: new_leader_id (a member) leads it.
 
         The followers' graph is kept. The altitude shape is kept: the offsets are re-referenced
         to the new leader, d_i' = d_i - d_new (the former leader gets -d_new). The formation's
-        place in its group (follows, slot_m, D_F) is kept: the new leader flies it.
+        place in its group (follows, slot_m, D_F) is kept: the new leader flies it, moved by
+        anchor_m (along_m, right_m) for a following formation (the successor's place in the
+        formation: after a loss it keeps flying where it is, not into the lost airframe's place).
         """
         f = self.get(fid)
         new = int(new_leader_id)
@@ -383,8 +385,43 @@ class FormationSet:
             return self
         d_new = f.offset_of(new)
         offs = {u: f.offset_of(u) - d_new for u in f.members if u != new}
-        nf = f._replace(leader_id=new, altitude_offsets=offs)
+        kw: dict[str, object] = {}
+        if f.follows is not None and anchor_m != (0.0, 0.0):
+            kw["slot_m"] = (f.slot_m[0] + anchor_m[0], f.slot_m[1] + anchor_m[1])
+        nf = f._replace(leader_id=new, altitude_offsets=offs, **kw)
         return FormationSet([nf if g.id == fid else g for g in self.formations], self.leader_edges)
+
+
+    def rerooted(self, new_lead_fid: str, *, anchor_m: tuple[float, float] = (0.0, 0.0)) -> FormationSet:
+        """The set after the lead of a group passes to its following formation new_lead_fid
+        (the lead formation's leader was lost: "the next formation leader takes the lead of
+        the leaders' graph"; zenflock's rule, deterministic).
+
+        The group keeps its shape: new_lead_fid becomes the lead formation (no slot, D = 0);
+        every other formation G of the group follows it with slot_G - slot_new (the former
+        lead formation at -slot_new, in the same frame: a steady formation flies one heading)
+        and D_G - D_new. The leaders' graph is unchanged; it spans the group from any root.
+        anchor_m: (along_m, right_m) added to the former lead formation's slot: after its
+        leader was lost, its new leader's place in it (the successor keeps flying where it
+        is instead of moving into the place of the lost airframe, which holds its course)."""
+        f = self.get(new_lead_fid)
+        if f.follows is None:
+            raise FormationError(new_lead_fid, "is already a lead formation")
+        group = self.group_of(new_lead_fid)
+        sa, sr = f.slot_m
+        d = f.altitude_offset_m
+        out = []
+        for g in self.formations:
+            if g.id not in group:
+                out.append(g)
+            elif g.id == f.id:
+                out.append(g._replace(follows=None, slot_m=(0.0, 0.0), altitude_offset_m=0.0))
+            else:
+                ga, gr = g.slot_m
+                if g.follows is None:  # the former lead formation
+                    ga, gr = ga + anchor_m[0], gr + anchor_m[1]
+                out.append(g._replace(follows=f.id, slot_m=(ga - sa, gr - sr), altitude_offset_m=g.altitude_offset_m - d))
+        return FormationSet(out, self.leader_edges)
 
 
 # ------------------------------------------------------------------ the law one level up
