@@ -16,7 +16,10 @@ start assignment, by ascending id, as `zenflock.evaluation.formation_set_errors`
 `onboard.core.horizontal.slot_position` of the reference UAV's latest state, and the
 altitude error against that UAV's altitude plus d_i (or D_F). Without the scenario, or when
 the reference's state is missing, the agent's own `Status.slot_error_m` where it reports
-one. Lead leaders have no slot.
+one; that report also goes first in a group where a formation's leader is no longer the
+scenario's (after a succession the agents re-plan their slots, anchors and the group's
+root beyond the scenario's set; the ground station's own value, from the set re-led by
+`FormationSet.with_leader`, stands only where no report came). Lead leaders have no slot.
 
 Colours: one per formation, in the order of the sorted formation ids, the same in the live
 view (ANSI) and in the plots (`FORMATION_COLOURS`).
@@ -137,9 +140,18 @@ def formation_table(states: Mapping[int, State | None], *, statuses: Mapping[int
             sx, sy = hz.slot_position(to_kinematic(ref), terms.slot_m)
             slot[u] = math.hypot(s.x_m - sx, s.y_m - sy)
             alt[u] = s.h_m - (ref.h_m + terms.d_m)
+    # after a succession the agents re-plan (anchors, a re-rooted group) beyond what the
+    # scenario's set says: in that group the agent's own report goes first
+    moved: set[str] = set()
+    if formations is not None:
+        for fid, now in leaders.items():
+            if fid in declared and now is not None and now != declared[fid].leader_id:
+                moved |= set(formations.group_of(fid))
     reported: set[int] = set()
     for u, st in statuses.items():
-        if u not in slot and st is not None and st.slot_error_m is not None:
+        if st is None or st.slot_error_m is None:
+            continue
+        if u not in slot or of.get(u) in moved:
             slot[u] = st.slot_error_m
             reported.add(u)
     rows = []

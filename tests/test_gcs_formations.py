@@ -172,7 +172,8 @@ def test_formation_table_after_a_succession_and_without_the_scenario(two: object
     """GIVEN B's leader 4 gone and 5, 6 naming 5 WHEN tabled THEN B's leader is 5 and 6's
     slot is judged against 5 (the set re-led, `FormationSet.with_leader`). AND GIVEN no
     scenario but a Status of UAV 6 reporting 0.7 m THEN formations still come from the
-    states and 6's slot error is its report, marked as reported."""
+    states and 6's slot error is its report, marked as reported; with the scenario the
+    report goes first after the succession, not while the scenario's leaders lead."""
     states = _on_slots(two)
     states[5] = m.replace(states[5], leader_id=5, role="follower")
     states[6] = m.replace(states[6], leader_id=5)
@@ -186,6 +187,11 @@ def test_formation_table_after_a_succession_and_without_the_scenario(two: object
     assert b.slot_error_m[6] == pytest.approx(math.hypot(states[6].x_m - sx, states[6].y_m - sy))
     status = m.Status(uav_id=6, stamp_s=10.0, role="follower", health="ok", loop=m.LoopStats(),
                       links=m.LinkFlags(autopilot=True, ground=True, leader_path=True), slot_error_m=0.7)
+    # after the succession the agent's own report goes first (it re-planned its slot)
+    assert formation_table(states, statuses={6: status}, alive={4: False}, formations=fs)[1].slot_error_m[6] == 0.7
+    # with the scenario's leaders in place the ground station's value stands
+    assert formation_table(_on_slots(two), statuses={6: status}, formations=fs)[1].slot_error_m[6] == \
+        pytest.approx(0.0, abs=1e-9)
     bare = formation_table(states, statuses={6: status})
     assert [r.id for r in bare] == ["A", "B"] and bare[1].slot_error_m == {6: 0.7} and bare[1].reported == {6}
 
