@@ -26,7 +26,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TextIO
+from typing import Any, TextIO
 
 import numpy as np
 
@@ -80,6 +80,8 @@ class HarnessResult:
     theorem2: dict[str, np.ndarray] = field(default_factory=dict)  # oid -> (T, 2) margin, parallel
     counters: dict[int, dict[str, int]] = field(default_factory=dict)
     lost_at_s: dict[int, float] = field(default_factory=dict)  # uav -> when its agent was lost
+    #: (from_s, FormationSet) each time the formations changed by a split or a merge
+    structures: list[tuple[float, Any]] = field(default_factory=list)
 
     def summary(self) -> dict:
         """The brief's run measures as plain JSON-able numbers.
@@ -97,6 +99,7 @@ class HarnessResult:
             judged_samples,
             leader_segments,
             lost_airframe_separations,
+            reform_times,
             safety_failures,
         )
 
@@ -105,13 +108,14 @@ class HarnessResult:
         pairs = pair_separations(self.truth, safe_radius_m=v.safe_radius_m, safe_height_m=v.safe_height_m,
                                  contact_radius_m=s.contact_radius_m)
         clear = obstacle_clearances(self.truth)
-        multi = sc.is_multi_formation and not sc.formation_set().is_single
+        multi = (sc.is_multi_formation and not sc.formation_set().is_single) or bool(self.structures)
         if multi:
-            fe = formation_set_errors(self.truth, sc.formation_set(), lost_at_s=self.lost_at_s)
+            fe = formation_set_errors(self.truth, sc.formation_set(), lost_at_s=self.lost_at_s,
+                                      structures=self.structures)
         else:
             fe = formation_errors(self.truth, shape=sc.formation.shape, spacing_m=sc.formation.spacing_m,
                                   altitude_offsets_m=sc.formation.altitude_offsets_m, lost_at_s=self.lost_at_s)
-        events = formation_events(self.truth, self.lost_at_s)
+        events = sorted({*formation_events(self.truth, self.lost_at_s), *(t for t, _ in self.structures)})
         settled = judged_samples(self.truth.t_s, settle_time_s=s.settle_time_s, events_s=events)
         slot = fe["slot_error_m"][settled]
         alt = fe["altitude_error_m"][settled]
@@ -143,7 +147,12 @@ class HarnessResult:
                 contact_radius_m=s.contact_radius_m),
         }
         if multi:
-            out.update(formation_summaries(self.truth, sc.formation_set(), fe, settled, pairs))
+            final = self.structures[-1][1] if self.structures else sc.formation_set()
+            out.update(formation_summaries(self.truth, final, fe, settled, pairs))
+            out["structure_events"] = [
+                {**r, "formations": sorted(f.id for f in fs.formations)}
+                for r, (_, fs) in zip(reform_times(self.truth.t_s, fe["slot_error_m"],
+                                                   [t for t, _ in self.structures]), self.structures, strict=True)]
         out["safety_failures"] = safety_failures(out, expect=sc.expect, max_formation_error_m=s.max_formation_error_m)
         out["passed"] = not out["safety_failures"]
         return out
@@ -259,6 +268,7 @@ class Harness:
         acc = np.zeros((n_samples, n_ids, 3))
         fca = np.zeros((n_samples, n_ids))
         leader = np.zeros(n_samples, dtype=int)
+        structures: list[tuple[float, Any]] = [(0.0, next(iter(self.agents.values())).formations_now())]
         obs_series: dict[str, list[Obstacle | None]] = {}
         th1: dict[str, np.ndarray] = {}
         th2: dict[str, np.ndarray] = {}
@@ -358,6 +368,9 @@ class Harness:
                     fca[sample, n] = outs[uid].diagnostics.f_ca_mps2
                 lid = next(a.leader_id for a in self.agents.values())
                 leader[sample] = lid
+                fs_now = next(iter(self.agents.values())).formations_now()
+                if structures[-1][1] != fs_now:  # a split or merge took effect (every agent applies it alike)
+                    structures.append((t, fs_now))
                 for ob in live_obs:  # obstacles added at run time get their series then
                     if ob.oid not in obs_series:
                         obs_series[ob.oid] = [None] * n_samples
@@ -396,6 +409,7 @@ class Harness:
         tr = Trajectories(t_s=t_arr[:sample], ids=list(self.ids), pos_m=pos[:sample], vel_mps=vel[:sample],
                           leader_id=leader[:sample], obstacles={k: v[:sample] for k, v in obs_series.items()})
         return HarnessResult(
+            structures=structures[1:],
             scenario=sc, avoidance=self.avoidance, truth=tr, est_pos_m=epos[:sample], est_vel_mps=evel[:sample],
             est_cov=ecov[:sample], accel_cmd=acc[:sample], f_ca=fca[:sample],
             theorem1={k: v[:sample] for k, v in th1.items()}, theorem2={k: v[:sample] for k, v in th2.items()},

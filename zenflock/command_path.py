@@ -27,6 +27,7 @@ from collections import defaultdict
 from collections.abc import Callable
 from typing import Any
 
+from onboard.core.formations import FormationError
 from zenflock import messages as msgs
 from zenflock.errors import CommandRejectedError, SchemaError
 from zenflock.ratelimit import TokenBucket
@@ -132,7 +133,10 @@ class CommandServer:
         then arrival order."""
         while self._pending and self._pending[0][0] <= t_s + _EPS_S:
             _, _, run = heapq.heappop(self._pending)
-            run()
+            out = run()
+            if isinstance(out, tuple) and len(out) == 3 and not out[0]:
+                # accepted on receipt, failed when due (the formations changed since): counted
+                self.rejected["command_failed_when_due"] += 1
 
     # ------------------------------------------------------------------ internals
     def _refuse(self, reason: str, on_refused: Callable[[str], None] | None) -> None:
@@ -228,12 +232,32 @@ class AgentCommands:
     def swarm(self, payload: Any, *, monotonic_s: float) -> bytes:
         core = self.core
 
-        def apply(cmd: msgs.SwarmCommand) -> None:
-            core.set_mode(cmd.action)
+        def structure(cmd: msgs.SwarmCommand) -> dict[str, Any]:
+            return {"formation": cmd.formation, "members": cmd.members, "new_formation": cmd.new_formation,
+                    "leader": cmd.leader, "into": cmd.into} if cmd.action == "split" else \
+                {"formation": cmd.formation, "into": cmd.into}
+
+        def check(cmd: msgs.SwarmCommand) -> None:
+            validate_swarm_command(cmd)
+            if cmd.action in ("split", "merge"):
+                try:
+                    core.restructured(cmd.action, **structure(cmd))
+                except FormationError as e:
+                    raise CommandRejectedError(f"{cmd.action}: {e}") from None
+
+        def apply(cmd: msgs.SwarmCommand) -> Any:
+            if cmd.action in ("split", "merge"):
+                try:  # checked on receipt; the formations may have changed since (a loss)
+                    core.restructure(cmd.action, **structure(cmd))
+                except FormationError as e:
+                    return (False, str(e), None)
+            else:
+                core.set_mode(cmd.action)
             if self.log is not None:
                 self.log.info("swarm command %d executed: %s", cmd.seq, cmd.action)
+            return None
 
-        return self._serve("swarm", msgs.SwarmCommand, payload, monotonic_s, validate_swarm_command, apply,
+        return self._serve("swarm", msgs.SwarmCommand, payload, monotonic_s, check, apply,
                            describe=lambda cmd: cmd.action)
 
     def by_kind(self, kind: str) -> Callable[..., bytes]:

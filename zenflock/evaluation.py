@@ -224,7 +224,8 @@ def formation_errors(tr: Trajectories, *, shape: str, spacing_m: float,
 
 
 def formation_set_errors(tr: Trajectories, fs: Any, *,
-                         lost_at_s: Mapping[int, float] | None = None) -> dict[str, np.ndarray]:
+                         lost_at_s: Mapping[int, float] | None = None,
+                         structures: Sequence[tuple[float, Any]] = ()) -> dict[str, np.ndarray]:
     """Slot error (m, horizontal) and altitude error (m) of every UAV of a multi-formation
     swarm over time (`onboard.core.formations`): a follower against its slot in its own
     formation leader's frame (`law_terms`: the start assignment, followers by ascending
@@ -232,26 +233,79 @@ def formation_set_errors(tr: Trajectories, fs: Any, *,
     formation-level slot in the lead leader's frame and the lead leader's altitude plus
     D_F. NaN for lead leaders, for a UAV from the sample its agent was lost on, and while
     its reference UAV is lost (re-slotting after a loss inside a formation is not modelled
-    here: those samples are NaN, not judged)."""
+    here: those samples are NaN, not judged). structures: (from_s, FormationSet) of a run
+    whose formations changed (split, merge): each sample is measured against the set in
+    force then (`fs` before the first)."""
     from onboard.core.formations import law_terms
 
     slot_err = np.full((len(tr.t_s), len(tr.ids)), np.nan)
     alt_err = np.full((len(tr.t_s), len(tr.ids)), np.nan)
     lost = {int(u): float(t) for u, t in (lost_at_s or {}).items() if int(u) in tr.ids}
-    for uid in tr.ids:
-        terms = law_terms(fs, uid)
-        if terms is None:
-            continue
-        n, ref = tr.index(uid), tr.index(terms.leader_id)
-        gone = min(lost.get(uid, math.inf), lost.get(terms.leader_id, math.inf))
-        for k in range(len(tr.t_s)):
-            if float(tr.t_s[k]) >= gone - _T_EPS:
-                break
-            leader = tr.state(k, ref)
-            sx, sy = hz.slot_position(leader, terms.slot_m)
-            slot_err[k, n] = math.hypot(tr.pos_m[k, n, 0] - sx, tr.pos_m[k, n, 1] - sy)
-            alt_err[k, n] = tr.pos_m[k, n, 2] - (leader.h_m + terms.d_m)
+    segs = [(-math.inf, fs), *sorted(structures, key=lambda x: x[0])]
+    for i, (t0, seg_fs) in enumerate(segs):
+        t1 = segs[i + 1][0] if i + 1 < len(segs) else math.inf
+        ks = [k for k in range(len(tr.t_s)) if t0 - _T_EPS <= float(tr.t_s[k]) < t1 - _T_EPS]
+        for uid in tr.ids:
+            terms = law_terms(seg_fs, uid)
+            if terms is None:
+                continue
+            n, ref = tr.index(uid), tr.index(terms.leader_id)
+            gone = min(lost.get(uid, math.inf), lost.get(terms.leader_id, math.inf))
+            matched = i > 0 and terms.level == "follower"  # after a split or merge: see below
+            for k in ks:
+                if float(tr.t_s[k]) >= gone - _T_EPS:
+                    break
+                leader = tr.state(k, ref)
+                alt_err[k, n] = tr.pos_m[k, n, 2] - (leader.h_m + terms.d_m)
+                if matched:
+                    continue
+                sx, sy = hz.slot_position(leader, terms.slot_m)
+                slot_err[k, n] = math.hypot(tr.pos_m[k, n, 0] - sx, tr.pos_m[k, n, 1] - sy)
+        if i > 0:
+            # after a split or merge the agents re-slot by least travel: each formation's
+            # followers are measured by the best matching onto its first m canonical slots
+            for f in seg_fs.formations:
+                fol = [u for u in f.followers if u in tr.ids]
+                if not fol or f.leader_id not in tr.ids:
+                    continue
+                li, cols = tr.index(f.leader_id), [tr.index(u) for u in fol]
+                for k in ks:
+                    live = [c for c, u in zip(cols, fol, strict=True)
+                            if float(tr.t_s[k]) < min(lost.get(u, math.inf), lost.get(f.leader_id, math.inf)) - _T_EPS]
+                    if not live:
+                        continue
+                    leader = tr.state(k, li)
+                    slots = [hz.slot_position(leader, slot_offset(j, f.spacing_m)) for j in range(len(live))]
+                    cost = np.array([[math.hypot(tr.pos_m[k, c, 0] - sx, tr.pos_m[k, c, 1] - sy) for sx, sy in slots]
+                                     for c in live])
+                    rows, cs = linear_sum_assignment(cost)
+                    for r, c in zip(rows, cs, strict=True):
+                        slot_err[k, live[r]] = cost[r, c]
     return {"slot_error_m": slot_err, "altitude_error_m": alt_err}
+
+
+def reform_times(t_s: np.ndarray, slot_err: np.ndarray, events_s: Sequence[float], *,
+                 threshold_m: float = 2.0, hold_s: float = 3.0) -> list[dict[str, float | None]]:
+    """Time (s) each event (a split, a merge) took to re-form: from the event to the first
+    sample from which every UAV's slot error (m, NaN ignored) stays <= threshold_m for
+    hold_s (or up to the next event or the end); None if it never did."""
+    out: list[dict[str, float | None]] = []
+    worst = np.where(np.isfinite(slot_err), slot_err, 0.0).max(axis=1) if slot_err.size else np.zeros(len(t_s))
+    evs = sorted(events_s)
+    for i, e in enumerate(evs):
+        end = evs[i + 1] if i + 1 < len(evs) else math.inf
+        idx = [k for k in range(len(t_s)) if e - _T_EPS <= t_s[k] < end - _T_EPS]
+        found = None
+        for j, k in enumerate(idx):
+            if worst[k] > threshold_m:
+                continue
+            stay = [m for m in idx[j:] if t_s[m] < t_s[k] + hold_s]
+            if all(worst[m] <= threshold_m for m in stay) and (t_s[idx[-1]] >= t_s[k] + hold_s - _T_EPS
+                                                                or end == math.inf or stay == idx[j:]):
+                found = float(t_s[k] - e)
+                break
+        out.append({"at_s": float(e), "reform_s": found})
+    return out
 
 
 def formation_summaries(tr: Trajectories, fs: Any, fe: Mapping[str, np.ndarray], settled: np.ndarray,

@@ -113,7 +113,7 @@ WindUpMps = from_param(WindParams, "up_mps")
 GustSigmaMps = from_param(WindParams, "gust_sigma_mps")
 
 Health = Literal["ok", "degraded", "failed"]
-SwarmAction = Literal["hold", "rtl", "resume"]
+SwarmAction = Literal["hold", "rtl", "resume", "split", "merge"]
 SimAction = Literal["add_obstacle", "remove_obstacle", "list_obstacles", "set_wind", "inject_fault", "clear_fault"]
 FaultKind = Literal["gps_loss", "baro_bias", "autopilot_link_loss", "network_loss", "agent_freeze", "kill"]
 LeaderRule = Literal["scenario", "lowest_live_id", "command"]
@@ -284,13 +284,37 @@ class FormationCommand(Message, tag="zenflock.FormationCommand/1"):
 
 
 class SwarmCommand(Message, tag="zenflock.SwarmCommand/1"):
-    """GCS -> all agents (cmd/swarm): hold (loiter), rtl (return to launch), resume."""
+    """GCS -> all agents (cmd/swarm): hold (loiter), rtl (return to launch), resume; and
+    the formations' structure (issue 16, docs/formations.md): split (`members` of
+    `formation` leave it and form `new_formation`, led by `leader` or the lowest of them)
+    and merge (`formation` joins `into`). The split/merge arguments are optional members:
+    a reader that does not know them refuses the unknown action, it misreads nothing."""
 
     seq: Seq
     stamp_s: Stamp
     sender: Sender
     action: SwarmAction
     effective_s: RunTime | None = None
+    formation: FormationId | None = None
+    members: Annotated[tuple[UavId, ...], Meta(min_length=1, max_length=254)] | None = None
+    new_formation: FormationId | None = None
+    leader: UavId | None = None
+    into: FormationId | None = None
+
+    _NEEDS: ClassVar[dict[str, tuple[str, ...]]] = {
+        "split": ("formation", "members", "new_formation"), "merge": ("formation", "into"),
+    }
+    _ARGS: ClassVar[tuple[str, ...]] = ("formation", "members", "new_formation", "leader", "into")
+
+    def _check(self) -> None:
+        need = self._NEEDS.get(self.action, ())
+        for name in need:
+            if getattr(self, name) is None:
+                raise SchemaError(name, f"required by action {self.action!r}", schema=schema_of(self))
+        allowed = {"split": {"formation", "members", "new_formation", "leader"}, "merge": {"formation", "into"}}
+        for name in self._ARGS:
+            if getattr(self, name) is not None and name not in allowed.get(self.action, set()):
+                raise SchemaError(name, f"not an argument of action {self.action!r}", schema=schema_of(self))
 
 
 class CommandReply(Message, tag="zenflock.CommandReply/1"):
@@ -534,7 +558,7 @@ def decode(payload: bytes | bytearray | memoryview | str, expected: type[Message
     if expected is not None and cls is not expected:
         want = getattr(expected, "SCHEMA", expected.__name__)
         raise SchemaError("schema", f"expected {want!r}, got {schema_of(msg)!r}", schema=schema_of(msg))
-    if cls is SimCommand:
+    if cls is SimCommand or cls is SwarmCommand:
         msg._check()  # type: ignore[attr-defined]
     return msg
 
@@ -542,7 +566,7 @@ def decode(payload: bytes | bytearray | memoryview | str, expected: type[Message
 def check(msg: Message) -> None:
     """The rules across fields that types cannot say (a SimCommand's action needs its
     argument), else SchemaError naming the field. `encode` and `decode` apply them."""
-    if isinstance(msg, _SimCommand1):
+    if isinstance(msg, _SimCommand1 | SwarmCommand):
         msg._check()
 
 

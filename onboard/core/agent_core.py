@@ -18,6 +18,7 @@ import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 from onboard.core import horizontal as hz
 from onboard.core.controller import ControlOutput, FlightController
@@ -219,6 +220,7 @@ class AgentCore:
         several groups deconflict them (default DeconflictionParams(); never with avoidance
         "off")."""
         self.uav_id = uav_id
+        self._base_formations = formations  # the scenario's, single or not: what a split starts from
         self.formations = formations if formations is not None and not formations.is_single else None
         self.formation_id = MAIN
         self.fixed_slot: tuple[float, float] | None = None
@@ -277,7 +279,7 @@ class AgentCore:
             "geofence_breaches": 0,
             "measurements": 0, "rejected_measurements": 0, "states_used": 0,
             "ticks": 0, "ticks_with_all_neighbours": 0, "leader_changes": 0, "leader_adoptions": 0,
-            "deconfliction_ticks": 0, "formation_changes": 0,
+            "deconfliction_ticks": 0, "formation_changes": 0, "restructures": 0,
         }
         self.deconfliction_m = 0.0  # the lead leader's altitude adjustment now (m, up)
 
@@ -317,6 +319,48 @@ class AgentCore:
         self.leader_id = graph.leader_id
         self._configure_level(fs)
         self.counters["formation_changes"] += 1
+
+    def formations_now(self) -> FormationSet:
+        """The formations flown now (a single formation as a set of one, MAIN)."""
+        if self.formations is not None:
+            return self.formations
+        if self._base_formations is None:
+            self._base_formations = FormationSet.single(
+                self.graph, shape=self.controller.formation.shape, spacing_m=self.controller.formation.spacing_m,
+                altitude_offsets={int(u): float(d) for u, d in self.controller.formation.altitude_offsets_m.items()
+                                  if int(u) != self.graph.leader_id})
+        return self._base_formations
+
+    def restructured(self, action: str, *, formation: str, members: tuple[int, ...] | None = None,
+                     new_formation: str | None = None, leader: int | None = None,
+                     into: str | None = None) -> FormationSet:
+        """The formations after a ground station's split or merge (`FormationSet.split`,
+        `FormationSet.merged`), not applied; FormationError naming the formation when the
+        request does not fit the formations flown now."""
+        fs = self.formations_now()
+        if action == "split":
+            assert members is not None and new_formation is not None
+            return fs.split(formation, members, new_formation, leader=leader)
+        if action == "merge":
+            assert into is not None
+            return fs.merged(formation, into)
+        raise ValueError(f"unknown structure action {action!r}")
+
+    def restructure(self, action: str, **kw: Any) -> FormationSet:
+        """Apply a split or merge (see `restructured`): every agent applies the same command
+        at the same tick, so all fly the same formations. A split's new formation flies the
+        command its new leader had (a follower's: the leader's last altitude, heading and
+        airspeed); a merge's members are slotted afresh by ascending id behind the formation
+        they joined (every member computes the same assignment). Slot blocks of lost
+        airframes are dropped (their slot indices belonged to the old formations)."""
+        new = self.restructured(action, **kw)
+        joined = action == "merge" and self.uav_id in new.get(kw["into"]).members
+        self._set_formations(new)
+        self.blocks = {}
+        if joined:
+            self.slot_plan = SlotPlan(policy=self.slot_plan.policy)  # fresh: sorted ids, as at a start
+        self.counters["restructures"] += 1
+        return new
 
     def _formation_leader_lost(self, uav_id: int) -> None:
         """A formation's leader was lost (liveliness): that formation's lead passes to its

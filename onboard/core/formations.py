@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -422,6 +422,94 @@ class FormationSet:
                     ga, gr = ga + anchor_m[0], gr + anchor_m[1]
                 out.append(g._replace(follows=f.id, slot_m=(ga - sa, gr - sr), altitude_offset_m=g.altitude_offset_m - d))
         return FormationSet(out, self.leader_edges)
+
+
+    def split(self, fid: str, members: Iterable[int], new_id: str, *, leader: int | None = None) -> FormationSet:
+        """The set after `members` of formation fid leave it and form formation new_id (the
+        ground station's `split`; zenflock's extension).
+
+        The new formation: those members, led by `leader` (one of them) or, by the
+        deterministic rule, the lowest id; its followers' graph is fid's links among them,
+        plus a link to the new leader for any member those leave unreached; fid's shape if
+        it still fits ("v" otherwise), spacing and altitude offsets re-referenced to its
+        leader. It is a lead formation (its leader flies the command it had), linked to
+        fid's leader in the leaders' graph (the deconfliction link). fid keeps the rest,
+        repaired the same way. FormationError naming the formation on a bad request: an
+        unknown formation or member, fid's leader among the members, all of fid leaving, a
+        taken id."""
+        f = self.get(fid)
+        leave = sorted({int(u) for u in members})
+        if not leave:
+            raise FormationError(fid, "split: no members given")
+        if new_id in self._by_id:
+            raise FormationError(new_id, "split: the formation id is taken")
+        if not _ID_RE.fullmatch(new_id):
+            raise FormationError(new_id, "split: a formation id is 1-32 of [A-Za-z0-9_-]")
+        bad = [u for u in leave if u not in f.members]
+        if bad:
+            raise FormationError(fid, f"split: UAV(s) {bad} are not members {list(f.members)}")
+        if f.leader_id in leave:
+            raise FormationError(fid, f"split: its leader {f.leader_id} cannot leave it (name the others)")
+        stay = [u for u in f.members if u not in leave]
+        new_leader = min(leave) if leader is None else int(leader)
+        if new_leader not in leave:
+            raise FormationError(new_id, f"split: leader {new_leader} is not among the members {leave}")
+        d_new = f.offset_of(new_leader)
+        nf = Formation(new_id, leave, new_leader, _repaired(f.edges, leave, new_leader),
+                       shape=_shape_for(f.shape, len(leave)), spacing_m=f.spacing_m,
+                       altitude_offsets={u: f.offset_of(u) - d_new for u in leave if u != new_leader})
+        rest = Formation(f.id, stay, f.leader_id, _repaired(f.edges, stay, f.leader_id),
+                         shape=_shape_for(f.shape, len(stay)), spacing_m=f.spacing_m,
+                         altitude_offsets={u: f.offset_of(u) for u in stay if u != f.leader_id},
+                         follows=f.follows, slot_m=f.slot_m, altitude_offset_m=f.altitude_offset_m)
+        out = [rest if g.id == fid else g for g in self.formations] + [nf]
+        return FormationSet(out, set(self.leader_edges) | {_fid_pair(fid, new_id)})
+
+    def merged(self, fid: str, into: str) -> FormationSet:
+        """The set after formation fid joins formation `into` (the ground station's `merge`):
+        its members become followers of into's leader; into's followers' graph gains fid's
+        links and a link between the two leaders; into's shape becomes "v" unless a triangle
+        still fits; fid's altitude offsets are kept, now from into's leader; fid's
+        leaders'-graph links pass to into. FormationError naming the formation: the same
+        formation, an unknown one, or fid still led by other formations (merge those first)."""
+        f, g = self.get(fid), self.get(into)
+        if f.id == g.id:
+            raise FormationError(fid, "merge: a formation cannot merge into itself")
+        deps = sorted(h.id for h in self.formations if h.follows == fid)
+        if deps:
+            raise FormationError(fid, f"merge: formation(s) {deps} follow it; merge or split them first")
+        members = sorted({*g.members, *f.members})
+        edges = set(g.edges) | set(f.edges) | {_pair((g.leader_id, f.leader_id))}
+        offs = {u: g.offset_of(u) for u in g.members if u != g.leader_id}
+        offs.update({u: f.offset_of(u) for u in f.members})
+        ng = Formation(g.id, members, g.leader_id, edges, shape=_shape_for(g.shape, len(members)),
+                       spacing_m=g.spacing_m, altitude_offsets={u: d for u, d in offs.items() if u != g.leader_id},
+                       follows=g.follows, slot_m=g.slot_m, altitude_offset_m=g.altitude_offset_m)
+        ledges = set()
+        for a, b in self.leader_edges:
+            a2, b2 = (into if a == fid else a), (into if b == fid else b)
+            if a2 != b2:
+                ledges.add(_fid_pair(a2, b2))
+        return FormationSet([ng if h.id == into else h for h in self.formations if h.id != fid], ledges)
+
+
+def _fid_pair(a: str, b: str) -> tuple[str, str]:
+    return (a, b) if a < b else (b, a)
+
+
+def _shape_for(shape: str, n_members: int) -> str:
+    """A formation's shape after its membership changed: a triangle only with 3 members."""
+    return shape if shape != "triangle" or n_members == 3 else "v"
+
+
+def _repaired(edges: Iterable[tuple[int, int]], members: Sequence[int], leader: int) -> set[tuple[int, int]]:
+    """The links of `edges` among `members`, plus a link to `leader` for every member they
+    leave without a path to it (so the graph keeps a spanning tree rooted at the leader)."""
+    keep = set(members)
+    out = {e for e in edges if e[0] in keep and e[1] in keep}
+    reached = FormationGraph(leader, members, out).reachable_from_leader()
+    out |= {_pair((leader, u)) for u in members if u not in reached}
+    return out
 
 
 # ------------------------------------------------------------------ the law one level up

@@ -1,0 +1,109 @@
+"""Split and merge (issue 16): `FormationSet.split` / `merged`, the `SwarmCommand` that
+carries them, its check and application by the one command path, and the V of ten that
+splits into two V of five and merges again, flown in the harness."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from onboard.core.formations import FormationError
+from sim_bridge.harness import Harness
+from zenflock import messages as msgs
+from zenflock.agent_io import core_for
+from zenflock.command_path import AgentCommands
+from zenflock.config import load_scenario
+from zenflock.errors import SchemaError
+
+
+def _v10():
+    return load_scenario("v10").formation_set()
+
+
+def test_split_takes_the_members_with_the_lowest_as_leader_and_links_the_leaders() -> None:
+    fs = _v10().split("main", [6, 7, 8, 9, 10], "rear")
+    rear, main = fs.get("rear"), fs.get("main")
+    assert rear.members == (6, 7, 8, 9, 10) and rear.leader_id == 6 and rear.follows is None
+    assert main.members == (1, 2, 3, 4, 5) and main.leader_id == 1
+    # every member keeps a path to its leader (7 and 9 were linked to 1 and 5 only: repaired)
+    assert rear.graph().has_spanning_tree_from_leader() and main.graph().has_spanning_tree_from_leader()
+    assert ("main", "rear") in fs.leader_edges and fs.groups() == (("main",), ("rear",))
+    assert _v10().split("main", [8, 9], "x", leader=9).get("x").leader_id == 9  # a named leader
+
+
+@pytest.mark.parametrize(("args", "names"), [
+    (("nope", [6], "x"), "nope"),
+    (("main", [1, 2], "x"), "main"),  # the leader cannot leave
+    (("main", [11], "x"), "main"),  # not a member
+    (("main", [6], "main"), "main"),  # id taken
+    (("main", [6, 7], "a/b"), "a/b"),  # not a formation id
+])
+def test_a_bad_split_is_refused_naming_the_formation(args, names) -> None:
+    with pytest.raises(FormationError) as e:
+        _v10().split(*args)
+    assert names in str(e.value)
+
+
+def test_merge_joins_the_members_behind_the_leader_and_passes_the_links() -> None:
+    fs = _v10().split("main", [6, 7, 8, 9, 10], "rear")
+    back = fs.merged("rear", "main")
+    assert [f.id for f in back.formations] == ["main"]
+    assert back.get("main").members == tuple(range(1, 11)) and back.get("main").leader_id == 1
+    assert back.get("main").graph().has_spanning_tree_from_leader()
+    with pytest.raises(FormationError, match="itself"):
+        fs.merged("rear", "rear")
+
+
+def test_swarm_command_split_and_merge_arguments_are_checked_by_name() -> None:
+    ok = msgs.SwarmCommand(seq=1, stamp_s=0.0, sender="gcs", action="split", formation="main", members=(6, 7),
+                           new_formation="rear")
+    assert msgs.decode(msgs.encode(ok)) == ok
+    with pytest.raises(SchemaError, match="members"):
+        msgs.encode(msgs.SwarmCommand(seq=1, stamp_s=0.0, sender="gcs", action="split", formation="main",
+                                      new_formation="rear"))
+    with pytest.raises(SchemaError, match="into"):
+        msgs.decode(b'{"schema":"zenflock.SwarmCommand/1","seq":1,"stamp_s":0,"sender":"g","action":"hold","into":"A"}')
+    # a hold is written as before: no new members on the wire
+    hold = msgs.encode(msgs.SwarmCommand(seq=2, stamp_s=0.0, sender="gcs", action="hold"))
+    assert hold == b'{"schema":"zenflock.SwarmCommand/1","seq":2,"stamp_s":0.0,"sender":"gcs","action":"hold"}'
+
+
+def test_the_command_path_refuses_a_split_that_does_not_fit_and_applies_one_that_does() -> None:
+    sc = load_scenario("v10")
+    core = core_for(sc, 7)
+    cmds = AgentCommands(core, scenario=sc, now_s=lambda: 0.0, last_t=lambda: 0.0)
+
+    def send(seq: int, **kw) -> msgs.CommandReply:
+        cmd = msgs.SwarmCommand(seq=seq, stamp_s=0.0, sender="gcs", **kw)
+        reply = msgs.decode(cmds.swarm(msgs.encode(cmd), monotonic_s=0.0))
+        assert isinstance(reply, msgs.CommandReply)
+        return reply
+
+    bad = send(1, action="split", formation="main", members=(1, 6), new_formation="rear")
+    assert not bad.accepted and "cannot leave" in bad.reason and core.formations is None
+    good = send(2, action="split", formation="main", members=(6, 7, 8, 9, 10), new_formation="rear")
+    assert good.accepted, good.reason
+    assert core.formation_id == "rear" and core.leader_id == 6 and core.formations is not None
+    assert send(2, action="split", formation="main", members=(6,), new_formation="x").duplicate  # seq seen
+    merged = send(3, action="merge", formation="rear", into="main")
+    assert merged.accepted and core.formation_id == "main" and core.leader_id == 1
+
+
+def test_v10_splits_into_two_v5_and_merges_again() -> None:
+    # GIVEN the shipped V of ten, split at 3 s and merged at 15 s (times shortened)
+    sc = load_scenario("v10_split_merge")
+    early = tuple(dataclasses.replace(c, at_s=3.0 if c.message.action == "split" else 15.0) for c in sc.commands)
+    sc = dataclasses.replace(sc, commands=early, duration_s=24.0)
+    h = Harness(sc)
+    d = h.run().summary()
+    # THEN every command was accepted by every agent, nobody touched, and both halves
+    # re-formed (slot errors <= 2 m) within 10 s of each change
+    assert all(r.accepted for _, _, replies in h.replies for r in replies)
+    assert d["contacts"] == 0 and d["min_distance_m"] > 5.0
+    ev = d["structure_events"]
+    assert [e["formations"] for e in ev] == [["main", "rear"], ["main"]]
+    assert all(e["reform_s"] is not None and e["reform_s"] < 10.0 for e in ev), ev
+    assert all(a.formation_id == "main" and a.leader_id in (1, a.uav_id) for a in h.agents.values())
+    # the two V of five, nose to tail, flew on vertical layers (the deconfliction) while apart
+    assert d["counters"]["1"]["deconfliction_ticks"] > 0 and d["counters"]["6"]["deconfliction_ticks"] > 0
