@@ -6,6 +6,8 @@
       leader [--altitude M] [--heading DEG] [--airspeed MPS] [--goto X,Y]
       formation --shape {triangle,v} --spacing M [--offset ID=M ...]
       hold | rtl | resume
+      split --formation ID --members I,J,... --new ID [--leader ID]   members leave and form a new formation
+      merge --formation ID --into ID                                 a formation joins another
       obstacle add --id OID --x M --y M [--vx --vy --radius --base --height]
       obstacle remove --id OID | obstacle list
       record --out FILE.mcap [--duration S]
@@ -59,6 +61,17 @@ DEFAULT_SWARM = "demo"
 
 class UsageError(ZenflockError, ValueError):
     """A bad command-line argument (exit 2)."""
+
+
+def _ids(text: str) -> tuple[int, ...]:
+    """'6,7,8' -> (6, 7, 8): UAV ids, for argparse (a bad one names itself)."""
+    try:
+        ids = tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected UAV ids I,J,..., got {text!r}") from None
+    if not ids:
+        raise argparse.ArgumentTypeError("no UAV id given")
+    return ids
 
 
 def _xy(text: str) -> tuple[float, float]:
@@ -129,6 +142,16 @@ def build_parser() -> argparse.ArgumentParser:
     for action, text in (("hold", "loiter"), ("rtl", "return to launch"), ("resume", "resume the formation")):
         sub.add_parser(action, help=text)
 
+    sp = sub.add_parser("split", help="some members of a formation leave it and form a new one (all agents)")
+    sp.add_argument("--formation", required=True, metavar="ID", help="the formation split ('main' with one)")
+    sp.add_argument("--members", required=True, type=_ids, metavar="I,J,...", help="the UAVs that leave it")
+    sp.add_argument("--new", required=True, dest="new_formation", metavar="ID", help="id of the new formation")
+    sp.add_argument("--leader", type=int, default=None, metavar="ID",
+                    help="its leader (default: the lowest of the members)")
+    mg = sub.add_parser("merge", help="a formation joins another (all agents)")
+    mg.add_argument("--formation", required=True, metavar="ID", help="the formation that joins")
+    mg.add_argument("--into", required=True, metavar="ID", help="the formation it joins")
+
     ob = sub.add_parser("obstacle", help="simulated obstacles (bridge)")
     obs = ob.add_subparsers(dest="obstacle_command", required=True, metavar="ACTION")
     oa = obs.add_parser("add", help="add a cylinder")
@@ -192,7 +215,8 @@ def _security(ns: argparse.Namespace, swarm: str) -> NetSecurity | None:
 
 #: the key each commanding subcommand queries (only identities allowed to query it may run it)
 _COMMAND_KEYS = {"leader": keys.cmd_leader, "formation": keys.cmd_formation, "hold": keys.cmd_swarm,
-                 "rtl": keys.cmd_swarm, "resume": keys.cmd_swarm, "obstacle": keys.sim_cmd}
+                 "rtl": keys.cmd_swarm, "resume": keys.cmd_swarm, "split": keys.cmd_swarm, "merge": keys.cmd_swarm,
+                 "obstacle": keys.sim_cmd}
 
 
 def config_identity(path: str) -> str | None:
@@ -333,7 +357,7 @@ async def _run_network(ns: argparse.Namespace, limits: Limits, swarm: str) -> in
     if cmd == "replay":
         return await _replay(ns)
     check_rights(ns, swarm)
-    watch_view = cmd in ("status", "watch", "formation", "hold", "rtl", "resume")
+    watch_view = cmd in ("status", "watch", "formation", "hold", "rtl", "resume", "split", "merge")
     async with _station(ns, limits, swarm, watch=watch_view) as gs:
         if cmd == "status":
             rows = await gs.status(timeout_s=min(ns.timeout, 2.0))
@@ -351,7 +375,7 @@ async def _run_network(ns: argparse.Namespace, limits: Limits, swarm: str) -> in
 
             await watch(gs, rate_hz=ns.rate, once=ns.once, stop=None if ns.once else _stop_event())
             return 0
-        if cmd in ("formation", "hold", "rtl", "resume"):
+        if cmd in ("formation", "hold", "rtl", "resume", "split", "merge"):
             await gs.wait_for_states(0.3)  # learn who is alive, to report missing replies
         if cmd == "leader":
             replies = await gs.leader(altitude_m=ns.altitude, heading_deg=ns.heading,
@@ -364,6 +388,13 @@ async def _run_network(ns: argparse.Namespace, limits: Limits, swarm: str) -> in
             return 0
         if cmd in ("hold", "rtl", "resume"):
             _print_replies(await gs.swarm(cmd))
+            return 0
+        if cmd == "split":
+            _print_replies(await gs.swarm("split", formation=ns.formation, members=ns.members,
+                                          new_formation=ns.new_formation, leader=ns.leader))
+            return 0
+        if cmd == "merge":
+            _print_replies(await gs.swarm("merge", formation=ns.formation, into=ns.into))
             return 0
         if cmd == "obstacle":
             if ns.obstacle_command == "add":

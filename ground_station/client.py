@@ -481,9 +481,13 @@ class GroundStation:
         self._warn_missing(replies)
         return replies
 
-    async def swarm(self, action: str, *, check: bool = True, timeout_s: float | None = None) -> list[CommandReply]:
-        """Send hold / rtl / resume to `cmd/swarm` (every agent replies for itself)."""
-        msg = SwarmCommand(seq=self.next_seq(), stamp_s=_wall_s(), sender=self.sender, action=action)  # type: ignore[arg-type]
+    async def swarm(self, action: str, *, check: bool = True, timeout_s: float | None = None,
+                    **structure: Any) -> list[CommandReply]:
+        """Send hold / rtl / resume, or split / merge with their arguments (`structure`:
+        formation, members, new_formation, leader / formation, into), to `cmd/swarm`
+        (every agent replies for itself)."""
+        msg = SwarmCommand(seq=self.next_seq(), stamp_s=_wall_s(), sender=self.sender, action=action,  # type: ignore[arg-type]
+                           **structure)
         replies = await self._command(keys.cmd_swarm(self.swarm_id), msg, CommandReply, check=check, timeout_s=timeout_s)
         self._warn_missing(replies)
         return replies

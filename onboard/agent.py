@@ -502,7 +502,15 @@ class OnboardAgent:
             mode=core.mode, notes=tuple(notes),
             clock_offsets_s={u: o for u in self.clock_offsets if (o := self._offset_of(u)) is not None},
             neighbour_age_errors_s=dict(self.last_age_errors),
+            slot_error_m=self._slot_error_m(),
         )
+
+    def _slot_error_m(self) -> float | None:
+        """The last decision's distance (m) from the own slot (None for a leader flying its
+        command, or not finite: a NaN would make the status unencodable)."""
+        out = self.core.last_output
+        se = out.diagnostics.slot_error_m if out is not None else None
+        return se if se is not None and math.isfinite(se) else None
 
     def _last_t(self) -> float:
         return self.core.own.stamp_s if self.core.own is not None else self.now_s()

@@ -128,6 +128,21 @@ def test_formation_and_swarm_commands_reach_every_agent(
     assert rc == 0 and out.count("ACCEPTED") == 3
 
 
+def test_split_and_merge_reach_every_agent(capsys: pytest.CaptureFixture[str], router_ep: str, swarm: Proc) -> None:
+    """GIVEN 3 agents WHEN `split` and `merge` run THEN every agent answers each (exit 0);
+    a malformed member list is refused by the CLI naming it, nothing sent."""
+    before = len(queries(swarm, "swarm"))
+    rc, out, err = gcs(capsys, router_ep, "--swarm", "demo", "split", "--formation", "main", "--members", "3",
+                       "--new", "solo")
+    assert rc == 0 and out.count("ACCEPTED") == 3, (out, err)
+    rc, out, _ = gcs(capsys, router_ep, "--swarm", "demo", "merge", "--formation", "solo", "--into", "main")
+    assert rc == 0 and out.count("ACCEPTED") == 3
+    assert len(queries(swarm, "swarm")) == before + 2
+    with pytest.raises(SystemExit) as e:
+        gcs(capsys, router_ep, "--swarm", "demo", "split", "--formation", "main", "--members", "x", "--new", "b")
+    assert e.value.code == 2 and "UAV ids" in capsys.readouterr().err
+
+
 def test_obstacle_commands(capsys: pytest.CaptureFixture[str], router_ep: str, swarm: Proc) -> None:
     """GIVEN the (fake) bridge WHEN an obstacle is added, listed, removed and removed again
     THEN the first three are accepted (exit 0) and the last refused (exit 1)."""
