@@ -43,6 +43,10 @@ import argparse
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from zenflock.config import Scenario
 
 ROUTER_PORT = 7447
 PEER_PORT = 7448
@@ -136,13 +140,29 @@ def render(*, scenario: str, uav_ids: Sequence[int], swarm: str, roles: dict[int
     return "\n".join(out)
 
 
+def roles_of(sc: Scenario) -> dict[int, str]:
+    """Each UAV's role as the comments name it: "leader" / "follower" in a single formation;
+    with several formations (docs/formations.md) also its formation, and what a following
+    formation's leader follows ("leader of B (follows A)", "follower in B")."""
+    if not sc.is_multi_formation:
+        return {u.id: u.role for u in sc.uavs}
+    out: dict[int, str] = {}
+    for f in sc.formation_set().formations:
+        for u in f.members:
+            if u != f.leader_id:
+                out[u] = f"follower in {f.id}"
+            else:
+                out[u] = f"leader of {f.id}" + (f" (follows {f.follows})" if f.follows else "")
+    return out
+
+
 def render_scenario(name: str) -> str:
-    """The compose text of a shipped scenario name or a scenario file."""
+    """The compose text of a shipped scenario name or a scenario file: one UAV service per
+    `[[uav]]`, whatever formation it flies in."""
     from zenflock.config import load_scenario
 
     sc = load_scenario(name)
-    roles = {u.id: u.role for u in sc.uavs}
-    return render(scenario=name, uav_ids=sorted(sc.uav_ids), swarm=sc.swarm, roles=roles)
+    return render(scenario=name, uav_ids=sorted(sc.uav_ids), swarm=sc.swarm, roles=roles_of(sc))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -76,7 +76,8 @@ def test_compose_file_is_generated_for_the_default_scenario() -> None:
     assert proc.returncode == 0, proc.stderr
 
 
-@pytest.mark.parametrize("scenario,n", [("default", 3), ("v5", 5), ("v10", 10)])
+@pytest.mark.parametrize("scenario,n", [("default", 3), ("v5", 5), ("v10", 10), ("two_triangles", 6),
+                                        ("three_triangles", 9), ("crossing_triangles", 6)])
 def test_compose_has_a_service_per_uav(scenario: str, n: int) -> None:
     """GIVEN a shipped scenario WHEN its compose file is generated THEN router, bridge, one
     NET_ADMIN service per UAV (peer on 0.0.0.0:7448, router tcp/router:7447) and a recorder."""
@@ -100,6 +101,38 @@ def test_compose_has_a_service_per_uav(scenario: str, n: int) -> None:
     assert '"127.0.0.1:${ZENFLOCK_ROUTER_PORT:-7447}:7447"' in text
     assert "profiles: [recorder]" in text
     assert "\nversion:" not in text and "\nname:" not in text  # docker-compose 1.x and v2 alike
+
+
+def test_compose_of_two_formations_runs_every_uav_of_both_with_its_own_bundle(tmp_path: Path) -> None:
+    """GIVEN two_triangles (formation A: UAVs 1-3, leader 1; B: 4-6, leader 4, following A)
+    WHEN its compose file is generated
+    THEN one agent service per UAV of both formations, each running `--uav k` of that
+    scenario in the compose network, its comment naming its formation and level; every
+    bundle the file mounts is one `zenflock keys init` makes for the scenario."""
+    import re
+
+    from zenflock.config import load_scenario
+    from zenflock.security import pki
+
+    sys.path.insert(0, str(DOCKER_DIR))
+    try:
+        import gen_compose
+    finally:
+        sys.path.remove(str(DOCKER_DIR))
+    text = gen_compose.render_scenario("two_triangles")
+    roles = {1: "leader of A", 2: "follower in A", 3: "follower in A",
+             4: "leader of B (follows A)", 5: "follower in B", 6: "follower in B"}
+    for u, role in roles.items():
+        assert f"\n  uav{u}:  # {role}\n" in text
+        assert f'"zenflock-agent", "--uav", "{u}", "--scenario", "two_triangles", "--swarm", "demo"' in text
+        assert f"hostname: uav{u}\n" in text
+    assert text.count('"zenflock-agent"') == 6 and text.count('"zenflock-bridge"') == 1
+    assert '"zenflock-bridge", "--scenario", "two_triangles"' in text
+    assert "6 UAVs (uav1 leader of A, uav2 follower in A" in text
+    mounted = set(re.findall(r'\./keys}/([a-z0-9]+):/run/secrets/zenflock:ro"', text))
+    assert mounted == {"router", "bridge", "observer", *(f"uav{u}" for u in roles)}
+    pki.init_keys(tmp_path / "keys", uav_ids=load_scenario("two_triangles").uav_ids)
+    assert all((tmp_path / "keys" / ident).is_dir() for ident in mounted), sorted(mounted)
 
 
 def test_impair_rejects_bad_arguments() -> None:

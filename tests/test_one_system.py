@@ -1,10 +1,12 @@
 """One system: the in-process harness and `zenflock up --clock lockstep` fly the same flight.
 
 GIVEN a shipped scenario (the V of five on the point mass, the default triangle on the
-6-DoF JSBSim plant behind the ArduPlane-like autopilot, secure) with scripted commands of
-every kind: an obstacle added and removed at run time, a wind with gusts, a formation
-command with a new spacing and gains, leader commands, and the swarm commands hold, rtl and
-resume
+6-DoF JSBSim plant behind the ArduPlane-like autopilot, secure; two_triangles, two
+formations of three, B following A by the law one level up of docs/formations.md) with
+scripted commands of every kind: an obstacle added and removed at run time, a wind with
+gusts, a formation command with a new spacing and gains (not for two_triangles: a
+formation command gives one shape to the whole swarm), leader commands, and the swarm
+commands hold, rtl and resume
 WHEN it is flown once in the harness (`Harness.run(truth_csv=...)`, as `zenflock sim`
 writes it) and once by `zenflock up --clock lockstep` (router, bridge, one agent process
 per UAV, recorder; Zenoh and MAVLink)
@@ -17,7 +19,8 @@ What makes it so (issue 12): one World (sim_bridge.world) stepped by the bridge 
 harness, one command path (zenflock.command_path: sim commands too, at effective_s),
 sensor data and setpoints through the same MAVLink builders/parsers (with the wire's
 float32 rounding, `codec.as_received`), states and obstacles through the same JSON,
-peers and obstacles summed in ascending id.
+peers and obstacles summed in ascending id. The crossing of two lead formations (the
+deconfliction between groups) is compared the same way in tests/test_runtime_formations.py.
 """
 
 from __future__ import annotations
@@ -48,13 +51,7 @@ kind = "sim"
 action = "set_wind"
 wind = {{ east_mps = 3.0, north_mps = -2.0, up_mps = 0.0, gust_sigma_mps = 1.5 }}
 
-[[command]]
-at_s = 6.0
-kind = "formation"
-shape = "{shape}"
-spacing_m = 12.0
-gains = {{ gamma0 = 0.9 }}
-
+{formation}
 [[command]]
 at_s = 8.0
 kind = "leader"
@@ -88,15 +85,28 @@ kind = "swarm"
 action = "resume"
 """
 
+# the script's formation command (a single formation: in a swarm of several it has no
+# shape to give, each formation keeps its own: docs/formations.md, planned --formation ID)
+FORMATION_COMMAND = """
+[[command]]
+at_s = 6.0
+kind = "formation"
+shape = "{shape}"
+spacing_m = 12.0
+gains = {{ gamma0 = 0.9 }}
+"""
+
 
 def _scenario(tmp_path: Path, name: str, plant: str) -> tuple[Path, Path]:
     """(the scenario with the script, without it) on `plant`."""
     text = f'plant = "{plant}"\n' + (Path(config.__file__).parent / "scenarios" / f"{name}.toml").read_text()
-    shape = config.load_scenario(name).formation.shape
+    base = config.load_scenario(name)
+    formation = "" if base.is_multi_formation else FORMATION_COMMAND.format(shape=base.formation.shape)
     p = tmp_path / f"{name}_every_command.toml"
-    p.write_text(text + SCRIPT.format(shape=shape))
+    p.write_text(text + SCRIPT.format(formation=formation))
     sc = config.load_scenario(str(p))
-    assert {c.kind for c in sc.commands} >= {"sim", "formation", "leader", "swarm"}
+    kinds = {"sim", "leader", "swarm"} | (set() if base.is_multi_formation else {"formation"})
+    assert {c.kind for c in sc.commands} >= kinds
     plain = tmp_path / f"{name}_unscripted.toml"
     plain.write_text(text)
     return p, plain
@@ -104,12 +114,15 @@ def _scenario(tmp_path: Path, name: str, plant: str) -> tuple[Path, Path]:
 
 @pytest.mark.slow
 @pytest.mark.timeout(240)
-@pytest.mark.parametrize("name,secure,plant", [("v5", False, "point-mass"), ("default", True, "jsbsim")])
+@pytest.mark.parametrize("name,secure,plant", [("v5", False, "point-mass"), ("default", True, "jsbsim"),
+                                               ("two_triangles", False, "point-mass")])
 async def test_harness_and_lockstep_processes_fly_the_same_truth(tmp_path: Path, name: str, secure: bool,
                                                                  plant: str) -> None:
     """The JSBSim case: 6-DoF airframes behind the ArduPlane-like autopilot, the agents on
     the arduplane profile (attitude targets, mode requests for hold / rtl / resume, guided
-    points), the same truth.csv to the bit."""
+    points), the same truth.csv to the bit. two_triangles: two formations (B following A
+    40 m to its right, docs/formations.md), the leader commands to A's leader only (it
+    alone serves cmd/leader), no formation command (it would need one shape for the swarm)."""
     path, plain = _scenario(tmp_path, name, plant)
     # the harness
     h = Harness(config.load_scenario(str(path)))
@@ -141,6 +154,10 @@ async def test_harness_and_lockstep_processes_fly_the_same_truth(tmp_path: Path,
     assert len(sent) == len(due), summary["commands"]
     refused_up = [c for c in sent if not c.get("accepted")]
     assert not refused_up, refused_up  # with the reason each was not accepted
+    # cmd/leader has one server, the (first lead formation's) leader
+    assert all(len(c["replies"]) == 1 for c in sent if c["kind"] == "leader"), sent
+    if config.load_scenario(name).is_multi_formation:  # each formation judged at its own level
+        assert set(summary["formations"]) == {"A", "B"} and summary["min_distance_between_formations_m"] > 10.0
     bridge = run.read_json("bridge.json")
     assert bridge["deterministic"] is True, bridge.get("nondeterminism")
     # THEN: byte for byte

@@ -52,10 +52,11 @@ import socket
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args
 
 import numpy as np
 
+from onboard.core.horizontal import Avoidance
 from zenflock import keys
 from zenflock import messages as msgs
 from zenflock.command_path import COMMAND_LEAD_S
@@ -272,6 +273,9 @@ class UpOptions:
     #: fork the agents from one preloaded fork server (zenflock.forkserver) when it works;
     #: False = every agent its own interpreter (--no-fork-server)
     fork_server: bool = True
+    #: every agent's avoidance law (``--avoidance``, `onboard.core.horizontal.Avoidance`):
+    #: "off" flies without any avoidance (no APF, no deconfliction between groups)
+    avoidance: str = "composite"
 
 
 class Run:
@@ -349,7 +353,7 @@ class Run:
         scen_arg = o.scenario_arg
         agent_common = ["--scenario", scen_arg, "--swarm", sc.swarm, "--clock", o.clock, "--router", o.router,
                         "--port-offset", str(o.port_offset), "--lockstep-timeout", str(o.lockstep_timeout_s),
-                        "--out", str(o.out), *security, *o.extra_agent_args]
+                        "--out", str(o.out), "--avoidance", o.avoidance, *security, *o.extra_agent_args]
         agent_argvs = {u: self._py("onboard", "--uav", str(u), *agent_common,
                                    *(self.net.agent_args(u) if self.net else ())) for u in sc.uav_ids}
         # the fork server imports the agent's modules while the others start
@@ -645,7 +649,9 @@ def leader_claims_from_recording(path: Path, *, t0: float = 0.0) -> dict[int, li
     """Every agent's (run time, leader it follows) from the states recorded in run.mcap
     (`State.leader_id`; its own id when `role` is "leader"), sorted by stamp; run time =
     stamp_s - t0 (t0 = the first truth stamp of a realtime run, 0 in lockstep). {} when
-    there is no recording or it holds no states."""
+    there is no recording or it holds no states. An invalid state (`valid` false) claims
+    nothing: it is what a stopping agent sends last, stamped with its last tick, after it
+    may have seen its leader stop first (a succession that never flew)."""
     from ground_station.recorder import RecordingError, iter_mcap
     from zenflock.messages import State
 
@@ -658,6 +664,8 @@ def leader_claims_from_recording(path: Path, *, t0: float = 0.0) -> dict[int, li
                 continue
             try:
                 obj = json.loads(rec.data)
+                if obj.get("valid") is False:
+                    continue
                 uid, stamp = int(obj["uav_id"]), float(obj["stamp_s"])
                 lead = obj.get("leader_id")
                 lead = uid if obj.get("role") == "leader" else (None if lead is None else int(lead))
@@ -742,10 +750,20 @@ def summarise(opts: UpOptions, run: Run, codes: dict[str, int | None]) -> dict[s
     loss (`evaluation.formation_errors`), and only `safety.settle_time_s` after the start
     and after every loss or succession (`formation_events_s`; `evaluation.judged_samples`).
     `lost_airframes` measures each lost airframe against the live UAVs from its loss on;
-    any safe-region overlap with one fails the verdict, as contacts do."""
+    any safe-region overlap with one fails the verdict, as contacts do.
+
+    Several formations (`Scenario.is_multi_formation`, docs/formations.md): every UAV is
+    judged against its own level as `HarnessResult.summary` judges it
+    (`evaluation.formation_set_errors`: a follower in its formation's slot, a following
+    formation's leader in its formation-level slot), `formations` has each formation's
+    figures and the smallest distances inside and between formations
+    (`evaluation.formation_summaries`); `leaders` is the leader of the first lead formation
+    (the one cmd/leader commands), from its members' states."""
     from zenflock.evaluation import (
         Trajectories,
         formation_errors,
+        formation_set_errors,
+        formation_summaries,
         judged_samples,
         lost_airframe_separations,
         obstacle_clearances,
@@ -754,6 +772,8 @@ def summarise(opts: UpOptions, run: Run, codes: dict[str, int | None]) -> dict[s
     )
 
     sc, out = opts.scenario, opts.out
+    fs = sc.formation_set()
+    multi = sc.is_multi_formation and not fs.is_single
     ts, ids, pos, vel = read_truth_csv(out / "truth.csv")
     t0 = first_stamp(out / "truth.csv")
     agents: dict[str, Any] = {}
@@ -766,12 +786,16 @@ def summarise(opts: UpOptions, run: Run, codes: dict[str, int | None]) -> dict[s
     # claims after the last truth sample (agents outliving the bridge at the end, their
     # goodbye states) say nothing about the run
     t_end = float(ts[-1]) if len(ts) else 0.0
-    claims = {u: kept for u, per in leader_claims_from_recording(out / "run.mcap", t0=t0).items()
-              if (kept := [c for c in per if c[0] <= t_end + 1e-6])}
+    # several formations: the claims of the first lead formation's members (each formation
+    # names its own leader; a following formation's leader names the lead leader)
+    all_claims = {u: kept for u, per in leader_claims_from_recording(out / "run.mcap", t0=t0).items()
+                  if (kept := [c for c in per if c[0] <= t_end + 1e-6])}
+    voters = set(fs.get(fs.groups()[0][0]).members) if multi else set(sc.uav_ids)
+    claims = {u: per for u, per in all_claims.items() if u in voters}
     lost: dict[int, float] = {}
     for f in run.faults_applied:
         if f.get("killed_at_s") is not None:
-            last = max((t for t, _ in claims.get(f["uav"], ())), default=-math.inf)
+            last = max((t for t, _ in all_claims.get(f["uav"], ())), default=-math.inf)
             lost[int(f["uav"])] = max(float(f["killed_at_s"]), last)
     if claims:
         timeline, leader_source = leader_timeline(claims, lost_at_s=lost, initial=sc.leader_id), "agent states (run.mcap)"
@@ -788,8 +812,11 @@ def summarise(opts: UpOptions, run: Run, codes: dict[str, int | None]) -> dict[s
     lost_airframes = lost_airframe_separations(tr, lost, safe_radius_m=v.safe_radius_m, safe_height_m=v.safe_height_m,
                                                contact_radius_m=sc.safety.contact_radius_m)
     clear = obstacle_clearances(tr)
-    fe = formation_errors(tr, shape=sc.formation.shape, spacing_m=sc.formation.spacing_m,
-                          altitude_offsets_m=sc.formation.altitude_offsets_m, lost_at_s=lost)
+    if multi:
+        fe = formation_set_errors(tr, fs, lost_at_s=lost)
+    else:
+        fe = formation_errors(tr, shape=sc.formation.shape, spacing_m=sc.formation.spacing_m,
+                              altitude_offsets_m=sc.formation.altitude_offsets_m, lost_at_s=lost)
     # judged settle_time_s after the start and after every loss or succession
     events = sorted({t for u, t in lost.items() if u in ids} | {t for t, _ in timeline[1:]})
     settled = judged_samples(ts, settle_time_s=sc.safety.settle_time_s, events_s=events)
@@ -800,12 +827,14 @@ def summarise(opts: UpOptions, run: Run, codes: dict[str, int | None]) -> dict[s
         "scenario": sc.name,
         "uav_ids": ids,
         "clock": opts.clock,
+        "avoidance": opts.avoidance,
         "duration_s": float(ts[-1]) if len(ts) else 0.0,
         "deterministic": bridge.get("deterministic"),
         "min_distance_m": min((p["min_distance_m"] for p in pairs.values()), default=math.inf),
         "contacts": sum(p["contacts"] for p in pairs.values()),
         "pairs": pairs,
         "max_formation_error_m": float(np.nanmax(slot)) if np.isfinite(slot).any() else None,
+        "rms_formation_error_m": float(np.sqrt(np.nanmean(slot**2))) if np.isfinite(slot).any() else None,
         "max_altitude_consensus_error_m": float(np.nanmax(np.abs(alt))) if np.isfinite(alt).any() else None,
         "min_obstacle_clearance_m": min(all_clear, default=math.inf),
         "obstacle_clearance_m": clear,
@@ -829,6 +858,8 @@ def summarise(opts: UpOptions, run: Run, codes: dict[str, int | None]) -> dict[s
         "unplanned_exits": {n: c for n, c in codes.items() if c not in (0, None) and n not in run.planned_kills},
         "bridge": bridge,
     }
+    if multi:
+        summary.update(formation_summaries(tr, fs, fe, settled, pairs))
     if run.net is not None:
         summary["net"] = run.net.summary(run.logs)
     summary["safety_failures"] = safety_failures(summary, expect=sc.expect,
@@ -877,6 +908,14 @@ async def up(opts: UpOptions) -> int:
           f"min distance {summary['min_distance_m']:.2f} m, contacts {summary['contacts']}, "
           f"max formation error {summary['max_formation_error_m'] if summary['max_formation_error_m'] is not None else float('nan'):.2f} m, "
           f"min obstacle clearance {summary['min_obstacle_clearance_m']:.2f} m; report in {opts.out}", file=sys.stderr)
+    if "formations" in summary:
+        for fid, f in summary["formations"].items():
+            err = f["max_formation_error_m"]
+            print(f"[up] formation {fid} (leader {f['leader']}{', follows ' + f['follows'] if f['follows'] else ''}): "
+                  f"max formation error {err if err is not None else float('nan'):.2f} m, "
+                  f"min distance inside {f['min_distance_inside_m']:.2f} m", file=sys.stderr)
+        print(f"[up] min distance between formations {summary['min_distance_between_formations_m']:.2f} m",
+              file=sys.stderr)
     for f in summary["safety_failures"]:
         print(f"[up] SAFETY CRITERION FAILED: {f}", file=sys.stderr)
     if interrupted:
@@ -909,6 +948,9 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--kill-agent", action="append", default=[], metavar="K@T",
                    help="fault agent_lost: SIGKILL UAV K's agent at run time T s, never restarted (its airframe "
                         "holds); repeatable, added to the scenario's [[fault]]s")
+    p.add_argument("--avoidance", choices=get_args(Avoidance), default="composite",
+                   help="every agent's avoidance law (default composite); 'off' flies without any: no APF, "
+                        "no deconfliction between formations (as zenflock sim --avoidance off)")
     p.add_argument("--no-fork-server", action="store_true",
                    help="start every agent as its own interpreter (exec) instead of forking them from one "
                         "preloaded fork server (python -m zenflock.forkserver: the default, shares numpy/scipy/"
@@ -1023,6 +1065,6 @@ def up_main(ns: argparse.Namespace) -> int:
     opts = UpOptions(scenario=sc, scenario_arg=arg, clock=ns.clock or sc.clock, duration_s=duration_s,
                      out=Path(ns.out).resolve(), router=router, port_offset=ns.port_offset, seed=ns.seed,
                      lockstep_timeout_s=ns.lockstep_timeout, quiet=ns.quiet, net=ns.net,
-                     secure=secure, cli_faults=cli_faults,
+                     secure=secure, cli_faults=cli_faults, avoidance=ns.avoidance,
                      fork_server=not (ns.no_fork_server or os.environ.get(FORK_SERVER_ENV, "1").strip() == "0"))
     return asyncio.run(up(opts))
