@@ -3,9 +3,9 @@
     zenflock-gcs [--keys DIR | --insecure | --config F.json5] [--connect EP] [--swarm ID] [--scenario S] COMMAND
       status [--json]                     one row per UAV (liveliness + state + status), by formation
       watch [--rate HZ] [--once]          live view (positions, separations, slot errors, alerts)
-      leader [--altitude M] [--heading DEG] [--airspeed MPS] [--goto X,Y]
+      leader [--altitude M] [--heading DEG] [--airspeed MPS] [--goto X,Y] [--formation ID]
       formation --shape {triangle,v} --spacing M [--offset ID=M ...]
-      hold | rtl | resume
+      hold | rtl | resume [--formation ID]
       split --formation ID --members I,J,... --new ID [--leader ID]   members leave and form a new formation
       merge --formation ID --into ID                                 a formation joins another
       obstacle add --id OID --x M --y M [--vx --vy --radius --base --height]
@@ -132,6 +132,9 @@ def build_parser() -> argparse.ArgumentParser:
     ld.add_argument("--heading", type=float, metavar="DEG", help="course, deg clockwise from north")
     ld.add_argument("--airspeed", type=float, metavar="MPS", help="target airspeed (m/s)")
     ld.add_argument("--goto", type=_xy, metavar="X,Y", help="waypoint (m, ENU)")
+    ld.add_argument("--formation", default=None, metavar="ID",
+                    help="the leader of this formation (several formations; default: cmd/leader, the first "
+                         "lead formation's)")
 
     fm = sub.add_parser("formation", help="formation shape and spacing (all agents)")
     fm.add_argument("--shape", required=True, help="triangle or v")
@@ -140,7 +143,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="desired altitude offset d_i of UAV ID (repeatable)")
 
     for action, text in (("hold", "loiter"), ("rtl", "return to launch"), ("resume", "resume the formation")):
-        sub.add_parser(action, help=text)
+        sa = sub.add_parser(action, help=text)
+        sa.add_argument("--formation", default=None, metavar="ID", help="this formation only (default: the whole swarm)")
 
     sp = sub.add_parser("split", help="some members of a formation leave it and form a new one (all agents)")
     sp.add_argument("--formation", required=True, metavar="ID", help="the formation split ('main' with one)")
@@ -379,7 +383,7 @@ async def _run_network(ns: argparse.Namespace, limits: Limits, swarm: str) -> in
             await gs.wait_for_states(0.3)  # learn who is alive, to report missing replies
         if cmd == "leader":
             replies = await gs.leader(altitude_m=ns.altitude, heading_deg=ns.heading,
-                                      airspeed_mps=ns.airspeed, waypoint=ns.goto)
+                                      airspeed_mps=ns.airspeed, waypoint=ns.goto, formation=ns.formation)
             _print_replies(replies)
             return 0
         if cmd == "formation":
@@ -387,7 +391,7 @@ async def _run_network(ns: argparse.Namespace, limits: Limits, swarm: str) -> in
             _print_replies(replies)
             return 0
         if cmd in ("hold", "rtl", "resume"):
-            _print_replies(await gs.swarm(cmd))
+            _print_replies(await gs.swarm(cmd, only=ns.formation))
             return 0
         if cmd == "split":
             _print_replies(await gs.swarm("split", formation=ns.formation, members=ns.members,

@@ -450,14 +450,18 @@ class GroundStation:
         waypoint: tuple[float, float] | None = None,
         check: bool = True,
         timeout_s: float | None = None,
+        formation: str | None = None,
     ) -> list[CommandReply]:
-        """Send a LeaderCommand to `cmd/leader` (answered by the current leader only)."""
+        """Send a LeaderCommand to `cmd/leader` (answered by the current leader only), or
+        with `formation` to that formation's `formation/<id>/cmd/leader` (its leader, when
+        it flies its own command)."""
         msg = LeaderCommand(
             seq=self.next_seq(), stamp_s=_wall_s(), sender=self.sender, altitude_m=altitude_m,
             heading_deg=heading_deg, airspeed_mps=airspeed_mps,
             waypoint=None if waypoint is None else (float(waypoint[0]), float(waypoint[1])),
         )
-        return await self._command(keys.cmd_leader(self.swarm_id), msg, CommandReply, check=check, timeout_s=timeout_s)
+        key = keys.cmd_leader(self.swarm_id) if formation is None else keys.formation_cmd(self.swarm_id, formation, "leader")
+        return await self._command(key, msg, CommandReply, check=check, timeout_s=timeout_s)
 
     async def formation(
         self,
@@ -482,14 +486,17 @@ class GroundStation:
         return replies
 
     async def swarm(self, action: str, *, check: bool = True, timeout_s: float | None = None,
-                    **structure: Any) -> list[CommandReply]:
+                    only: str | None = None, **structure: Any) -> list[CommandReply]:
         """Send hold / rtl / resume, or split / merge with their arguments (`structure`:
         formation, members, new_formation, leader / formation, into), to `cmd/swarm`
-        (every agent replies for itself)."""
+        (every agent replies for itself); `only`: hold / rtl / resume of that formation
+        alone, on `formation/<id>/cmd/swarm` (its members reply)."""
         msg = SwarmCommand(seq=self.next_seq(), stamp_s=_wall_s(), sender=self.sender, action=action,  # type: ignore[arg-type]
                            **structure)
-        replies = await self._command(keys.cmd_swarm(self.swarm_id), msg, CommandReply, check=check, timeout_s=timeout_s)
-        self._warn_missing(replies)
+        key = keys.cmd_swarm(self.swarm_id) if only is None else keys.formation_cmd(self.swarm_id, only, "swarm")
+        replies = await self._command(key, msg, CommandReply, check=check, timeout_s=timeout_s)
+        if only is None:
+            self._warn_missing(replies)
         return replies
 
     def _warn_missing(self, replies: Sequence[CommandReply]) -> None:

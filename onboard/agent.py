@@ -194,6 +194,7 @@ class OnboardAgent:
         self.latest_tick_s = -math.inf  # lockstep: the stamp of the last ClockTick (sim/clock)
         self._wake = asyncio.Event()
         self._leader_q: Any = None
+        self._formation_qs: dict[str, tuple[str, Any]] = {}  # kind -> (key, queryable) of the own formation
         self._stop = asyncio.Event()
         self.failed = False
         self.node: ZenohNode | None = None
@@ -452,13 +453,51 @@ class OnboardAgent:
 
     def _sync_leader_role(self) -> None:
         """Serve cmd/leader exactly while this agent leads (the lead can pass to it, or it
-        can learn on joining that another UAV leads)."""
+        can learn on joining that another UAV leads); with several formations, also the
+        keys of its own formation (`_sync_formation_keys`)."""
         if self.core.serves_leader_key:
             self._declare_leader_queryable()
         elif self._leader_q is not None:
             self._leader_q.close()
             self._leader_q = None
             log.info("UAV %d does not lead (leader %d): cmd/leader withdrawn", self.uav_id, self.core.leader_id)
+        if self.core.formations is not None or self._formation_qs:
+            self._sync_formation_keys()
+
+    def _sync_formation_keys(self) -> None:
+        """Several formations: serve formation/<own id>/cmd/swarm (every member) and, while
+        this agent leads a lead formation, formation/<own id>/cmd/leader; re-declared when
+        a split, a merge or a succession changes them."""
+        core = self.core
+        want: dict[str, str] = {}
+        if core.formations is not None and self.node is not None:
+            fid = core.formation_id
+            want["swarm"] = keys.formation_cmd(self.swarm, fid, "swarm")
+            own = core.formations.formation_of(self.uav_id)
+            if core.is_leader and own.is_lead:
+                want["leader"] = keys.formation_cmd(self.swarm, fid, "leader")
+        for kind in ("leader", "swarm"):
+            have = self._formation_qs.get(kind)
+            if have is not None and have[0] != want.get(kind):
+                have[1].close()
+                del self._formation_qs[kind]
+            if kind in want and kind not in self._formation_qs and self.node is not None:
+                handler = self._on_leader_cmd if kind == "leader" else self._on_formation_swarm_cmd
+                self._formation_qs[kind] = (want[kind], self.node.declare_queryable(want[kind], handler))
+
+    async def _on_formation_swarm_cmd(self, _key: str, payload: bytes) -> bytes:
+        """hold / rtl / resume of this formation only; a split or a merge changes every
+        agent's formations and is refused here (it goes to cmd/swarm)."""
+        try:
+            cmd = msgs.decode(payload, msgs.SwarmCommand)
+        except SchemaError:
+            cmd = None
+        if isinstance(cmd, msgs.SwarmCommand) and cmd.action in ("split", "merge"):
+            self.rejected["command_structure_on_formation_key"] += 1
+            return msgs.encode(msgs.CommandReply(
+                seq=cmd.seq, stamp_s=self._last_t(), uav_id=self.uav_id, accepted=False,
+                reason=f"{cmd.action} changes every formation: send it to cmd/swarm"))
+        return self.commands.swarm(payload, monotonic_s=time.monotonic())
 
     # ------------------------------------------------------------------ status
     def status(self) -> msgs.Status:

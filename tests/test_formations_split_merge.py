@@ -107,3 +107,36 @@ def test_v10_splits_into_two_v5_and_merges_again() -> None:
     assert all(a.formation_id == "main" and a.leader_id in (1, a.uav_id) for a in h.agents.values())
     # the two V of five, nose to tail, flew on vertical layers (the deconfliction) while apart
     assert d["counters"]["1"]["deconfliction_ticks"] > 0 and d["counters"]["6"]["deconfliction_ticks"] > 0
+
+
+def test_formation_keys_and_grants() -> None:
+    from zenflock import keys
+    from zenflock.security.zenoh_secure import grants
+
+    assert keys.formation_cmd("demo", "B", "leader") == "zenflock/demo/formation/B/cmd/leader"
+    with pytest.raises(SchemaError, match="formation"):
+        keys.formation_cmd("demo", "a/b", "swarm")
+    with pytest.raises(SchemaError, match="kind"):
+        keys.formation_cmd("demo", "B", "formation")
+    # agents serve every formation's keys, the ground station may query them; nobody else
+    wild = {keys.formation_cmd("demo", "*", k) for k in keys.FORMATION_COMMANDS}
+    assert wild <= set(grants("uav4", "demo").serve) and wild <= set(grants("gcs", "demo").query)
+    assert not wild & set(grants("observer", "demo").query)
+
+
+def test_a_following_formation_on_hold_flies_alone_and_rejoins_on_resume() -> None:
+    from onboard.core.types import KinematicState
+
+    sc = load_scenario("two_triangles")
+    core = core_for(sc, 4)  # B's leader: follows A's leader 1 by the leaders' graph
+    states = {u.id: KinematicState(u.id, 0.0, u.x_m, u.y_m, u.h_m, 0.0, 56.0, 0.0) for u in sc.uavs}
+    for uid, st in states.items():
+        if uid != 4:
+            core.on_peer_state(st, received_s=0.0)
+    core.estimate(0.0)
+    assert not core.control(0.0).diagnostics.holding_last_command
+    core.set_mode("hold")  # formation/B/cmd/swarm hold
+    out = core.control(0.02)
+    assert out.diagnostics.holding_last_command and core.leader_id == 1  # detached, still in the group
+    core.set_mode("resume")
+    assert not core.control(0.04).diagnostics.holding_last_command

@@ -12,6 +12,7 @@ an obstacle id must be a single, wildcard-free chunk; a UAV id is a MAVLink syst
 | cmd_leader(s)           | zenflock/<s>/cmd/leader               |
 | cmd_formation(s)        | zenflock/<s>/cmd/formation            |
 | cmd_swarm(s)            | zenflock/<s>/cmd/swarm                |
+| formation_cmd(s, f, k)  | zenflock/<s>/formation/<f>/cmd/<k>    |
 | sim_cmd(s)              | zenflock/<s>/sim/cmd                  |
 | sim_truth(s, n)         | zenflock/<s>/sim/truth/<n>            |
 | sim_obstacle(s, oid)    | zenflock/<s>/sim/obstacle/<oid>       |
@@ -19,6 +20,8 @@ an obstacle id must be a single, wildcard-free chunk; a UAV id is a MAVLink syst
 """
 
 from __future__ import annotations
+
+import re
 
 from zenflock.errors import SchemaError
 
@@ -95,6 +98,26 @@ def cmd_formation(swarm: str) -> str:
 def cmd_swarm(swarm: str) -> str:
     """GCS -> all agents hold / rtl / resume (query/reply)."""
     return f"{ROOT}/{validate_swarm(swarm)}/cmd/swarm"
+
+
+FORMATION_COMMANDS = ("leader", "swarm")
+
+
+def formation_cmd(swarm: str, formation: str, kind: str) -> str:
+    """GCS -> one formation of a multi-formation swarm (query/reply; docs/formations.md):
+    kind "leader" is served by that formation's leader when it flies its own command (a
+    lead formation), "swarm" (hold / rtl / resume) by each of its members. formation "*":
+    the wildcard of every formation (access control)."""
+    if kind not in FORMATION_COMMANDS:
+        raise SchemaError("kind", f"{kind!r} is not one of {FORMATION_COMMANDS}")
+    f = formation if formation == "*" else _formation_chunk(formation)
+    return f"{ROOT}/{validate_swarm(swarm)}/formation/{f}/cmd/{kind}"
+
+
+def _formation_chunk(formation: str) -> str:
+    if not re.fullmatch(r"[A-Za-z0-9_-]{1,32}", formation):
+        raise SchemaError("formation", f"{formation!r} is not a formation id (1-32 of [A-Za-z0-9_-])")
+    return formation
 
 
 def sim_cmd(swarm: str) -> str:

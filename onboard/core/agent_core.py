@@ -810,7 +810,10 @@ class AgentCore:
         self.adopt_leader()
         peers = self.neighbours.usable(t_s)
         self._track_leader_turn(peers.get(self.leader_id) if not self.is_leader else own)
-        leader_state = own if self.is_leader else peers.get(self.leader_id)
+        # a following formation's leader put on hold / rtl by its formation's key flies it
+        # itself (detached from the lead leader, avoidance on); resume rejoins the slot
+        detached = self.fixed_slot is not None and self.mode in ("hold", "rtl")
+        leader_state = own if self.is_leader else (None if detached else peers.get(self.leader_id))
         if not self.is_leader and leader_state is not None:
             # remember what the leader flies: the command to hold if the path to it is lost
             self.command = LeaderCommand(altitude_m=leader_state.h_m, heading_deg=leader_state.heading_deg,
@@ -845,7 +848,7 @@ class AgentCore:
             t_s=t_s, own=own, peers=peers, leader_id=self.leader_id, command=cmd,
             obstacles=self.sensed_obstacles(t_s), live_followers=live_followers,
             airspeed_mps=self.estimator.airspeed_mps, leader_turn_rate_dps=self.leader_turn.rate_dps,
-            hazards=hazards, slot=slot,
+            hazards=hazards, slot=slot, detached=detached,
         )
         nbrs = self.graph.neighbours(self.uav_id)
         self.counters["ticks"] += 1

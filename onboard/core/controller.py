@@ -152,6 +152,7 @@ class FlightController:
         leader_turn_rate_dps: float = 0.0,
         hazards: Sequence[Hazard] = (),
         slot: tuple[float, float] | None = None,
+        detached: bool = False,
     ) -> ControlOutput:
         """One control decision at time t_s.
 
@@ -165,11 +166,12 @@ class FlightController:
         included, through the vertical APF (Eq. 13, zenflock's extension for the leader)
         and the horizontal repulsion, never part of the consensus law; slot: this
         follower's slot (along_m, right_m) by the agent's slot plan (default: by sorted
-        live follower ids, `hz.slot_offsets`).
+        live follower ids, `hz.slot_offsets`); detached: fly `command` as if no leader state
+        were at hand (a following formation's leader on its own hold / rtl), avoidance on.
         """
         g, sp = self.guidance, self.safety
         is_leader = own.uav_id == leader_id
-        leader_state = own if is_leader else peers.get(leader_id)
+        leader_state = own if is_leader else (None if detached else peers.get(leader_id))
         if live_followers is None:
             live_followers = [u for u in self.graph.uav_ids if u != leader_id and (u in peers or u == own.uav_id)]
         followers = sorted(live_followers)

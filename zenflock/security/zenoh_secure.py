@@ -210,7 +210,8 @@ def grants(identity: str, swarm: str) -> Grants:
             put=own,
             token=own,
             serve=(keys.status(swarm, uid), keys.clock(swarm, uid), keys.cmd_leader(swarm),
-                   keys.cmd_formation(swarm), keys.cmd_swarm(swarm)),
+                   keys.cmd_formation(swarm), keys.cmd_swarm(swarm),
+                   *(keys.formation_cmd(swarm, "*", k) for k in keys.FORMATION_COMMANDS)),
             subscribe=reads,
             watch=(keys.all_alive(swarm), keys.all_gcs_alive(swarm), f"{r}/sim/alive"),
             query=(keys.all_states(swarm), keys.all_alive(swarm), f"{r}/uav/*/clock", keys.all_obstacles(swarm),
@@ -227,6 +228,7 @@ def grants(identity: str, swarm: str) -> Grants:
             subscribe_on=WIDE,
             watch_on=WIDE,
             query=(keys.cmd_leader(swarm), keys.cmd_formation(swarm), keys.cmd_swarm(swarm),
+                   *(keys.formation_cmd(swarm, "*", k) for k in keys.FORMATION_COMMANDS),
                    keys.sim_cmd(swarm), keys.all_status(swarm), f"{rr}/uav/*/status"),
         )
     if role == OBSERVER:
