@@ -39,7 +39,7 @@ paper: $(RUN_STAMP)
 test: $(TEST_STAMP)
 	scripts/system-packages test --python $(BIN)/python
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --durations=25
 
 lint: $(TEST_STAMP)
 	$(BIN)/ruff check .

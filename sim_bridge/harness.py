@@ -232,7 +232,13 @@ class Harness:
                 replies.append(msgs.decode(self.world.serve(payload, now_s=t, monotonic_s=t, reply=reply)))
             else:
                 for uid, cmds in self.commands.items():
-                    if c.kind == "leader" and not self.agents[uid].serves_leader_key:
+                    core = self.agents[uid]
+                    if c.to is not None:  # formation/<to>/cmd/...: as the agents serve those keys
+                        if core.formation_id != c.to or core.formations is None:
+                            continue
+                        if c.kind == "leader" and not (core.is_leader and core.formations.formation_of(uid).is_lead):
+                            continue
+                    elif c.kind == "leader" and not core.serves_leader_key:
                         continue  # cmd/leader is served by the agent that leads
                     replies.append(msgs.decode(cmds.by_kind(c.kind)(payload, monotonic_s=t)))
             self.replies.append((c.at_s, c.kind, replies))

@@ -140,3 +140,44 @@ def test_a_following_formation_on_hold_flies_alone_and_rejoins_on_resume() -> No
     assert out.diagnostics.holding_last_command and core.leader_id == 1  # detached, still in the group
     core.set_mode("resume")
     assert not core.control(0.04).diagnostics.holding_last_command
+
+
+def _with_commands(name: str, toml_commands: str, **kw):
+    import tomli_w
+
+    from zenflock.config import loads_scenario, scenario_to_dict
+
+    d = scenario_to_dict(load_scenario(name))
+    d.pop("command", None)
+    return loads_scenario(tomli_w.dumps(d) + toml_commands, **kw)
+
+
+def test_scripted_commands_address_one_formation() -> None:
+    # GIVEN the two crossing formations WHEN B alone is told to turn to 045 at 1 s
+    sc = _with_commands("crossing_triangles", """
+[[command]]
+at_s = 1.0
+kind = "leader"
+to = "B"
+heading_deg = 45.0
+""")
+    sc = dataclasses.replace(sc, duration_s=12.0)
+    h = Harness(sc)
+    h.run()
+    # THEN B's leader answered it (one reply) and turned, A's leader did not
+    (_, _, replies), = h.replies
+    assert [r.uav_id for r in replies] == [4] and replies[0].accepted
+    assert abs(h.agents[4].own.heading_deg - 45.0) < 5.0
+    assert abs((h.agents[1].own.heading_deg + 180.0) % 360.0 - 180.0) < 2.0  # still north
+
+
+@pytest.mark.parametrize(("body", "field"), [
+    ('kind = "leader"\nto = "Z"\nheading_deg = 45.0', "command[0].to"),
+    ('kind = "swarm"\nto = "A"\naction = "merge"\nformation = "B"\ninto = "A"', "command[0].to"),
+])
+def test_a_scripted_command_to_a_formation_that_cannot_take_it_is_refused(body: str, field: str) -> None:
+    from zenflock.errors import ConfigError
+
+    with pytest.raises(ConfigError) as e:
+        _with_commands("crossing_triangles", f"\n[[command]]\nat_s = 1.0\n{body}\n")
+    assert e.value.field == field

@@ -208,6 +208,9 @@ class ScriptedCommand:
     at_s: float
     kind: CommandKind
     message: msgs.Message
+    #: several formations: the formation a "leader" or "swarm" command addresses (sent on
+    #: formation/<to>/cmd/leader | swarm); None = today's key (docs/formations.md)
+    to: str | None = None
 
     MESSAGE_TYPES: ClassVar[dict[str, type[msgs.Message]]] = {
         "leader": msgs.LeaderCommand, "formation": msgs.FormationCommand,
@@ -216,7 +219,7 @@ class ScriptedCommand:
     RUNNER_FIELDS: ClassVar[tuple[str, ...]] = ("seq", "stamp_s", "sender")
 
     def __getattr__(self, name: str) -> Any:
-        if name.startswith("__") or name == "message":
+        if name.startswith("__") or name in ("message", "to"):
             raise AttributeError(name)
         return getattr(self.message, name)
 
@@ -460,13 +463,19 @@ def _command_file_types() -> Any:
     """The `[[command]]` tables, one tagged Struct per `kind`: the wire message's fields
     but the runner's (seq, stamp_s, sender), plus at_s."""
     at_s = ("at_s", "at_s", Annotated[float, msgs.quantity("s", "run time of the command", ge=0.0, le=1e6)], True)
+    to = ("to", "to", Annotated[str, msgspec.Meta(
+        pattern=r"^[A-Za-z0-9_-]{1,32}$",
+        description="several formations: the formation this command addresses (its leader, or its members)")], False)
     out = []
     for kind, cls in ScriptedCommand.MESSAGE_TYPES.items():
         def build(kw: dict[str, Any], kind: str = kind, cls: type = cls) -> ScriptedCommand:
             t = kw.pop("at_s")
-            return ScriptedCommand(at_s=t, kind=kind, message=cls(seq=0, stamp_s=t, sender="script", **kw))  # type: ignore[arg-type]
+            target = kw.pop("to", None)
+            return ScriptedCommand(at_s=t, kind=kind, message=cls(seq=0, stamp_s=t, sender="script", **kw),  # type: ignore[arg-type]
+                                   to=target)
 
-        out.append(_file_struct(cls, kind=kind, drop=ScriptedCommand.RUNNER_FIELDS, extra=(at_s,), build=build))
+        extra = (at_s, to) if kind in ("leader", "swarm") else (at_s,)
+        out.append(_file_struct(cls, kind=kind, drop=ScriptedCommand.RUNNER_FIELDS, extra=extra, build=build))
     return Union[tuple(out)]  # noqa: UP007
 
 
@@ -590,9 +599,18 @@ def _resolve(sc: Scenario, source: str | None) -> Scenario:
             raise _err(f"fault[{k}].at_s", f"{ft.at_s:g} s is after the end of the run ({sc.duration_s:g} s)", source)
     if lost_seen and lost_seen >= ids:
         raise _err("fault", "every agent is lost: nothing would fly the formation", source)
-    for k, c in enumerate(sc.commands):
+    known = {f.id for f in sc.formations} or {"main"}
+    for k, c in sorted(enumerate(sc.commands), key=lambda kc: kc[1].at_s):
         if c.at_s > sc.duration_s:
             raise _err(f"command[{k}].at_s", f"{c.at_s:g} s is after the end of the run ({sc.duration_s:g} s)", source)
+        if c.kind == "swarm" and c.message.action == "split" and c.message.new_formation is not None:
+            known.add(c.message.new_formation)  # a later command may address it
+        if c.to is not None and c.kind == "swarm" and c.message.action in ("split", "merge"):
+            raise _err(f"command[{k}].to", f"a {c.message.action} changes every formation: it goes to every agent "
+                       "(leave out 'to')", source)
+        if c.to is not None and c.to not in known:
+            raise _err(f"command[{k}].to", f"no formation {c.to!r} at {c.at_s:g} s (formations: {sorted(known)})",
+                       source)
 
     lc = sc.leader_command
     lc = dataclasses.replace(
@@ -792,7 +810,7 @@ def scenario_to_dict(sc: Scenario) -> dict[str, Any]:
         body = _plain(c.message)
         for name in ScriptedCommand.RUNNER_FIELDS:
             body.pop(name, None)
-        commands.append({"at_s": c.at_s, "kind": c.kind, **body})
+        commands.append({"at_s": c.at_s, "kind": c.kind, **({"to": c.to} if c.to is not None else {}), **body})
     if commands:
         out[_COMMAND_KEY] = commands
     return out
