@@ -181,3 +181,16 @@ def test_a_scripted_command_to_a_formation_that_cannot_take_it_is_refused(body: 
     with pytest.raises(ConfigError) as e:
         _with_commands("crossing_triangles", f"\n[[command]]\nat_s = 1.0\n{body}\n")
     assert e.value.field == field
+
+
+def test_scripted_structures_follow_the_script_as_the_harness_records_them() -> None:
+    from zenflock.evaluation import scripted_structures
+
+    sc = load_scenario("v10_split_merge")
+    st = scripted_structures(sc)
+    assert [t for t, _ in st] == [15.0, 45.0]
+    assert [sorted(f.id for f in fs.formations) for _, fs in st] == [["main", "rear"], ["main"]]
+    early = tuple(dataclasses.replace(c, at_s=2.0 if c.message.action == "split" else 6.0) for c in sc.commands)
+    short = dataclasses.replace(sc, commands=early, duration_s=8.0)
+    rec = Harness(short).run().structures
+    assert [fs for _, fs in rec] == [fs for _, fs in scripted_structures(short)]

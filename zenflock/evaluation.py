@@ -284,6 +284,29 @@ def formation_set_errors(tr: Trajectories, fs: Any, *,
     return {"slot_error_m": slot_err, "altitude_error_m": alt_err}
 
 
+def scripted_structures(sc: Any) -> list[tuple[float, Any]]:
+    """(at_s, FormationSet) after each scripted split or merge of scenario sc, applied in
+    order to its formations (`FormationSet.split` / `merged`): what the agents fly if every
+    one of them took the command (one that does not fit is left out here as the agents
+    refuse it). The timeline a run report measures against when it has no agent cores to
+    ask (`zenflock up`); the harness records the cores' own (`HarnessResult.structures`)."""
+    from onboard.core.formations import FormationError
+
+    fs = sc.formation_set()
+    out: list[tuple[float, Any]] = []
+    for c in sorted(sc.commands, key=lambda c: c.at_s):
+        m = c.message
+        if c.kind != "swarm" or m.action not in ("split", "merge"):
+            continue
+        try:
+            fs = (fs.split(m.formation, m.members, m.new_formation, leader=m.leader) if m.action == "split"
+                  else fs.merged(m.formation, m.into))
+        except FormationError:
+            continue
+        out.append((float(c.at_s), fs))
+    return out
+
+
 def reform_times(t_s: np.ndarray, slot_err: np.ndarray, events_s: Sequence[float], *,
                  threshold_m: float = 2.0, hold_s: float = 3.0) -> list[dict[str, float | None]]:
     """Time (s) each event (a split, a merge) took to re-form: from the event to the first
