@@ -192,3 +192,20 @@ async def test_no_fork_server_execs_the_agents_as_before(tmp_path: Path) -> None
     assert s["agent_launch"] == {"mode": "exec", "reason": "fork server off (--no-fork-server or ZENFLOCK_FORK_SERVER=0)"}
     assert not (out / "logs" / "forkserver.log").exists()
     assert s["exit_codes"] == {"agent1": 0, "agent2": 0, "agent3": 0, "bridge": 0, "recorder": 0, "router": 0}
+
+
+def test_the_agent_preload_holds_the_whole_core_stack() -> None:
+    """The fork server preloads `zenflock.launch.AGENT_PRELOAD`; what those imports load is
+    shared by every forked agent, what an agent imports after the fork is its own. Importing
+    them must load the decision core, filterpy and scipy (a lazy import of AgentCore once
+    made every agent import 210 modules after the fork, ~30 MB each)."""
+    from zenflock.launch import AGENT_PRELOAD
+
+    code = ("import importlib, sys\n"
+            f"for m in {AGENT_PRELOAD!r}: importlib.import_module(m)\n"
+            "need = ('onboard.core.agent_core', 'onboard.core.formations', 'filterpy.kalman', 'scipy.optimize',"
+            " 'zenoh', 'pymavlink.dialects.v20.common')\n"
+            "missing = [m for m in need if m not in sys.modules]\n"
+            "print(missing); sys.exit(1 if missing else 0)\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr

@@ -10,6 +10,10 @@ from __future__ import annotations
 import math
 from typing import Any
 
+# imported here, not in core_for: `onboard.agent` imports this module, and the fork server
+# preloads `onboard.agent`, so the core, filterpy and scipy are shared by every forked agent
+from onboard.core.agent_core import AgentCore
+from onboard.core.graph import FormationGraph
 from onboard.core.types import KinematicState
 from zenflock import messages as msgs
 
@@ -22,9 +26,6 @@ def core_for(sc: Any, uav_id: int, **kw: Any) -> Any:
     command the one of its formation's lead (`Scenario.initial_command_of`: the scenario's
     leader_command for the first lead formation). `kw`: AgentCore's run options
     (avoidance, neighbour_delay_ticks, predict_neighbours, peer_failsafe_delay_s)."""
-    from onboard.core.agent_core import AgentCore
-    from onboard.core.graph import FormationGraph
-
     fs = sc.formation_set()
     cmd = sc.leader_command
     if not fs.is_single:
