@@ -194,3 +194,23 @@ def test_scripted_structures_follow_the_script_as_the_harness_records_them() -> 
     short = dataclasses.replace(sc, commands=early, duration_s=8.0)
     rec = Harness(short).run().structures
     assert [fs for _, fs in rec] == [fs for _, fs in scripted_structures(short)]
+
+
+def test_a_formation_command_reshapes_every_formation_or_is_refused_naming_one() -> None:
+    sc = load_scenario("two_triangles")
+    core = core_for(sc, 5)
+    cmds = AgentCommands(core, scenario=sc, now_s=lambda: 0.0, last_t=lambda: 0.0)
+
+    def send(seq: int, shape: str, spacing: float) -> msgs.CommandReply:
+        cmd = msgs.FormationCommand(seq=seq, stamp_s=0.0, sender="gcs", shape=shape, spacing_m=spacing)
+        return msgs.decode(cmds.formation(msgs.encode(cmd), monotonic_s=0.0))
+
+    ok = send(1, "v", 14.0)  # the swarm has 6 UAVs, each formation 3: a V of each
+    assert ok.accepted, ok.reason
+    assert all(f.shape == "v" and f.spacing_m == 14.0 for f in core.formations.formations)
+    assert core.controller.formation.spacing_m == 14.0 and core.leader_id == 4
+    assert send(2, "triangle", 10.0).accepted  # a triangle fits formations of 3
+    split = core.restructure("split", formation="B", members=(6,), new_formation="C")
+    assert "C" in [f.id for f in split.formations]
+    bad = send(3, "triangle", 10.0)  # B has 2 members now, C one
+    assert not bad.accepted and "'B'" in bad.reason

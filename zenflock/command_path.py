@@ -217,7 +217,14 @@ class AgentCommands:
         core, sc = self.core, self.sc
 
         def check(cmd: msgs.FormationCommand) -> None:
-            validate_formation_command(cmd, uav_ids=sc.uav_ids, safety=sc.safety)
+            if core.formations is None:
+                validate_formation_command(cmd, uav_ids=sc.uav_ids, safety=sc.safety)
+                return
+            validate_formation_command(cmd, safety=sc.safety)  # the shape is checked per formation
+            try:
+                core.formations.reshaped(cmd.shape, cmd.spacing_m, cmd.altitude_offsets_m)
+            except FormationError as e:
+                raise CommandRejectedError(f"shape: {e}") from None
 
         def apply(cmd: msgs.FormationCommand) -> None:
             g = cmd.gains

@@ -715,12 +715,23 @@ class AgentCore:
         """Formation command: the shape and spacing (m) of the horizontal slots, the
         desired altitude offsets d_i (m, Eq. 19; None keeps them) and the gains of the
         vertical law (gamma0 in 1/s^2 and gamma1 in 1/s of Eq. 18, k_h of Eq. 9; None
-        keeps each). The one way a formation command reaches the law."""
+        keeps each). The one way a formation command reaches the law. Several formations:
+        every formation takes the shape, spacing and the offsets named (`FormationSet.reshaped`;
+        FormationError when the shape does not fit one), then this UAV flies its level of it."""
+        if self.formations is not None:
+            self._set_formations(self.formations.reshaped(shape, spacing_m, altitude_offsets_m))
+            self._set_gains(gamma0, gamma1, k_h)
+            return
         ctl = self.controller
         f = dataclasses.replace(ctl.formation, shape=shape, spacing_m=spacing_m)
         if altitude_offsets_m is not None:
             f = dataclasses.replace(f, altitude_offsets_m=dict(altitude_offsets_m))
         ctl.formation = f
+        self._set_gains(gamma0, gamma1, k_h)
+
+    def _set_gains(self, gamma0: float | None, gamma1: float | None, k_h: float | None) -> None:
+        """gamma0 (1/s^2), gamma1 (1/s) of Eq. 18 and k_h of Eq. 9; None keeps each."""
+        ctl = self.controller
         if gamma0 is not None or gamma1 is not None or k_h is not None:
             v = ctl.vertical
             ctl.vertical = dataclasses.replace(

@@ -424,6 +424,21 @@ class FormationSet:
         return FormationSet(out, self.leader_edges)
 
 
+    def reshaped(self, shape: str, spacing_m: float,
+                 altitude_offsets: Mapping[int, float] | None = None) -> FormationSet:
+        """The set after a formation command to every formation: each one's shape and
+        spacing, and (when given) the altitude offsets d_i of the UAVs named, from their own
+        formation's leader (others keep theirs). FormationError naming a formation the shape
+        does not fit (a triangle needs 3 members)."""
+        out = []
+        for f in self.formations:
+            offs = dict(f.altitude_offsets)
+            for u, d in (altitude_offsets or {}).items():
+                if int(u) in f.members and int(u) != f.leader_id:
+                    offs[int(u)] = float(d)
+            out.append(f._replace(shape=shape, spacing_m=spacing_m, altitude_offsets=offs))
+        return FormationSet(out, self.leader_edges)
+
     def split(self, fid: str, members: Iterable[int], new_id: str, *, leader: int | None = None) -> FormationSet:
         """The set after `members` of formation fid leave it and form formation new_id (the
         ground station's `split`; zenflock's extension).
