@@ -404,6 +404,15 @@ class OnboardAgent:
     async def _on_formation_cmd(self, _key: str, payload: bytes) -> bytes:
         return self.commands.formation(payload, monotonic_s=time.monotonic())
 
+    async def _on_one_formation_cmd(self, key: str, payload: bytes) -> bytes:
+        try:
+            fid = keys.formation_of_cmd_key(key)
+        except SchemaError as e:  # a wildcard query: which formation is not said
+            self.rejected["command_formation_key"] += 1
+            return msgs.encode(msgs.CommandReply(seq=0, stamp_s=self._last_t(), uav_id=self.uav_id, accepted=False,
+                                                 reason=f"name one formation: {e.reason}"))
+        return self.commands.formation(payload, monotonic_s=time.monotonic(), only=fid)
+
     async def _on_swarm_cmd(self, _key: str, payload: bytes) -> bytes:
         return self.commands.swarm(payload, monotonic_s=time.monotonic())
 
@@ -763,6 +772,8 @@ class OnboardAgent:
             node.declare_queryable(keys.status(self.swarm, self.uav_id), self._on_status)
             node.declare_queryable(keys.clock(self.swarm, self.uav_id), self._on_clock)
             node.declare_queryable(keys.cmd_formation(self.swarm), self._on_formation_cmd)
+            # formation/<id>/cmd/formation: every agent reshapes that formation (all keep the same set)
+            node.declare_queryable(keys.formation_cmd(self.swarm, "*", "formation"), self._on_one_formation_cmd)
             node.declare_queryable(keys.cmd_swarm(self.swarm), self._on_swarm_cmd)
             token = node.liveliness_token(keys.alive(self.swarm, self.uav_id))
             tasks = [

@@ -233,6 +233,9 @@ class Harness:
             else:
                 for uid, cmds in self.commands.items():
                     core = self.agents[uid]
+                    if c.to is not None and c.kind == "formation":  # formation/<to>/cmd/formation: every agent
+                        replies.append(msgs.decode(cmds.formation(payload, monotonic_s=t, only=c.to)))
+                        continue
                     if c.to is not None:  # formation/<to>/cmd/...: as the agents serve those keys
                         if core.formation_id != c.to or core.formations is None:
                             continue

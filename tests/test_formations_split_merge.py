@@ -117,7 +117,7 @@ def test_formation_keys_and_grants() -> None:
     with pytest.raises(SchemaError, match="formation"):
         keys.formation_cmd("demo", "a/b", "swarm")
     with pytest.raises(SchemaError, match="kind"):
-        keys.formation_cmd("demo", "B", "formation")
+        keys.formation_cmd("demo", "B", "sim")
     # agents serve every formation's keys, the ground station may query them; nobody else
     wild = {keys.formation_cmd("demo", "*", k) for k in keys.FORMATION_COMMANDS}
     assert wild <= set(grants("uav4", "demo").serve) and wild <= set(grants("gcs", "demo").query)
@@ -214,3 +214,25 @@ def test_a_formation_command_reshapes_every_formation_or_is_refused_naming_one()
     assert "C" in [f.id for f in split.formations]
     bad = send(3, "triangle", 10.0)  # B has 2 members now, C one
     assert not bad.accepted and "'B'" in bad.reason
+
+
+def test_a_formation_command_to_one_formation_reshapes_it_alone_for_everyone() -> None:
+    sc = load_scenario("two_triangles")
+    cores = {u: core_for(sc, u) for u in (1, 5)}  # A's leader and one of B's followers
+    for core in cores.values():
+        cmds = AgentCommands(core, scenario=sc, now_s=lambda: 0.0, last_t=lambda: 0.0)
+        cmd = msgs.FormationCommand(seq=1, stamp_s=0.0, sender="gcs", shape="v", spacing_m=16.0)
+        reply = msgs.decode(cmds.formation(msgs.encode(cmd), monotonic_s=0.0, only="B"))
+        assert reply.accepted, reply.reason
+        bad = msgs.decode(cmds.formation(msgs.encode(msgs.replace(cmd, seq=2)), monotonic_s=0.0, only="Z"))
+        assert not bad.accepted and "'Z'" in bad.reason
+    # both agents hold the same formations: B reshaped, A as it was
+    assert cores[1].formations == cores[5].formations
+    assert cores[1].formations.get("B").spacing_m == 16.0 and cores[1].formations.get("A").spacing_m == 10.0
+    assert cores[5].controller.formation.spacing_m == 16.0 and cores[1].controller.formation.spacing_m == 10.0
+    # the key names the formation; the agents parse it back
+    from zenflock import keys
+
+    assert keys.formation_of_cmd_key(keys.formation_cmd("demo", "B", "formation")) == "B"
+    with pytest.raises(SchemaError):
+        keys.formation_of_cmd_key("zenflock/demo/formation/*/cmd/formation")

@@ -213,16 +213,19 @@ class AgentCommands:
 
         return self._serve("leader", msgs.LeaderCommand, payload, monotonic_s, check, apply)
 
-    def formation(self, payload: Any, *, monotonic_s: float) -> bytes:
+    def formation(self, payload: Any, *, monotonic_s: float, only: str | None = None) -> bytes:
+        """cmd/formation; `only`: formation/<only>/cmd/formation (every agent serves it and
+        reshapes that formation alone, so all keep the same formations)."""
         core, sc = self.core, self.sc
+        kind = "formation" if only is None else f"formation/{only}"  # separate dedupe per key
 
         def check(cmd: msgs.FormationCommand) -> None:
-            if core.formations is None:
+            if core.formations is None and only in (None, "main"):
                 validate_formation_command(cmd, uav_ids=sc.uav_ids, safety=sc.safety)
                 return
             validate_formation_command(cmd, safety=sc.safety)  # the shape is checked per formation
             try:
-                core.formations.reshaped(cmd.shape, cmd.spacing_m, cmd.altitude_offsets_m)
+                core.formations_now().reshaped(cmd.shape, cmd.spacing_m, cmd.altitude_offsets_m, only=only)
             except FormationError as e:
                 raise CommandRejectedError(f"shape: {e}") from None
 
@@ -230,11 +233,11 @@ class AgentCommands:
             g = cmd.gains
             core.set_formation(shape=cmd.shape, spacing_m=cmd.spacing_m, altitude_offsets_m=cmd.altitude_offsets_m,
                                gamma0=None if g is None else g.gamma0, gamma1=None if g is None else g.gamma1,
-                               k_h=None if g is None else g.k_h)
+                               k_h=None if g is None else g.k_h, only=only)
             if self.log is not None:
                 self.log.info("formation command %d executed: %s %.1f m", cmd.seq, cmd.shape, cmd.spacing_m)
 
-        return self._serve("formation", msgs.FormationCommand, payload, monotonic_s, check, apply)
+        return self._serve(kind, msgs.FormationCommand, payload, monotonic_s, check, apply)
 
     def swarm(self, payload: Any, *, monotonic_s: float) -> bytes:
         core = self.core

@@ -208,8 +208,9 @@ class ScriptedCommand:
     at_s: float
     kind: CommandKind
     message: msgs.Message
-    #: several formations: the formation a "leader" or "swarm" command addresses (sent on
-    #: formation/<to>/cmd/leader | swarm); None = today's key (docs/formations.md)
+    #: several formations: the formation a "leader", "swarm" or "formation" command
+    #: addresses (sent on formation/<to>/cmd/leader | swarm | formation); None = today's key
+    #: (docs/formations.md)
     to: str | None = None
 
     MESSAGE_TYPES: ClassVar[dict[str, type[msgs.Message]]] = {
@@ -474,7 +475,7 @@ def _command_file_types() -> Any:
             return ScriptedCommand(at_s=t, kind=kind, message=cls(seq=0, stamp_s=t, sender="script", **kw),  # type: ignore[arg-type]
                                    to=target)
 
-        extra = (at_s, to) if kind in ("leader", "swarm") else (at_s,)
+        extra = (at_s, to) if kind in ("leader", "swarm", "formation") else (at_s,)
         out.append(_file_struct(cls, kind=kind, drop=ScriptedCommand.RUNNER_FIELDS, extra=extra, build=build))
     return Union[tuple(out)]  # noqa: UP007
 

@@ -100,14 +100,15 @@ def cmd_swarm(swarm: str) -> str:
     return f"{ROOT}/{validate_swarm(swarm)}/cmd/swarm"
 
 
-FORMATION_COMMANDS = ("leader", "swarm")
+FORMATION_COMMANDS = ("leader", "swarm", "formation")
 
 
 def formation_cmd(swarm: str, formation: str, kind: str) -> str:
     """GCS -> one formation of a multi-formation swarm (query/reply; docs/formations.md):
     kind "leader" is served by that formation's leader when it flies its own command (a
-    lead formation), "swarm" (hold / rtl / resume) by each of its members. formation "*":
-    the wildcard of every formation (access control)."""
+    lead formation), "swarm" (hold / rtl / resume) by each of its members, "formation"
+    (shape, spacing, offsets of that formation) by every agent (all keep the same
+    formations). formation "*": the wildcard of every formation (access control)."""
     if kind not in FORMATION_COMMANDS:
         raise SchemaError("kind", f"{kind!r} is not one of {FORMATION_COMMANDS}")
     f = formation if formation == "*" else _formation_chunk(formation)
@@ -118,6 +119,14 @@ def _formation_chunk(formation: str) -> str:
     if not re.fullmatch(r"[A-Za-z0-9_-]{1,32}", formation):
         raise SchemaError("formation", f"{formation!r} is not a formation id (1-32 of [A-Za-z0-9_-])")
     return formation
+
+
+def formation_of_cmd_key(key: str) -> str:
+    """The formation id of a formation/<id>/cmd/<kind> key (SchemaError if it is not one)."""
+    parts = key.split("/")
+    if len(parts) != 6 or parts[0] != ROOT or parts[2] != "formation" or parts[4] != "cmd":
+        raise SchemaError("key", f"{key!r} is not a formation command key")
+    return _formation_chunk(parts[3])
 
 
 def sim_cmd(swarm: str) -> str:

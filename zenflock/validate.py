@@ -233,7 +233,10 @@ class Limits:
         if isinstance(msg, LeaderCommand):
             validate_leader_command(msg, safety=self.safety, airframe=self.airframe)
         elif isinstance(msg, FormationCommand):
-            validate_formation_command(msg, uav_ids=self.uav_ids, safety=self.safety)
+            # several formations: a triangle fits a formation of 3, whatever the swarm's size;
+            # the agents check each formation (FormationSet.reshaped)
+            validate_formation_command(msg, uav_ids=None if self.formations is not None else self.uav_ids,
+                                       safety=self.safety)
         elif isinstance(msg, SwarmCommand):
             validate_swarm_command(msg)
         elif isinstance(msg, SimCommand):

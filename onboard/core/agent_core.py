@@ -711,15 +711,17 @@ class AgentCore:
         self.command = cmd
 
     def set_formation(self, *, shape: str, spacing_m: float, altitude_offsets_m: Mapping[int, float] | None = None,
-                      gamma0: float | None = None, gamma1: float | None = None, k_h: float | None = None) -> None:
+                      gamma0: float | None = None, gamma1: float | None = None, k_h: float | None = None,
+                      only: str | None = None) -> None:
         """Formation command: the shape and spacing (m) of the horizontal slots, the
         desired altitude offsets d_i (m, Eq. 19; None keeps them) and the gains of the
         vertical law (gamma0 in 1/s^2 and gamma1 in 1/s of Eq. 18, k_h of Eq. 9; None
         keeps each). The one way a formation command reaches the law. Several formations:
-        every formation takes the shape, spacing and the offsets named (`FormationSet.reshaped`;
-        FormationError when the shape does not fit one), then this UAV flies its level of it."""
+        every formation (or formation `only`) takes the shape, spacing and the offsets named
+        (`FormationSet.reshaped`; FormationError when the shape does not fit one), then this
+        UAV flies its level of it."""
         if self.formations is not None:
-            self._set_formations(self.formations.reshaped(shape, spacing_m, altitude_offsets_m))
+            self._set_formations(self.formations.reshaped(shape, spacing_m, altitude_offsets_m, only=only))
             self._set_gains(gamma0, gamma1, k_h)
             return
         ctl = self.controller

@@ -424,14 +424,19 @@ class FormationSet:
         return FormationSet(out, self.leader_edges)
 
 
-    def reshaped(self, shape: str, spacing_m: float,
-                 altitude_offsets: Mapping[int, float] | None = None) -> FormationSet:
-        """The set after a formation command to every formation: each one's shape and
-        spacing, and (when given) the altitude offsets d_i of the UAVs named, from their own
-        formation's leader (others keep theirs). FormationError naming a formation the shape
-        does not fit (a triangle needs 3 members)."""
+    def reshaped(self, shape: str, spacing_m: float, altitude_offsets: Mapping[int, float] | None = None,
+                 *, only: str | None = None) -> FormationSet:
+        """The set after a formation command to every formation (or to formation `only`):
+        each one's shape and spacing, and (when given) the altitude offsets d_i of the UAVs
+        named, from their own formation's leader (others keep theirs). FormationError naming
+        a formation the shape does not fit (a triangle needs 3 members), or an unknown `only`."""
+        if only is not None:
+            self.get(only)  # raises for an unknown id
         out = []
         for f in self.formations:
+            if only is not None and f.id != only:
+                out.append(f)
+                continue
             offs = dict(f.altitude_offsets)
             for u, d in (altitude_offsets or {}).items():
                 if int(u) in f.members and int(u) != f.leader_id:
