@@ -526,10 +526,19 @@ class GroundStation:
         msg = SimCommand(seq=self.next_seq(), stamp_s=_wall_s(), sender=self.sender, action="list_obstacles")
         return await self._sim(msg, check=check, timeout_s=timeout_s)
 
-    async def send(self, msg: Message, *, check: bool = True, timeout_s: float | None = None) -> list[Any]:
+    async def send(self, msg: Message, *, check: bool = True, timeout_s: float | None = None,
+                   formation: str | None = None) -> list[Any]:
         """Send a ready message (e.g. a scenario's scripted command), re-stamped with a
-        fresh seq, the wall clock and this sender; routed by its type."""
+        fresh seq, the wall clock and this sender; routed by its type, a leader, formation
+        or swarm command with `formation` to that formation's
+        `formation/<id>/cmd/leader | formation | swarm` (a scripted command's `to`)."""
         msg = replace(msg, seq=self.next_seq(), stamp_s=_wall_s(), sender=self.sender)
+        if formation is not None:
+            kind = {LeaderCommand: "leader", SwarmCommand: "swarm", FormationCommand: "formation"}.get(type(msg))
+            if kind is None:
+                raise CommandRejectedError(f"<command>: a {type(msg).__name__} has no per-formation key")
+            return await self._command(keys.formation_cmd(self.swarm_id, formation, kind), msg, CommandReply,
+                                       check=check, timeout_s=timeout_s)
         route: dict[type, tuple[str, type[Message]]] = {
             LeaderCommand: (keys.cmd_leader(self.swarm_id), CommandReply),
             FormationCommand: (keys.cmd_formation(self.swarm_id), CommandReply),

@@ -531,11 +531,12 @@ class Run:
         from ground_station.client import AgentRejectedError, NoReplyError
 
         msg = msgs.replace(c.message, effective_s=t0_stamp + c.at_s)  # every scripted kind carries it
-        entry: dict[str, Any] = {"at_s": c.at_s, "kind": c.kind, "sent": True}
+        entry: dict[str, Any] = {"at_s": c.at_s, "kind": c.kind, "sent": True, **({"to": c.to} if c.to else {})}
         for attempt in range(1, SCRIPTED_ATTEMPTS + 1):
             try:
-                replies = await gs.send(msg, check=True)
+                replies = await gs.send(msg, check=True, formation=c.to)
                 entry["replies"] = [getattr(r, "reason", str(r)) for r in replies]
+                entry["replied_by"] = sorted(u for r in replies if (u := getattr(r, "uav_id", None)) is not None)
                 entry["accepted"] = True
                 entry.pop("reason", None)
                 break
