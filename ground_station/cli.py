@@ -4,7 +4,7 @@
       status [--json]                     one row per UAV (liveliness + state + status), by formation
       watch [--rate HZ] [--once]          live view (positions, separations, slot errors, alerts)
       leader [--altitude M] [--heading DEG] [--airspeed MPS] [--goto X,Y] [--formation ID]
-      formation --shape {triangle,v} --spacing M [--offset ID=M ...]
+      formation --shape {triangle,v} --spacing M [--offset ID=M ...] [--formation ID]
       hold | rtl | resume [--formation ID]
       split --formation ID --members I,J,... --new ID [--leader ID]   members leave and form a new formation
       merge --formation ID --into ID                                 a formation joins another
@@ -141,6 +141,8 @@ def build_parser() -> argparse.ArgumentParser:
     fm.add_argument("--spacing", type=float, required=True, metavar="M", help="spacing (m)")
     fm.add_argument("--offset", type=_offset, action="append", default=[], metavar="ID=M",
                     help="desired altitude offset d_i of UAV ID (repeatable)")
+    fm.add_argument("--formation", default=None, metavar="ID",
+                    help="this formation only (several formations; every agent answers; default: all)")
 
     for action, text in (("hold", "loiter"), ("rtl", "return to launch"), ("resume", "resume the formation")):
         sa = sub.add_parser(action, help=text)
@@ -387,7 +389,7 @@ async def _run_network(ns: argparse.Namespace, limits: Limits, swarm: str) -> in
             _print_replies(replies)
             return 0
         if cmd == "formation":
-            replies = await gs.formation(ns.shape, ns.spacing, dict(ns.offset) or None)
+            replies = await gs.formation(ns.shape, ns.spacing, dict(ns.offset) or None, only=ns.formation)
             _print_replies(replies)
             return 0
         if cmd in ("hold", "rtl", "resume"):

@@ -472,16 +472,18 @@ class GroundStation:
         gains: Gains | None = None,
         check: bool = True,
         timeout_s: float | None = None,
+        only: str | None = None,
     ) -> list[CommandReply]:
         """Send a FormationCommand to `cmd/formation` (every agent replies for itself).
-        `offsets`: desired altitude offsets d_i (m) by UAV id."""
+        `offsets`: desired altitude offsets d_i (m) by UAV id; `only`: that formation alone
+        (`formation/<only>/cmd/formation`, every agent replies: all keep the same formations)."""
         msg = FormationCommand(
             seq=self.next_seq(), stamp_s=_wall_s(), sender=self.sender, shape=shape,  # type: ignore[arg-type]
             spacing_m=float(spacing_m), gains=gains,
             altitude_offsets_m=None if offsets is None else {int(k): float(v) for k, v in offsets.items()},
         )
-        replies = await self._command(keys.cmd_formation(self.swarm_id), msg, CommandReply,
-                                      check=check, timeout_s=timeout_s)
+        key = keys.cmd_formation(self.swarm_id) if only is None else keys.formation_cmd(self.swarm_id, only, "formation")
+        replies = await self._command(key, msg, CommandReply, check=check, timeout_s=timeout_s)
         self._warn_missing(replies)
         return replies
 

@@ -4,8 +4,8 @@ GIVEN a shipped scenario (the V of five on the point mass, the default triangle 
 6-DoF JSBSim plant behind the ArduPlane-like autopilot, secure; two_triangles, two
 formations of three, B following A by the law one level up of docs/formations.md) with
 scripted commands of every kind: an obstacle added and removed at run time, a wind with
-gusts, a formation command with a new spacing and gains (not for two_triangles: a
-formation command gives one shape to the whole swarm), leader commands, and the swarm
+gusts, a formation command with a new spacing and gains (for two_triangles every
+formation takes it: each is a triangle of three), leader commands, and the swarm
 commands hold, rtl and resume
 WHEN it is flown once in the harness (`Harness.run(truth_csv=...)`, as `zenflock sim`
 writes it) and once by `zenflock up --clock lockstep` (router, bridge, one agent process
@@ -85,8 +85,8 @@ kind = "swarm"
 action = "resume"
 """
 
-# the script's formation command (a single formation: in a swarm of several it has no
-# shape to give, each formation keeps its own: docs/formations.md, planned --formation ID)
+# the script's formation command (with several formations every formation takes it,
+# FormationSet.reshaped: a triangle fits each formation of 3)
 FORMATION_COMMAND = """
 [[command]]
 at_s = 6.0
@@ -101,11 +101,11 @@ def _scenario(tmp_path: Path, name: str, plant: str) -> tuple[Path, Path]:
     """(the scenario with the script, without it) on `plant`."""
     text = f'plant = "{plant}"\n' + (Path(config.__file__).parent / "scenarios" / f"{name}.toml").read_text()
     base = config.load_scenario(name)
-    formation = "" if base.is_multi_formation else FORMATION_COMMAND.format(shape=base.formation.shape)
+    formation = FORMATION_COMMAND.format(shape=base.formation.shape)
     p = tmp_path / f"{name}_every_command.toml"
     p.write_text(text + SCRIPT.format(formation=formation))
     sc = config.load_scenario(str(p))
-    kinds = {"sim", "leader", "swarm"} | (set() if base.is_multi_formation else {"formation"})
+    kinds = {"sim", "leader", "swarm", "formation"}
     assert {c.kind for c in sc.commands} >= kinds
     plain = tmp_path / f"{name}_unscripted.toml"
     plain.write_text(text)
