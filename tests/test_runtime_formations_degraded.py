@@ -20,9 +20,13 @@ turn at 20 s and 40 s never come due) with the faults and commands of each case 
   partitions every mesh link between B and A): B flies on holding its last command,
   avoidance on, and rejoins its slot on the heal;
 - per-formation commands (crossing_triangles_short, two lead formations):
-  formation/B/cmd/leader answered by B's leader only and B alone turns; formation/B/cmd/swarm
-  hold / resume answered by B's members only; and split / merge on cmd/swarm (v10_split_merge
-  shortened) answered by every agent, the formations re-forming.
+  formation/B/cmd/leader (scripted `to = "B"`, then live `zenflock-gcs leader --formation B`)
+  answered by B's leader only and B alone turns; formation/B/cmd/swarm hold / resume
+  answered by B's members only; and split / merge on cmd/swarm (v10_split_merge shortened)
+  answered by every agent, the formations re-forming (times from the run's truth).
+
+Wall time here (2 cores, Dec 2026): about 3.5 min for the five, the V of ten's 16 s the
+longest (~75 s); every run pays ~10-15 s to start and stop its processes.
 
 Frame: local ENU metres (x east, y north, h up); headings degrees clockwise from north.
 """
@@ -456,7 +460,7 @@ async def test_split_and_merge_on_cmd_swarm_answered_by_every_agent_and_the_form
     from zenflock.evaluation import Trajectories, formation_set_errors, reform_times
     from zenflock.launch import read_truth_csv
 
-    duration_s = 16.0
+    duration_s = 16.0  # each change re-forms in about 6.5 s (the split's must fit before the merge)
     base = config.load_scenario("v10_split_merge")
     text = (SCENARIOS / "v10_split_merge.toml").read_text().replace("at_s = 15.0", f"at_s = {SPLIT_S}") \
         .replace("at_s = 45.0", f"at_s = {MERGE_S}")
