@@ -769,7 +769,9 @@ def summarise(opts: UpOptions, run: Run, codes: dict[str, int | None]) -> dict[s
         lost_airframe_separations,
         obstacle_clearances,
         pair_separations,
+        reform_times,
         safety_failures,
+        scripted_structures,
     )
 
     sc, out = opts.scenario, opts.out
@@ -813,13 +815,15 @@ def summarise(opts: UpOptions, run: Run, codes: dict[str, int | None]) -> dict[s
     lost_airframes = lost_airframe_separations(tr, lost, safe_radius_m=v.safe_radius_m, safe_height_m=v.safe_height_m,
                                                contact_radius_m=sc.safety.contact_radius_m)
     clear = obstacle_clearances(tr)
-    if multi:
-        fe = formation_set_errors(tr, fs, lost_at_s=lost)
+    structures = scripted_structures(sc)  # the splits and merges of the script, as the agents apply them
+    if multi or structures:
+        fe = formation_set_errors(tr, fs, lost_at_s=lost, structures=structures)
     else:
         fe = formation_errors(tr, shape=sc.formation.shape, spacing_m=sc.formation.spacing_m,
                               altitude_offsets_m=sc.formation.altitude_offsets_m, lost_at_s=lost)
     # judged settle_time_s after the start and after every loss or succession
-    events = sorted({t for u, t in lost.items() if u in ids} | {t for t, _ in timeline[1:]})
+    events = sorted({t for u, t in lost.items() if u in ids} | {t for t, _ in timeline[1:]}
+                    | {t for t, _ in structures})
     settled = judged_samples(ts, settle_time_s=sc.safety.settle_time_s, events_s=events)
     slot = fe["slot_error_m"][settled]
     alt = fe["altitude_error_m"][settled]
@@ -859,8 +863,13 @@ def summarise(opts: UpOptions, run: Run, codes: dict[str, int | None]) -> dict[s
         "unplanned_exits": {n: c for n, c in codes.items() if c not in (0, None) and n not in run.planned_kills},
         "bridge": bridge,
     }
-    if multi:
-        summary.update(formation_summaries(tr, fs, fe, settled, pairs))
+    if multi or structures:
+        summary.update(formation_summaries(tr, structures[-1][1] if structures else fs, fe, settled, pairs))
+    if structures:  # each split / merge and how long the formations took to re-form
+        summary["structure_events"] = [
+            {**r, "formations": sorted(f.id for f in st.formations)}
+            for r, (_, st) in zip(reform_times(ts, fe["slot_error_m"], [t for t, _ in structures]), structures,
+                                  strict=True)]
     if run.net is not None:
         summary["net"] = run.net.summary(run.logs)
     summary["safety_failures"] = safety_failures(summary, expect=sc.expect,
@@ -902,7 +911,10 @@ async def up(opts: UpOptions) -> int:
     try:
         from ground_station.plot import plot_truth_csv
 
-        summary["plots"] = plot_truth_csv(opts.out / "truth.csv", opts.out, scenario=opts.scenario)
+        marks = [(c.at_s, c.message.action) for c in opts.scenario.commands
+                 if c.kind == "swarm" and c.message.action in ("split", "merge")]
+        summary["plots"] = plot_truth_csv(opts.out / "truth.csv", opts.out, scenario=opts.scenario,
+                                          events=marks or None)
     except (ZenflockError, OSError, ValueError) as e:
         log.warning("plots failed: %s", e)
     print(f"[up] {opts.scenario.name}: {summary['duration_s']:.1f} s flown in {wall:.1f} s wall; "
