@@ -224,3 +224,15 @@ async def zenflock_up_killing(out: Path, *, kill: str, duration_s: float, scenar
                            port_offset=free_port_offset() if port_offset is None else port_offset,
                            extra_args=("--kill-agent", kill), cmdlines=cmdlines) as run:
         yield run, cmdlines
+
+
+def truth_series(path: Path) -> dict[int, Any]:
+    """truth.csv -> {uav: (T, 5) array of t_s, x_m, y_m, h_m, heading_deg}."""
+    import numpy as np
+
+    rows: dict[int, list[tuple[float, ...]]] = {}
+    with path.open(newline="") as f:
+        for r in csv.DictReader(f):
+            rows.setdefault(int(r["uav_id"]), []).append(
+                (float(r["t_s"]), float(r["x_m"]), float(r["y_m"]), float(r["h_m"]), float(r["heading_deg"])))
+    return {u: np.array(v) for u, v in rows.items()}

@@ -22,7 +22,6 @@ Frame: local ENU metres (x east, y north, h up); headings degrees clockwise from
 
 from __future__ import annotations
 
-import csv
 import math
 from pathlib import Path
 
@@ -31,6 +30,7 @@ import pytest
 
 from sim_bridge.harness import Harness
 from tests.helpers_procs import free_port_offset
+from tests.helpers_up import truth_series as _truth
 from tests.helpers_up import zenflock_up
 from zenflock import config
 
@@ -39,16 +39,6 @@ CROSSING = Path(__file__).parent / "data" / "crossing_triangles_short.toml"
 DURATION_S = 23.0
 LEADS = (1, 4)  # the lead leaders of A and B
 GAP_M = 15.0  # DeconflictionParams.vertical_gap_m (default)
-
-
-def _truth(path: Path) -> dict[int, np.ndarray]:
-    """truth.csv -> {uav: (T, 5) array of t_s, x_m, y_m, h_m, heading_deg}."""
-    rows: dict[int, list[tuple[float, ...]]] = {}
-    with path.open(newline="") as f:
-        for r in csv.DictReader(f):
-            rows.setdefault(int(r["uav_id"]), []).append(
-                (float(r["t_s"]), float(r["x_m"]), float(r["y_m"]), float(r["h_m"]), float(r["heading_deg"])))
-    return {u: np.array(v) for u, v in rows.items()}
 
 
 def _leaders_closest(tr: dict[int, np.ndarray]) -> tuple[float, float, float]:

@@ -34,7 +34,6 @@ Frame: local ENU metres (x east, y north, h up); headings degrees clockwise from
 from __future__ import annotations
 
 import asyncio
-import csv
 import dataclasses
 import json
 import math
@@ -50,6 +49,7 @@ from onboard.core.types import KinematicState
 from sim_bridge.harness import Harness
 from tests.helpers_procs import REPO_ROOT, free_port_offset
 from tests.helpers_up import SWARM, UpRun, zenflock_up
+from tests.helpers_up import truth_series as _truth
 from tests.runtime_fixtures import live_run, min_distance_m, truth_snapshot, up_options, watch
 from zenflock import config
 from zenflock.netem.runplan import AGENT_PORT_SHIFT
@@ -68,16 +68,6 @@ def _scenario(tmp_path: Path, name: str, extra: str, *, base: Path | None = None
     p.write_text(src.read_text() + "\n" + extra)
     config.load_scenario(str(p))  # valid
     return p
-
-
-def _truth(path: Path) -> dict[int, np.ndarray]:
-    """truth.csv -> {uav: (T, 5) array of t_s, x_m, y_m, h_m, heading_deg}."""
-    rows: dict[int, list[tuple[float, ...]]] = {}
-    with path.open(newline="") as f:
-        for r in csv.DictReader(f):
-            rows.setdefault(int(r["uav_id"]), []).append(
-                (float(r["t_s"]), float(r["x_m"]), float(r["y_m"]), float(r["h_m"]), float(r["heading_deg"])))
-    return {u: np.array(v) for u, v in rows.items()}
 
 
 def _states(run: UpRun) -> dict[int, list[tuple[float, str, int | None, str | None]]]:
