@@ -187,7 +187,8 @@ def test_mesh_runs_interleave_and_report_medians(monkeypatch) -> None:
         return {"mesh_latency_us_p50": m, "mesh_latency_us_p99": 2 * m, "raw_zenoh_latency_us_p50": raw,
                 "raw_zenoh_blocking_latency_us_p50": raw / 2, "udp_async_latency_us_p50": 20.0,
                 "mesh_latency_ratio_vs_raw": m / raw, "mesh_latency_ratio_vs_raw_blocking": 2 * m / raw,
-                "detail": {"i": i}}
+                "raw_zenoh_codec_latency_us_p50": 1.25 * raw, "raw_codec_ratio_vs_raw": 1.25,
+                "mesh_latency_ratio_vs_raw_codec": m / (1.25 * raw), "detail": {"i": i}}
 
     monkeypatch.setattr(mesh, "run", fake)
     out: dict[str, object] = {}
@@ -203,7 +204,9 @@ def test_mesh_runs_interleave_and_report_medians(monkeypatch) -> None:
     assert len(out["mesh_runs"]["secure"]) == 5 and out["mesh_runs"]["repeats"] == 5  # type: ignore[index]
     g = runner.goals(out)
     assert g["mesh_latency_secure_vs_insecure"]["met"] is True and "median of 5" in g["mesh_latency_ratio_vs_raw"]["measured"]
-    assert g["mesh_latency_ratio_vs_raw"]["floor"] == pytest.approx(out["raw_zenoh_latency_us_p50"])
+    # the floor: raw zenoh with the State's validated JSON codec per hop, as a ratio to raw
+    assert g["mesh_latency_ratio_vs_raw"]["floor"] == pytest.approx(1.25)
+    assert "raw_codec" in g["mesh_latency_ratio_vs_raw"]["floor_text"]
 
 
 def _fake_lockstep(rtfs: dict[tuple[int, bool], list[float]]):  # type: ignore[no-untyped-def]
