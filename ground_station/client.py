@@ -528,13 +528,20 @@ class GroundStation:
         msg = SimCommand(seq=self.next_seq(), stamp_s=_wall_s(), sender=self.sender, action="list_obstacles")
         return await self._sim(msg, check=check, timeout_s=timeout_s)
 
+    def stamped(self, msg: Message) -> Message:
+        """msg with a fresh seq, the wall clock and this sender (what `send` sends)."""
+        return replace(msg, seq=self.next_seq(), stamp_s=_wall_s(), sender=self.sender)
+
     async def send(self, msg: Message, *, check: bool = True, timeout_s: float | None = None,
-                   formation: str | None = None) -> list[Any]:
+                   formation: str | None = None, restamp: bool = True) -> list[Any]:
         """Send a ready message (e.g. a scenario's scripted command), re-stamped with a
         fresh seq, the wall clock and this sender; routed by its type, a leader, formation
         or swarm command with `formation` to that formation's
-        `formation/<id>/cmd/leader | formation | swarm` (a scripted command's `to`)."""
-        msg = replace(msg, seq=self.next_seq(), stamp_s=_wall_s(), sender=self.sender)
+        `formation/<id>/cmd/leader | formation | swarm` (a scripted command's `to`).
+        restamp=False: sent as it is (`stamped` made it; a resend keeps its seq, so a receiver
+        that did get it answers with its first reply and does not execute it again)."""
+        if restamp:
+            msg = self.stamped(msg)
         if formation is not None:
             kind = {LeaderCommand: "leader", SwarmCommand: "swarm", FormationCommand: "formation"}.get(type(msg))
             if kind is None:

@@ -530,11 +530,12 @@ class Run:
         a repeated seq with its first reply and does not execute it again."""
         from ground_station.client import AgentRejectedError, NoReplyError
 
-        msg = msgs.replace(c.message, effective_s=t0_stamp + c.at_s)  # every scripted kind carries it
+        # stamped once: every attempt is the same message with the same seq
+        msg = gs.stamped(msgs.replace(c.message, effective_s=t0_stamp + c.at_s))  # every scripted kind carries it
         entry: dict[str, Any] = {"at_s": c.at_s, "kind": c.kind, "sent": True, **({"to": c.to} if c.to else {})}
         for attempt in range(1, SCRIPTED_ATTEMPTS + 1):
             try:
-                replies = await gs.send(msg, check=True, formation=c.to)
+                replies = await gs.send(msg, check=True, formation=c.to, restamp=False)
                 entry["replies"] = [getattr(r, "reason", str(r)) for r in replies]
                 entry["replied_by"] = sorted(u for r in replies if (u := getattr(r, "uav_id", None)) is not None)
                 entry["accepted"] = True
@@ -543,9 +544,13 @@ class Run:
             except ZenflockError as e:
                 entry["accepted"] = False
                 entry["reason"] = str(e)
+                # nobody answered, or some receiver's answer was lost (zenoh's Timeout error
+                # reply beside the others' answers: seen under load, the command executed)
                 unanswered = isinstance(e, NoReplyError) or (
                     isinstance(e, AgentRejectedError) and e.replies
-                    and all(isinstance(r, str) and r == "error reply: Timeout" for r in e.replies))
+                    and any(isinstance(r, str) and r == "error reply: Timeout" for r in e.replies)
+                    and all((isinstance(r, str) and r == "error reply: Timeout") or getattr(r, "accepted", False)
+                            for r in e.replies))
                 if not unanswered or attempt == SCRIPTED_ATTEMPTS:
                     log.warning("scripted %s command at %.1f s: %s", c.kind, c.at_s, e)
                     break
