@@ -195,6 +195,7 @@ class OnboardAgent:
         self._wake = asyncio.Event()
         self._leader_q: Any = None
         self._formation_qs: dict[str, tuple[str, Any]] = {}  # kind -> (key, queryable) of the own formation
+        self._formation_keys_state: tuple | None = None  # what _formation_qs was made for
         self._stop = asyncio.Event()
         self.failed = False
         self.node: ZenohNode | None = None
@@ -478,6 +479,11 @@ class OnboardAgent:
         this agent leads a lead formation, formation/<own id>/cmd/leader; re-declared when
         a split, a merge or a succession changes them."""
         core = self.core
+        # called every tick: the keys are rebuilt only when what decides them changed
+        state = (core.formations, core.formation_id, core.is_leader, self.node is not None)
+        if state == self._formation_keys_state:
+            return
+        self._formation_keys_state = state
         want: dict[str, str] = {}
         if core.formations is not None and self.node is not None:
             fid = core.formation_id
