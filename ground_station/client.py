@@ -30,7 +30,7 @@ import math
 import os
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -38,6 +38,7 @@ from typing import Any
 from ground_station.formation_view import formation_table, is_multi_formation
 from onboard.core.formations import FormationSet
 from zenflock import keys
+from zenflock.command_path import command_key
 from zenflock.errors import CommandRejectedError, ConfigError, SchemaError, ZenflockError
 from zenflock.messages import (
     CommandReply,
@@ -288,6 +289,7 @@ class GroundStation:
         self._node = ZenohNode(settings, name="gcs", open_timeout_s=open_timeout_s)
         self._tasks: list[asyncio.Task[None]] = []
         self._have_alive = asyncio.Event()
+        self._loss_listeners: list[Callable[[int], None]] = []
 
     @property
     def node(self) -> ZenohNode:
@@ -342,14 +344,26 @@ class GroundStation:
             except (SchemaError, TypeError):
                 self.view.rejected_samples += 1
 
+    def on_uav_lost(self, listener: Callable[[int], None]) -> None:
+        """Call listener(uav_id) on the event loop when a live agent's liveliness token
+        disappears (e.g. to resend what it had scheduled); it must not block."""
+        self._loss_listeners.append(listener)
+
     async def _pump_alive(self, sub: Any) -> None:
         async for ev in sub:
             try:
                 uid = keys.uav_id_from_key(ev.key)
             except SchemaError:
                 continue
-            self.view.uav(uid).alive = ev.kind == "put"
+            v = self.view.uav(uid)
+            was_alive, v.alive = v.alive, ev.kind == "put"
             self._have_alive.set()
+            if was_alive and not v.alive:
+                for listener in self._loss_listeners:
+                    try:
+                        listener(uid)
+                    except Exception:  # a listener's bug must not end the watch
+                        log.exception("loss listener failed for UAV %d", uid)
 
     def _on_state(self, key: str, msg: Message) -> None:
         if not isinstance(msg, State) or keys.uav_id_from_key(key) != msg.uav_id:
@@ -460,7 +474,7 @@ class GroundStation:
             heading_deg=heading_deg, airspeed_mps=airspeed_mps,
             waypoint=None if waypoint is None else (float(waypoint[0]), float(waypoint[1])),
         )
-        key = keys.cmd_leader(self.swarm_id) if formation is None else keys.formation_cmd(self.swarm_id, formation, "leader")
+        key = command_key(self.swarm_id, "leader", formation)
         return await self._command(key, msg, CommandReply, check=check, timeout_s=timeout_s)
 
     async def formation(
@@ -482,7 +496,7 @@ class GroundStation:
             spacing_m=float(spacing_m), gains=gains,
             altitude_offsets_m=None if offsets is None else {int(k): float(v) for k, v in offsets.items()},
         )
-        key = keys.cmd_formation(self.swarm_id) if only is None else keys.formation_cmd(self.swarm_id, only, "formation")
+        key = command_key(self.swarm_id, "formation", only)
         replies = await self._command(key, msg, CommandReply, check=check, timeout_s=timeout_s)
         self._warn_missing(replies)
         return replies
@@ -495,7 +509,7 @@ class GroundStation:
         alone, on `formation/<id>/cmd/swarm` (its members reply)."""
         msg = SwarmCommand(seq=self.next_seq(), stamp_s=_wall_s(), sender=self.sender, action=action,  # type: ignore[arg-type]
                            **structure)
-        key = keys.cmd_swarm(self.swarm_id) if only is None else keys.formation_cmd(self.swarm_id, only, "swarm")
+        key = command_key(self.swarm_id, "swarm", only)
         replies = await self._command(key, msg, CommandReply, check=check, timeout_s=timeout_s)
         if only is None:
             self._warn_missing(replies)
@@ -542,23 +556,16 @@ class GroundStation:
         that did get it answers with its first reply and does not execute it again)."""
         if restamp:
             msg = self.stamped(msg)
-        if formation is not None:
-            kind = {LeaderCommand: "leader", SwarmCommand: "swarm", FormationCommand: "formation"}.get(type(msg))
-            if kind is None:
-                raise CommandRejectedError(f"<command>: a {type(msg).__name__} has no per-formation key")
-            return await self._command(keys.formation_cmd(self.swarm_id, formation, kind), msg, CommandReply,
-                                       check=check, timeout_s=timeout_s)
-        route: dict[type, tuple[str, type[Message]]] = {
-            LeaderCommand: (keys.cmd_leader(self.swarm_id), CommandReply),
-            FormationCommand: (keys.cmd_formation(self.swarm_id), CommandReply),
-            SwarmCommand: (keys.cmd_swarm(self.swarm_id), CommandReply),
-            SimCommand: (keys.sim_cmd(self.swarm_id), SimReply),
-        }
-        if type(msg) not in route:
+        kinds: dict[type, tuple[str, type[Message]]] = {
+            LeaderCommand: ("leader", CommandReply), FormationCommand: ("formation", CommandReply),
+            SwarmCommand: ("swarm", CommandReply), SimCommand: ("sim", SimReply)}
+        if type(msg) not in kinds:
             raise CommandRejectedError(f"<command>: cannot send a {type(msg).__name__}")
-        key, reply_type = route[type(msg)]
-        return await self._command(key, msg, reply_type, check=check, timeout_s=timeout_s)
-
+        kind, reply_type = kinds[type(msg)]
+        if formation is not None and kind == "sim":
+            raise CommandRejectedError(f"<command>: a {type(msg).__name__} has no per-formation key")
+        return await self._command(command_key(self.swarm_id, kind, formation), msg, reply_type,
+                                   check=check, timeout_s=timeout_s)
 
 def _who(r: object) -> str:
     uid = getattr(r, "uav_id", None)

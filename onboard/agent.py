@@ -36,7 +36,7 @@ from onboard.core.delay import ClockOffsetEstimator, TwoWayClockOffset
 from zenflock import aio, keys
 from zenflock import messages as msgs
 from zenflock.agent_io import core_for, own_state_message, peer_input
-from zenflock.command_path import AgentCommands
+from zenflock.command_path import AgentCommands, command_key, serves
 from zenflock.config import Scenario, load_scenario
 from zenflock.errors import ConfigError, SchemaError, ZenflockError
 from zenflock.frames import GeodeticOrigin
@@ -458,14 +458,17 @@ class OnboardAgent:
         return msgs.encode(self.status())
 
     def _declare_leader_queryable(self) -> None:
-        if self._leader_q is None and self.node is not None:
-            self._leader_q = self.node.declare_queryable(keys.cmd_leader(self.swarm), self._on_leader_cmd)
+        """Declare cmd/leader if this agent serves it now (`command_path.serves`: a new
+        leader of a formation other than the first lead one does not)."""
+        if self._leader_q is None and self.node is not None and serves(self.core, "leader"):
+            self._leader_q = self.node.declare_queryable(command_key(self.swarm, "leader"), self._on_leader_cmd)
 
     def _sync_leader_role(self) -> None:
-        """Serve cmd/leader exactly while this agent leads (the lead can pass to it, or it
-        can learn on joining that another UAV leads); with several formations, also the
-        keys of its own formation (`_sync_formation_keys`)."""
-        if self.core.serves_leader_key:
+        """Serve cmd/leader exactly while this agent serves it (`command_path.serves`: it
+        leads the first lead formation; the lead can pass to it, or it can learn on joining
+        that another UAV leads); with several formations, also the keys of its own formation
+        (`_sync_formation_keys`)."""
+        if serves(self.core, "leader"):
             self._declare_leader_queryable()
         elif self._leader_q is not None:
             self._leader_q.close()
@@ -475,9 +478,9 @@ class OnboardAgent:
             self._sync_formation_keys()
 
     def _sync_formation_keys(self) -> None:
-        """Several formations: serve formation/<own id>/cmd/swarm (every member) and, while
-        this agent leads a lead formation, formation/<own id>/cmd/leader; re-declared when
-        a split, a merge or a succession changes them."""
+        """Several formations: serve formation/<own id>/cmd/swarm and /cmd/leader while
+        `command_path.serves` says so (every member; the leader of a lead formation);
+        re-declared when a split, a merge or a succession changes them."""
         core = self.core
         # called every tick: the keys are rebuilt only when what decides them changed
         state = (core.formations, core.formation_id, core.is_leader, self.node is not None)
@@ -487,10 +490,7 @@ class OnboardAgent:
         want: dict[str, str] = {}
         if core.formations is not None and self.node is not None:
             fid = core.formation_id
-            want["swarm"] = keys.formation_cmd(self.swarm, fid, "swarm")
-            own = core.formations.formation_of(self.uav_id)
-            if core.is_leader and own.is_lead:
-                want["leader"] = keys.formation_cmd(self.swarm, fid, "leader")
+            want = {kind: command_key(self.swarm, kind, fid) for kind in ("leader", "swarm") if serves(core, kind, fid)}
         for kind in ("leader", "swarm"):
             have = self._formation_qs.get(kind)
             if have is not None and have[0] != want.get(kind):

@@ -46,7 +46,13 @@ from sim_bridge.autopilot_mav import (
 from sim_bridge.world import OBSTACLES_HEADER, TRUTH_HEADER, World, encode_sim_reply, obstacle_rows
 from zenflock import messages as msgs
 from zenflock.agent_io import core_for, own_state_message, peer_input
-from zenflock.command_path import COMMAND_LEAD_S, AgentCommands
+from zenflock.command_path import (
+    COMMAND_LEAD_S,
+    AgentCommands,
+    ScheduleWatch,
+    resend_record,
+    serves,
+)
 from zenflock.config import Scenario
 from zenflock.errors import SchemaError
 from zenflock.evaluation import (
@@ -82,6 +88,9 @@ class HarnessResult:
     lost_at_s: dict[int, float] = field(default_factory=dict)  # uav -> when its agent was lost
     #: (from_s, FormationSet) each time the formations changed by a split or a merge
     structures: list[tuple[float, Any]] = field(default_factory=list)
+    #: each scheduled leader command resent because its holder was lost before it was due
+    #: (`command_path.ScheduleWatch`): at_s, to, resends (after_loss_of, accepted_by, ...), lost
+    command_resends: list[dict[str, Any]] = field(default_factory=list)
 
     def summary(self) -> dict:
         """The brief's run measures as plain JSON-able numbers.
@@ -142,6 +151,7 @@ class HarnessResult:
             "lost_at_s": {str(u): t for u, t in sorted(self.lost_at_s.items())},
             "leaders": leader_segments(self.truth.t_s, self.truth.leader_id),
             "formation_events_s": events,
+            "command_resends": self.command_resends,
             "lost_airframes": lost_airframe_separations(
                 self.truth, self.lost_at_s, safe_radius_m=v.safe_radius_m, safe_height_m=v.safe_height_m,
                 contact_radius_m=s.contact_radius_m),
@@ -207,6 +217,7 @@ class Harness:
         self.script = sorted(sc.commands, key=lambda c: c.at_s)
         self.replies: list[tuple[float, str, list]] = []  # (at_s, kind, decoded replies) of every scripted command
         self._seq = 0
+        self.watch = ScheduleWatch()  # the leader commands scheduled, resent when their holder is lost
         # faults: "agent_lost" = the agent stops for good at at_s (its airframe holds)
         self.faults = list(sc.faults)
         self.lost_at: dict[int, float] = {}
@@ -220,7 +231,9 @@ class Harness:
 
     def _send_script(self, t: float) -> None:
         """Serve the scripted commands due at t (at_s - COMMAND_LEAD_S <= t), each as the
-        ground station sends it: re-stamped, effective_s = at_s, encoded, then served."""
+        ground station sends it: re-stamped, effective_s = at_s, encoded, then served by
+        the agents that serve its key (`command_path.serves`); a leader command accepted
+        for a future time is watched (`ScheduleWatch`)."""
         while self.script and self.script[0].at_s - COMMAND_LEAD_S <= t + 1e-9:
             c = self.script.pop(0)
             self._seq += 1
@@ -231,20 +244,36 @@ class Harness:
                 reply = functools.partial(encode_sim_reply, t)
                 replies.append(msgs.decode(self.world.serve(payload, now_s=t, monotonic_s=t, reply=reply)))
             else:
-                for uid, cmds in self.commands.items():
-                    core = self.agents[uid]
-                    if c.to is not None and c.kind == "formation":  # formation/<to>/cmd/formation: every agent
-                        replies.append(msgs.decode(cmds.formation(payload, monotonic_s=t, only=c.to)))
-                        continue
-                    if c.to is not None:  # formation/<to>/cmd/...: as the agents serve those keys
-                        if core.formation_id != c.to or core.formations is None:
-                            continue
-                        if c.kind == "leader" and not (core.is_leader and core.formations.formation_of(uid).is_lead):
-                            continue
-                    elif c.kind == "leader" and not core.serves_leader_key:
-                        continue  # cmd/leader is served by the agent that leads
-                    replies.append(msgs.decode(cmds.by_kind(c.kind)(payload, monotonic_s=t)))
+                replies = self._route(c.kind, c.to, payload, t)
+                if c.kind == "leader":
+                    self.watch.accepted(self._seq, effective_s=c.at_s, now_s=t, message=payload, to=c.to,
+                                        by=[r.uav_id for r in replies if r.accepted])
             self.replies.append((c.at_s, c.kind, replies))
+
+    def _route(self, kind: str, to: str | None, payload: bytes, t: float) -> list:
+        """The replies of the live agents that serve `kind` addressed to `to` (each as its
+        queryable of that key serves it)."""
+        replies = []
+        for uid, cmds in self.commands.items():
+            if not serves(self.agents[uid], kind, to):
+                continue
+            if kind == "formation" and to is not None:  # formation/<to>/cmd/formation
+                replies.append(msgs.decode(cmds.formation(payload, monotonic_s=t, only=to)))
+            else:
+                replies.append(msgs.decode(cmds.by_kind(kind)(payload, monotonic_s=t)))
+        return replies
+
+    def _resend_unheld(self, t: float, lost_now: list[int]) -> None:
+        """After this tick's losses (and every core's succession): each leader command whose
+        every holder is lost before it was due is resent to its key, the same payload (same
+        seq), until a live agent accepts it; one whose time passed unaccepted is reported."""
+        for uid in lost_now:
+            self.watch.on_lost(uid, now_s=t)
+        for w in self.watch.waiting(now_s=t):
+            replies = self._route("leader", w.to, w.message, t)
+            self.watch.resent(w.seq, now_s=t, by=[r.uav_id for r in replies if r.accepted],
+                              reply="; ".join(f"uav {r.uav_id}: {r.reason}" for r in replies) or "no server")
+        self.watch.expire(now_s=t)
 
     def run(self, duration_s: float | None = None, *, progress: Progress | None = None,
             truth_csv: Path | None = None, obstacles_csv: Path | None = None) -> HarnessResult:
@@ -287,8 +316,11 @@ class Harness:
             self._t = t
             # 0. what arrived since the last tick, then the start of tick k (world, agents)
             self._send_script(t)
+            lost_now = []
             while self.faults and self.faults[0].at_s <= t + 1e-9:
-                self._lose_agent(self.faults.pop(0).uav, t)
+                lost_now.append(self.faults.pop(0).uav)
+                self._lose_agent(lost_now[-1], t)
+            self._resend_unheld(t, lost_now)
             w.apply_due(t)
             for cmds in self.commands.values():
                 cmds.apply_due(t)
@@ -424,6 +456,7 @@ class Harness:
             theorem1={k: v[:sample] for k, v in th1.items()}, theorem2={k: v[:sample] for k, v in th2.items()},
             counters={uid: dict(a.counters) for uid, a in self.agents.items()},
             lost_at_s=dict(self.lost_at),
+            command_resends=[resend_record(w) for w in self.watch.resent_commands],
         )
 
     def _lose_agent(self, uid: int, t_s: float) -> None:

@@ -15,6 +15,12 @@ objects) all serve a command in the same steps, in this order:
    at or after it (`apply_due(t)` at the start of each tick, before the estimate); a
    command whose time has passed, or without one, is applied at once (late ones counted).
 
+Who serves a command (`command_key`, `serves`): the one rule the agents' queryables, the
+harness's routing of scripted commands and the ground station's choice of key follow.
+A scheduled leader command outlives its leader (`ScheduleWatch`): the sender remembers
+which UAV accepted it for a future time and resends it (same seq) when that UAV is lost
+before it is due, to the same key, which the successor serves by then.
+
 Pure of I/O: times come from the caller (the run clock for scheduling, a monotonic clock
 for the rate limit), replies are built by a callback. Frames: none; times in seconds.
 """
@@ -24,10 +30,12 @@ from __future__ import annotations
 import heapq
 import itertools
 from collections import defaultdict
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
 from typing import Any
 
 from onboard.core.formations import FormationError
+from zenflock import keys
 from zenflock import messages as msgs
 from zenflock.errors import CommandRejectedError, SchemaError
 from zenflock.ratelimit import TokenBucket
@@ -37,7 +45,8 @@ from zenflock.validate import (
     validate_swarm_command,
 )
 
-__all__ = ["COMMAND_LEAD_S", "SEQ_MEMORY", "AgentCommands", "CommandServer", "NotLeadingError", "mark_duplicate"]
+__all__ = ["COMMAND_KINDS", "COMMAND_LEAD_S", "SEQ_MEMORY", "AgentCommands", "CommandServer", "NotLeadingError",
+           "ScheduleWatch", "WatchedCommand", "command_key", "mark_duplicate", "resend_record", "serves"]
 
 #: How far ahead of its time (s of run clock) a scripted command is sent with effective_s
 #: = its at_s (`zenflock up` and the harness alike).
@@ -45,6 +54,8 @@ COMMAND_LEAD_S = 2.0
 #: Replies remembered per (kind, sender) for the dedupe of repeated seqs.
 SEQ_MEMORY = 256
 _EPS_S = 1e-9
+#: The command kinds the agents serve (`sim` is the bridge's, on sim/cmd only).
+COMMAND_KINDS = ("leader", "formation", "swarm")
 
 #: reply(seq, accepted, reason, duplicate, extra) -> the encoded reply
 ReplyFn = Callable[[int, bool, str, bool, Any], bytes]
@@ -273,3 +284,154 @@ class AgentCommands:
     def by_kind(self, kind: str) -> Callable[..., bytes]:
         """The server of a scripted command's kind ("leader", "formation", "swarm")."""
         return {"leader": self.leader, "formation": self.formation, "swarm": self.swarm}[kind]
+
+
+# ---------------------------------------------------------------------- who serves what
+
+def command_key(swarm: str, kind: str, to: str | None = None) -> str:
+    """The key a command of `kind` ("leader", "formation", "swarm"; "sim" swarm-wide
+    only) addressed to formation `to` goes to: `cmd/<kind>` (`sim/cmd`) when `to` is None,
+    else `formation/<to>/cmd/<kind>`. SchemaError naming the kind or the formation."""
+    if to is None:
+        builders = {"leader": keys.cmd_leader, "formation": keys.cmd_formation, "swarm": keys.cmd_swarm,
+                    "sim": keys.sim_cmd}
+        if kind not in builders:
+            raise SchemaError("kind", f"{kind!r} is not one of {tuple(builders)}")
+        return builders[kind](swarm)
+    return keys.formation_cmd(swarm, to, kind)
+
+
+def serves(core: Any, kind: str, to: str | None = None) -> bool:
+    """Whether the UAV of `core` (an AgentCore) answers a command of `kind` addressed to
+    formation `to` (None: the swarm-wide key), as its queryables are declared now:
+
+    | key                         | served by                                                      |
+    |-----------------------------|----------------------------------------------------------------|
+    | cmd/leader                  | the leader of the first lead formation (`serves_leader_key`)   |
+    | cmd/formation, cmd/swarm    | every agent                                                    |
+    | formation/<to>/cmd/formation| every agent (all keep the same formations)                     |
+    | formation/<to>/cmd/swarm    | every member of formation <to> (several formations only)       |
+    | formation/<to>/cmd/leader   | <to>'s leader while <to> is a lead formation (several only)    |
+    """
+    if kind not in COMMAND_KINDS:
+        raise SchemaError("kind", f"{kind!r} is not one of {COMMAND_KINDS}")
+    if to is None:
+        return core.serves_leader_key if kind == "leader" else True
+    if kind == "formation":
+        return True
+    fs = core.formations
+    if fs is None or core.formation_id != to:
+        return False
+    return kind == "swarm" or (core.is_leader and fs.formation_of(core.uav_id).is_lead)
+
+
+# ---------------------------------------------------------------------- scheduled commands
+
+@dataclass
+class WatchedCommand:
+    """A leader command accepted for a future time, as its sender watches it.
+
+    `message` is what is resent unchanged (same seq), `to` its formation (None: cmd/leader),
+    `effective_s` its time (s, run clock), `holders` the UAVs that accepted it and hold it
+    scheduled; `resends` one record per loss of every holder: `after_loss_of` (the UAV),
+    `lost_at_s`, `attempts` (resends sent), `accepted_by` / `accepted_at_s` (None: no live
+    UAV accepted it yet), `reply`; `lost` once its time passed with no holder."""
+
+    seq: int
+    effective_s: float
+    message: Any
+    to: str | None = None
+    holders: set[int] = field(default_factory=set)
+    resends: list[dict[str, Any]] = field(default_factory=list)
+    lost: bool = False
+
+
+class ScheduleWatch:
+    """The sender's book of the leader commands it scheduled (what a ground station watches).
+
+    A command accepted for a future time runs on the tick of its effective_s on the UAV
+    that accepted it; if every UAV holding it is lost at a time t <= effective_s (a loss on
+    the tick of effective_s comes before the tick's scheduled commands run), nobody runs
+    it: it is to be resent, the same message to the same key, until one live UAV accepts
+    it or its time has passed, then it is reported lost (`expire`). A loss after
+    effective_s changes nothing (it ran). Pure: times are the caller's run clock (s)."""
+
+    def __init__(self) -> None:
+        self.commands: dict[int, WatchedCommand] = {}  # seq -> every command ever watched
+        self.lost_uavs: set[int] = set()
+
+    def accepted(self, seq: int, *, effective_s: float, now_s: float, by: Iterable[int], message: Any,
+                 to: str | None = None) -> WatchedCommand | None:
+        """The command `seq` was accepted by the UAVs `by` at now_s for effective_s: watched
+        when that is still ahead; a holder already lost is not one (its reply was in flight)."""
+        by = set(by)
+        if effective_s < now_s - _EPS_S or not by:
+            return None
+        w = WatchedCommand(seq=seq, effective_s=effective_s, message=message, to=to, holders=by - self.lost_uavs)
+        self.commands[seq] = w
+        for uid in sorted(by & self.lost_uavs):
+            if not w.holders:
+                self._unheld(w, uid, now_s)
+        return w
+
+    def on_lost(self, uav_id: int, *, now_s: float) -> list[WatchedCommand]:
+        """UAV uav_id was lost at now_s: the commands it was the last holder of that were
+        not due yet (to be resent now)."""
+        self.lost_uavs.add(uav_id)
+        out = []
+        for w in self.commands.values():
+            if uav_id not in w.holders:
+                continue
+            w.holders.discard(uav_id)
+            if not w.holders and w.effective_s >= now_s - _EPS_S:
+                self._unheld(w, uav_id, now_s)
+                out.append(w)
+        return out
+
+    def waiting(self, *, now_s: float) -> list[WatchedCommand]:
+        """The commands without a live holder whose time has not passed (to be sent again)."""
+        return [w for w in self.commands.values() if self._is_waiting(w) and w.effective_s >= now_s - _EPS_S]
+
+    def resent(self, seq: int, *, now_s: float, by: Iterable[int], reply: str | None = None) -> None:
+        """The answer to a resend of `seq` at now_s: accepted by the UAVs `by` (empty: by
+        none), `reply` the reason said, for the record."""
+        w = self.commands[seq]
+        rec = w.resends[-1]
+        rec["attempts"] += 1
+        by = set(by) - self.lost_uavs
+        if reply is not None:
+            rec["reply"] = reply
+        if by and self._is_waiting(w):
+            w.holders = by
+            rec["accepted_by"] = min(by) if len(by) == 1 else sorted(by)
+            rec["accepted_at_s"] = now_s
+
+    def expire(self, *, now_s: float) -> list[WatchedCommand]:
+        """The commands whose time has passed (effective_s < now_s) without a holder, each
+        once: reported lost."""
+        out = []
+        for w in self.commands.values():
+            if self._is_waiting(w) and w.effective_s < now_s - _EPS_S:
+                w.lost = True
+                out.append(w)
+        return out
+
+    @property
+    def resent_commands(self) -> list[WatchedCommand]:
+        """Every command that had to be resent, by seq."""
+        return [w for _, w in sorted(self.commands.items()) if w.resends]
+
+    def _is_waiting(self, w: WatchedCommand) -> bool:
+        return not w.holders and not w.lost and bool(w.resends)
+
+    @staticmethod
+    def _unheld(w: WatchedCommand, uav_id: int, now_s: float) -> None:
+        w.resends.append({"after_loss_of": uav_id, "lost_at_s": now_s, "attempts": 0, "accepted_by": None,
+                          "accepted_at_s": None})
+
+
+def resend_record(w: WatchedCommand) -> dict[str, Any]:
+    """A resent command as the run reports list it (JSON-able): at_s (its effective_s),
+    to, seq, resends, lost."""
+    return {"at_s": w.effective_s, "kind": "leader", **({"to": w.to} if w.to is not None else {}), "seq": w.seq,
+            "resends": [dict(r) for r in w.resends], "lost": w.lost}
