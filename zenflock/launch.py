@@ -59,7 +59,7 @@ import numpy as np
 from onboard.core.horizontal import Avoidance
 from zenflock import keys
 from zenflock import messages as msgs
-from zenflock.command_path import COMMAND_LEAD_S
+from zenflock.command_path import COMMAND_LEAD_S, ScheduleWatch, WatchedCommand
 from zenflock.config import FaultSpec, Scenario, load_scenario
 from zenflock.errors import ConfigError, ZenflockError
 from zenflock.forkserver import READY_PREFIX as FORKSERVER_READY
@@ -81,6 +81,9 @@ log = logging.getLogger("zenflock.up")
 
 #: times `zenflock up` sends a scripted command nobody answered (same message, same seq)
 SCRIPTED_ATTEMPTS = 2
+#: wall seconds between resends of a scheduled leader command no live UAV accepted yet
+#: (its holder lost: the successor's queryable may not be declared yet)
+RESEND_RETRY_S = 0.02
 
 SHIPPED_BY_COUNT = {3: "default", 5: "v5", 10: "v10"}
 #: ``--uavs N`` not shipped: a V of N is generated; at least 3 (a V), at most the MAVLink ids.
@@ -286,6 +289,12 @@ class Run:
         self.children: dict[str, Child] = {}
         self.logs = opts.out / "logs"
         self.commands_sent: list[dict[str, Any]] = []
+        #: the scheduled leader commands and who holds them; resent when the holder is lost
+        self.watch = ScheduleWatch()
+        self._command_entries: dict[int, dict[str, Any]] = {}  # seq -> its commands_sent entry
+        self._resending: dict[int, asyncio.Task[None]] = {}  # seq -> its resend task
+        self._resend_tasks: list[asyncio.Task[None]] = []
+        self.t_run = -math.inf  # the run's clock as the launcher last saw it (s)
         self._last_plain = -math.inf
         self.net: Any = None  # zenflock.netem.runplan.RunNetPlan of a --net run
         self.security = NetSecurity.insecure(opts.scenario.swarm)  # set in start()
@@ -449,6 +458,7 @@ class Run:
         sending: list[asyncio.Task[None]] = []
         async with GroundStation(swarm=sc.swarm, config_file=self.gcs_json, watch=True,
                                  reply_timeout_s=3.0) as gs:
+            gs.on_uav_lost(lambda uid: self._on_uav_lost(gs, uid))
             while bridge.running:
                 # poll faster in the last second of run time before a fault (the kill is
                 # late by at most the truth period, 50 ms, plus one poll)
@@ -464,6 +474,7 @@ class Run:
                 if t0_stamp is None:
                     t0_stamp = 0.0 if self.o.clock == "lockstep" else min(stamps)
                 t_run = max(stamps) - t0_stamp
+                self.t_run = t_run
                 while faults and t_run >= faults[0].at_s:
                     await self._apply_fault(faults.pop(0), t_run)
                 lead = gs.view.leader_id()
@@ -481,6 +492,11 @@ class Run:
             if sending:
                 await asyncio.gather(*sending, return_exceptions=True)
                 self.commands_sent.sort(key=lambda e: e["at_s"])
+            for task in self._resend_tasks:
+                task.cancel()
+            await asyncio.gather(*self._resend_tasks, return_exceptions=True)
+            for w in self.watch.waiting(now_s=t_run):  # still resending when the run ended
+                self._command_entries[w.seq]["resend_state"] = "run ended before a live UAV accepted it"
             for c in pending:
                 self.commands_sent.append({"at_s": c.at_s, "kind": c.kind, "sent": False,
                                            "reason": "run ended before it was due"})
@@ -540,6 +556,8 @@ class Run:
                 entry["replied_by"] = sorted(u for r in replies if (u := getattr(r, "uav_id", None)) is not None)
                 entry["accepted"] = True
                 entry.pop("reason", None)
+                if c.kind == "leader":
+                    self._watch_accepted(gs, msg, c, entry)
                 break
             except ZenflockError as e:
                 entry["accepted"] = False
@@ -558,6 +576,63 @@ class Run:
                 log.warning("scripted %s command at %.1f s: %s; sending it again (same seq)", c.kind, c.at_s, e)
         self.commands_sent.append(entry)
         self._say(f"t={c.at_s:.1f} s: {c.kind} command -> {entry.get('replies', entry.get('reason'))}")
+
+    # ------------------------------------------------------------------ scheduled leader commands
+    def _watch_accepted(self, gs: Any, msg: Any, c: Any, entry: dict[str, Any]) -> None:
+        """A scripted leader command was accepted for c.at_s: watched (`ScheduleWatch`), its
+        resends listed in its summary entry (`resends`)."""
+        w = self.watch.accepted(msg.seq, effective_s=c.at_s, now_s=self.t_run, by=entry["replied_by"], message=msg,
+                                to=c.to)
+        if w is None:
+            return
+        self._command_entries[w.seq] = entry
+        entry["resends"] = w.resends  # filled in place as resends go out
+        if w.resends:  # its holder was lost while the reply was on its way
+            self._start_resend(gs, w)
+
+    def _on_uav_lost(self, gs: Any, uav_id: int) -> None:
+        """The ground station saw UAV uav_id's liveliness end (a fault of the run or not):
+        every leader command it alone held for later is resent (on the event loop: a task)."""
+        for w in self.watch.on_lost(uav_id, now_s=self.t_run):
+            log.warning("UAV %d lost at %.2f s holding the leader command for t = %.2f s (seq %d): resending it",
+                        uav_id, self.t_run, w.effective_s, w.seq)
+            self._start_resend(gs, w)
+
+    def _start_resend(self, gs: Any, w: WatchedCommand) -> None:
+        if w.seq not in self._resending:
+            task = asyncio.get_running_loop().create_task(self._resend(gs, w))
+            self._resending[w.seq] = task
+            self._resend_tasks.append(task)
+
+    async def _resend(self, gs: Any, w: WatchedCommand) -> None:
+        """Resend `w` (the same message, same seq, to the same key) until a live UAV accepts
+        it or its time has passed; then it is reported lost, never silently."""
+        try:
+            while w.effective_s >= self.t_run - 1e-9:
+                try:
+                    replies = await gs.send(w.message, check=False, formation=w.to, restamp=False)
+                    by = [r.uav_id for r in replies if r.accepted]
+                    said = "; ".join(f"uav {r.uav_id}: {r.reason}" for r in replies) or "no reply"
+                except ZenflockError as e:
+                    by, said = [], str(e)
+                self.watch.resent(w.seq, now_s=self.t_run, by=by, reply=said)
+                if w.holders:
+                    rec = w.resends[-1]
+                    self._say(f"t={self.t_run:.1f} s: leader command for t={w.effective_s:.1f} s resent after the "
+                              f"loss of UAV {rec['after_loss_of']}: accepted by UAV {rec['accepted_by']}")
+                    return
+                await asyncio.sleep(RESEND_RETRY_S)
+        finally:
+            self._resending.pop(w.seq, None)
+        for lost in self.watch.expire(now_s=self.t_run):
+            entry = self._command_entries.get(lost.seq, {})
+            entry["lost"] = True
+            entry["lost_reason"] = (f"UAV {lost.resends[-1]['after_loss_of']} held it and was lost at "
+                                    f"{lost.resends[-1]['lost_at_s']:.2f} s; no live UAV accepted it before "
+                                    f"t = {lost.effective_s:.2f} s")
+            log.warning("scripted leader command for t = %.2f s (seq %d) lost: %s", lost.effective_s, lost.seq,
+                        entry["lost_reason"])
+            self._say(f"leader command for t={lost.effective_s:.1f} s LOST: {entry['lost_reason']}")
 
     def _progress(self, gs: Any, t_run: float, wall_s: float) -> None:
         if self.o.quiet:
