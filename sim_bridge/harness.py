@@ -178,8 +178,11 @@ class Harness:
     It steps the one `sim_bridge.world.World` the bridge process steps, and serves the
     scenario's scripted commands through the one command path (`zenflock.command_path`):
     each agent's `AgentCommands` (leader commands to the agent that leads, formation and
-    swarm commands to every live agent) and the world's `sim/cmd` server, sent
-    COMMAND_LEAD_S ahead with effective_s = at_s as `zenflock up` sends them."""
+    swarm commands to every live agent, as `command_path.serves` routes them) and the
+    world's `sim/cmd` server, sent COMMAND_LEAD_S ahead with effective_s = at_s as `zenflock
+    up` sends them; a leader command whose holder is lost before it is due is resent on the
+    tick of the loss, after the cores' succession, as `zenflock up` resends it
+    (`command_path.ScheduleWatch`, `HarnessResult.command_resends`)."""
 
     def __init__(self, scenario: Scenario, *, avoidance: hz.Avoidance = "composite", seed: int | None = None,
                  sample_every: int = 5, delay: DelayModel | None = None) -> None:

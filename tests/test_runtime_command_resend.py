@@ -11,8 +11,9 @@ commands[0] lists the resend accepted by 2; 2 executes it at T (its altitude ris
 T in truth.csv); and the processes fly the harness's truth to the last bit (the resend
 reaches 2 before T, so the climb starts on the same tick).
 
-Wall time (2 cores, beside a suite run, Dec 2026): see the report of the change; the
-run's start and stop dominate.
+Wall time (2 cores, beside a clean-clone suite run, Dec 2026): ~25 s (the harness's 6 s
+of flight 1.3 s, `zenflock up` 22-24 s, most of it starting and stopping the processes);
+the resend took 2 attempts (the first before 2 had declared cmd/leader: no reply).
 
 Frame: local ENU metres (h up); times are run time in seconds.
 """

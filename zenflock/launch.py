@@ -25,7 +25,14 @@ generated V of N (OUT/scenario.toml).
 
 Scripted commands are real ground-station commands (Zenoh queries to the agents). So that a
 lockstep run stays deterministic, each is sent ahead of its time with `effective_s` = its
-`at_s`, and the agents execute it on the first tick at or after that time.
+`at_s`, and the agents execute it on the first tick at or after that time. A leader command
+accepted for a later time is watched (`command_path.ScheduleWatch`): when the launcher's
+ground station sees the UAV that accepted it lost before it is due, the same message (same
+seq) is sent again to the same key, which the successor serves by then, every
+RESEND_RETRY_S until a live UAV accepts it or its time has passed (then it is reported
+lost); summary.json `commands[].resends` (`after_loss_of`, `lost_at_s`, `attempts`,
+`accepted_by`, `accepted_at_s`, `reply`; times on the launcher's clock, the truth it has
+seen), `lost` / `lost_reason`.
 
 Faults: the scenario's ``[[fault]] kind = "agent_lost"`` and every ``--kill-agent K@T``
 kill agent K's process with SIGKILL (its process group) once the run's clock, as the
@@ -586,7 +593,6 @@ class Run:
         if w is None:
             return
         self._command_entries[w.seq] = entry
-        entry["resends"] = w.resends  # filled in place as resends go out
         if w.resends:  # its holder was lost while the reply was on its way
             self._start_resend(gs, w)
 
@@ -599,6 +605,7 @@ class Run:
             self._start_resend(gs, w)
 
     def _start_resend(self, gs: Any, w: WatchedCommand) -> None:
+        self._command_entries[w.seq]["resends"] = w.resends  # filled in place as resends go out
         if w.seq not in self._resending:
             task = asyncio.get_running_loop().create_task(self._resend(gs, w))
             self._resending[w.seq] = task
