@@ -18,7 +18,7 @@ or succession.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -223,35 +223,145 @@ def formation_errors(tr: Trajectories, *, shape: str, spacing_m: float,
     return {"slot_error_m": slot_err, "altitude_error_m": alt_err}
 
 
+def formations_after_loss(fs: Any, uav_id: int, *, lost: Collection[int]) -> Any:
+    """The FormationSet the agents fly after UAV uav_id's agent is lost, `lost` the UAVs
+    lost so far (uav_id included): `AgentCore._formation_leader_lost`'s rule, by the same
+    `onboard.core.formations` calls. A lost follower changes no set (it drops out of its
+    formation's slot plan: `formation_set_errors` re-slots its formation). A formation's
+    leader lost: the formation's lowest member not lost leads it (`FormationSet.with_leader`),
+    anchored at that successor's start slot in the formation (`law_terms(fs, successor).slot_m`,
+    (along_m, right_m) in the lost leader's frame: what every agent knows alike, not a
+    measured position) added to a following formation's slot_m; if it led a group of
+    several formations, the group's lead passes to its first following formation by id,
+    which the former lead formation follows at its place moved by the same anchor
+    (`FormationSet.rerooted`). A UAV outside fs, or no longer leading, leaves fs as it is."""
+    from onboard.core.formations import law_terms
+
+    uid = int(uav_id)
+    if uid not in fs.uav_ids:
+        return fs
+    f = fs.formation_of(uid)
+    if uid != f.leader_id:
+        return fs
+    live = [u for u in f.members if u != uid and u not in lost]
+    successor = min(live) if live else None
+    terms = law_terms(fs, successor) if successor is not None else None
+    anchor = terms.slot_m if terms is not None else (0.0, 0.0)
+    new = fs.with_leader(f.id, successor, anchor_m=anchor) if successor is not None else fs
+    group = fs.group_of(f.id)
+    if f.is_lead and len(group) > 1:
+        new = new.rerooted(group[1], anchor_m=anchor)
+    return new
+
+
+def structures_in_force(fs: Any, *, lost_at_s: Mapping[int, float] | None = None,
+                        structures: Sequence[tuple[float, Any]] = ()) -> list[tuple[float, Any, str]]:
+    """The formations flown over a run: [(from_s, FormationSet, cause), ...], the first
+    (-inf, fs, "start"), then one entry per change in time order. cause "loss": a loss of
+    `lost_at_s` {uav: t_s}, as `formations_after_loss` of the set in force (a lost follower
+    too: its formation re-slots, the set stays); "structure": a given (from_s, FormationSet)
+    of `structures` (a split or merge), which replaces the set in force. Merged in time
+    order, a loss before a structure given at the same time (the harness applies faults
+    before commands within a tick); losses at the same time in `lost_at_s`'s order (the
+    harness' `lost_at_s` is in the order the agents saw them).
+
+    A structure given after a loss is what the agents fly when it was recorded from them
+    (`HarnessResult.structures`, which holds the successions too): a given set equal to the
+    set in force after a loss is no change and is left out. A structure computed without
+    the losses (`scripted_structures`, `zenflock up`) may still name a lost UAV as a leader:
+    the losses so far are then applied to it again, in order (`formations_after_loss`, the
+    anchor from that set; where the agents applied the split to the succeeded set it can
+    differ). A set the recorded cores flew is unchanged by that (a UAV no longer leading
+    changes nothing)."""
+    lost = [(float(t), int(u)) for u, t in (lost_at_s or {}).items()]
+    losses = sorted(lost, key=lambda e: e[0])  # stable: ties keep lost_at_s' order
+    given = sorted(structures, key=lambda x: x[0])
+    out: list[tuple[float, Any, str]] = [(-math.inf, fs, "start")]
+    cur, seen, derived = fs, [], False
+    i = j = 0
+    while i < len(losses) or j < len(given):
+        if j >= len(given) or (i < len(losses) and losses[i][0] <= float(given[j][0]) + _T_EPS):
+            t, uid = losses[i]
+            i += 1
+            seen.append(uid)
+            cur, derived = formations_after_loss(cur, uid, lost=set(seen)), True
+            out.append((t, cur, "loss"))
+            continue
+        t, st = float(given[j][0]), given[j][1]
+        j += 1
+        if derived and st == cur:
+            continue  # the cores' own record of a succession already applied
+        for k, uid in enumerate(seen):
+            st = formations_after_loss(st, uid, lost=set(seen[: k + 1]))
+        cur, derived = st, False
+        out.append((t, cur, "structure"))
+    return out
+
+
 def formation_set_errors(tr: Trajectories, fs: Any, *,
                          lost_at_s: Mapping[int, float] | None = None,
                          structures: Sequence[tuple[float, Any]] = ()) -> dict[str, np.ndarray]:
-    """Slot error (m, horizontal) and altitude error (m) of every UAV of a multi-formation
-    swarm over time (`onboard.core.formations`): a follower against its slot in its own
-    formation leader's frame (`law_terms`: the start assignment, followers by ascending
-    id) and that leader's altitude plus d_i; a following formation's leader against its
-    formation-level slot in the lead leader's frame and the lead leader's altitude plus
-    D_F. NaN for lead leaders, for a UAV from the sample its agent was lost on, and while
-    its reference UAV is lost (re-slotting after a loss inside a formation is not modelled
-    here: those samples are NaN, not judged). structures: (from_s, FormationSet) of a run
-    whose formations changed (split, merge): each sample is measured against the set in
-    force then (`fs` before the first)."""
+    """Slot error (m, horizontal, local ENU) and altitude error (m, up) of every UAV of a
+    multi-formation swarm over time (`onboard.core.formations`), each sample against the
+    formations flown then (`structures_in_force`: `fs` at the start, each loss of
+    `lost_at_s` {uav: t_s} and each given (from_s, FormationSet) of `structures`, a split
+    or a merge, from its time on).
+
+    Against the set in force (`law_terms`; slots (along_m, right_m) in the reference UAV's
+    frame, its heading degrees clockwise from north, `horizontal.slot_position`): a
+    following formation's leader against its formation-level slot around the lead
+    leader and the lead leader's altitude plus D_F; a follower against its slot around its
+    own formation's leader (the start assignment, followers by ascending id) and that
+    leader's altitude plus d_i. After a change inside a formation the agents re-slot its
+    followers by least travel (`onboard.core.slots`), so no fixed slot of theirs can be
+    assumed: from a given structure on (every formation), or from a loss of one of its
+    followers (the lost leader of a succession is a follower of the new set), its live
+    followers are measured by the best matching (least summed distance,
+    `scipy.optimize.linear_sum_assignment`) onto its canonical slots (`slot_offset`): the
+    first m (m live followers) after a split or merge; after a loss the first m + n_lost
+    completed to a full rank (a lost follower's slot may stay a hole, and a half rank's
+    follower takes the side of least travel).
+
+    So a formation's leader lost: its successor flies the formation's slot (anchored where
+    its start slot was, `formations_after_loss`), measured against it, or NaN when its
+    formation now leads the group; its followers around it. The group's lead leader lost:
+    every other formation of the group against the new lead formation. NaN only where
+    there is nothing to measure: lead leaders, a UAV from the sample its agent was lost on,
+    a UAV while its reference UAV is lost (a formation with no live member to lead it).
+
+    Where this may differ from what the agents fly: the successor and the order of
+    simultaneous losses are those of lost_at_s (an agent that saw a loss late, or two
+    losses in another order, may have chosen another; the harness' are the cores'); the
+    anchor is the successor's start slot, as the core takes it, not where it really flew at
+    the loss (off its slot while settling or turning, or re-slotted by an earlier loss in
+    its formation): the difference shows as the new leader's error, as it does in flight;
+    slots blocked by a lost airframe (`AgentCore._update_blocks`) are not modelled beyond
+    the spare slots above. Without losses the result is that of the set in force alone
+    (the start set, then the given structures) as before."""
     from onboard.core.formations import law_terms
 
     slot_err = np.full((len(tr.t_s), len(tr.ids)), np.nan)
     alt_err = np.full((len(tr.t_s), len(tr.ids)), np.nan)
     lost = {int(u): float(t) for u, t in (lost_at_s or {}).items() if int(u) in tr.ids}
-    segs = [(-math.inf, fs), *sorted(structures, key=lambda x: x[0])]
-    for i, (t0, seg_fs) in enumerate(segs):
+    segs = structures_in_force(fs, lost_at_s=lost, structures=structures)
+    restructured = False  # a given structure took effect: every formation re-slotted
+    for i, (t0, seg_fs, cause) in enumerate(segs):
+        restructured = restructured or cause == "structure"
         t1 = segs[i + 1][0] if i + 1 < len(segs) else math.inf
         ks = [k for k in range(len(tr.t_s)) if t0 - _T_EPS <= float(tr.t_s[k]) < t1 - _T_EPS]
+        # formations whose followers re-slotted: all after a split or merge, else those
+        # with a follower lost by now
+        reslotted = {f.id for f in seg_fs.formations
+                     if restructured or any(lost.get(u, math.inf) <= t0 + _T_EPS for u in f.followers)}
         for uid in tr.ids:
+            if uid not in seg_fs.uav_ids:
+                continue
             terms = law_terms(seg_fs, uid)
             if terms is None:
                 continue
             n, ref = tr.index(uid), tr.index(terms.leader_id)
             gone = min(lost.get(uid, math.inf), lost.get(terms.leader_id, math.inf))
-            matched = i > 0 and terms.level == "follower"  # after a split or merge: see below
+            matched = terms.level == "follower" and seg_fs.formation_of(uid).id in reslotted  # see below
             for k in ks:
                 if float(tr.t_s[k]) >= gone - _T_EPS:
                     break
@@ -261,26 +371,29 @@ def formation_set_errors(tr: Trajectories, fs: Any, *,
                     continue
                 sx, sy = hz.slot_position(leader, terms.slot_m)
                 slot_err[k, n] = math.hypot(tr.pos_m[k, n, 0] - sx, tr.pos_m[k, n, 1] - sy)
-        if i > 0:
-            # after a split or merge the agents re-slot by least travel: each formation's
-            # followers are measured by the best matching onto its first m canonical slots
-            for f in seg_fs.formations:
-                fol = [u for u in f.followers if u in tr.ids]
-                if not fol or f.leader_id not in tr.ids:
+        for f in seg_fs.formations:
+            if f.id not in reslotted:
+                continue
+            # the best matching of the live followers onto the formation's canonical slots
+            fol = [u for u in f.followers if u in tr.ids]
+            if not fol or f.leader_id not in tr.ids:
+                continue
+            li, cols = tr.index(f.leader_id), [tr.index(u) for u in fol]
+            for k in ks:
+                t = float(tr.t_s[k])
+                live = [c for c, u in zip(cols, fol, strict=True)
+                        if t < min(lost.get(u, math.inf), lost.get(f.leader_id, math.inf)) - _T_EPS]
+                if not live:
                     continue
-                li, cols = tr.index(f.leader_id), [tr.index(u) for u in fol]
-                for k in ks:
-                    live = [c for c, u in zip(cols, fol, strict=True)
-                            if float(tr.t_s[k]) < min(lost.get(u, math.inf), lost.get(f.leader_id, math.inf)) - _T_EPS]
-                    if not live:
-                        continue
-                    leader = tr.state(k, li)
-                    slots = [hz.slot_position(leader, slot_offset(j, f.spacing_m)) for j in range(len(live))]
-                    cost = np.array([[math.hypot(tr.pos_m[k, c, 0] - sx, tr.pos_m[k, c, 1] - sy) for sx, sy in slots]
-                                     for c in live])
-                    rows, cs = linear_sum_assignment(cost)
-                    for r, c in zip(rows, cs, strict=True):
-                        slot_err[k, live[r]] = cost[r, c]
+                n_lost = sum(1 for u in fol if t >= lost.get(u, math.inf) - _T_EPS)
+                n_slots = len(live) if n_lost == 0 else 2 * math.ceil((len(live) + n_lost) / 2)
+                leader = tr.state(k, li)
+                slots = [hz.slot_position(leader, slot_offset(j, f.spacing_m)) for j in range(n_slots)]
+                cost = np.array([[math.hypot(tr.pos_m[k, c, 0] - sx, tr.pos_m[k, c, 1] - sy) for sx, sy in slots]
+                                 for c in live])
+                rows, cs = linear_sum_assignment(cost)
+                for r, c in zip(rows, cs, strict=True):
+                    slot_err[k, live[r]] = cost[r, c]
     return {"slot_error_m": slot_err, "altitude_error_m": alt_err}
 
 
