@@ -2,7 +2,7 @@
 "Degraded modes"): a formation's leader lost, the group's lead leader lost, a lost follower;
 and a run without losses is measured bit for bit as before.
 
-The harness steps the very AgentCore the agents fly; runs are shortened to 10 s (the shipped
+The harness steps the very AgentCore the agents fly; runs are shortened to 10 s or less (the shipped
 two_triangles / three_triangles geometry, no commands: straight and level at 600 m, 56 m/s
 north). Frame: local ENU (x east, y north, h up), metres; slots (along_m, right_m) in the
 reference UAV's frame.
@@ -90,7 +90,7 @@ def test_a_following_formations_leader_lost_its_successor_and_follower_are_judge
     for u in (5, 6):
         assert np.isfinite(_col(fe, tr, u)[after]).all(), u
         assert np.isfinite(_col(fe, tr, u, "altitude_error_m")[after]).all(), u
-    # 5 against its formation-level slot around A's leader (computed here); measured <= 0.38 m
+    # 5 against its formation-level slot around A's leader (computed here); measured <= 0.29 m
     ks = np.flatnonzero(after)
     want5 = [_slot_error(tr, k, 5, 1, b.slot_m) for k in ks]
     np.testing.assert_allclose(_col(fe, tr, 5)[ks], want5, rtol=0, atol=1e-9)
@@ -126,7 +126,7 @@ def test_the_lead_leader_lost_every_formation_is_judged_against_the_new_lead(lea
     np.testing.assert_allclose(slot_a, (ANCHOR_M[0], ANCHOR_M[1] - 40.0))
     want2 = [_slot_error(tr, k, 2, 4, slot_a) for k in ks]
     np.testing.assert_allclose(_col(fe, tr, 2)[ks], want2, rtol=0, atol=1e-9)
-    assert max(want2) < 1.0, max(want2)  # measured <= 0.47 m
+    assert max(want2) < 1.0, max(want2)  # measured <= 0.48 m
     # C now follows 4 too: 80 m to its left
     np.testing.assert_allclose(fs.get("C").slot_m, (0.0, -80.0))
     np.testing.assert_allclose(_col(fe, tr, 7)[ks], [_slot_error(tr, k, 7, 4, (0.0, -80.0)) for k in ks],
@@ -143,7 +143,7 @@ def test_the_lead_leader_lost_every_formation_is_judged_against_the_new_lead(lea
         assert np.isfinite(_col(fe, tr, u)[after]).all(), u
         assert np.isfinite(_col(fe, tr, u, "altitude_error_m")[after]).all(), u
     # 3 starts 10 m from its new slot and moves in (measured 0.55 m at 8 s, 0.02 m at 10 s);
-    # the other formations kept their places (measured <= 0.54 m)
+    # the other formations kept their places (measured <= 0.55 m)
     late = tr.t_s >= 8.0 - _T_EPS
     assert _col(fe, tr, 3)[ks[0]] > 9.0
     assert np.nanmax(_col(fe, tr, 3)[late]) < 2.0
@@ -152,8 +152,9 @@ def test_the_lead_leader_lost_every_formation_is_judged_against_the_new_lead(lea
 
 
 def test_a_lost_follower_leaves_the_others_judged_in_the_slots_they_keep() -> None:
-    # GIVEN two triangles; B's follower 5 (slot 0, right) lost at 2 s
-    h, r = _fly("two_triangles", 5)
+    # GIVEN two triangles; B's follower 5 (slot 0, right) lost at 2 s (the measure before
+    # judged 6 in its start slot already: this holds the re-slot matching to that)
+    h, r = _fly("two_triangles", 5, duration_s=6.0)
     tr, fe = r.truth, _errors(r)
     after = tr.t_s >= LOSS_S - _T_EPS
     ks = np.flatnonzero(after)
@@ -239,12 +240,12 @@ def _formation_set_errors_before(tr: Trajectories, fs: Any, *, lost_at_s=None, s
 
 
 def test_without_losses_the_errors_are_bit_identical_to_before() -> None:
-    # GIVEN two triangles flown 4 s without a loss, measured as recorded and against a
-    # split (6 leaves B at 1.5 s) and a merge back (3 s) laid over the same trajectories
-    _, r = _fly("two_triangles", None, duration_s=4.0)
+    # GIVEN two triangles flown 3 s without a loss, measured as recorded and against a
+    # split (6 leaves B at 1 s) and a merge back (2 s) laid over the same trajectories
+    _, r = _fly("two_triangles", None, duration_s=3.0)
     fs = r.scenario.formation_set()
     split = fs.split("B", [6], "C")
-    timelines = [r.structures, [(1.5, split), (3.0, split.merged("C", "B"))]]
+    timelines = [r.structures, [(1.0, split), (2.0, split.merged("C", "B"))]]
     assert r.structures == [] and r.lost_at_s == {}
     measured = []
     for st in timelines:

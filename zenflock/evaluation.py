@@ -12,7 +12,10 @@ on (`formation_errors`), and is measured as a hazard against every live UAV
 (`lost_airframe_separations`). `Trajectories.leader_id` is the leader of the moment, so the
 formation is judged around whoever leads at each sample (`leader_segments`), and
 `judged_samples` leaves out the settling transient after the start and after every loss
-or succession.
+or succession. Several formations: `formation_set_errors` measures every UAV against the
+formations flown at each sample, the successions after each loss included
+(`structures_in_force`, `formations_after_loss`: the agents' rule by the same
+`onboard.core.formations` calls).
 """
 
 from __future__ import annotations
