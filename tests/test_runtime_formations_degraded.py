@@ -107,6 +107,14 @@ def _same_truth(harness_csv: Path, up_csv: Path, n_uavs: int, duration_s: float)
     assert first is None, f"first difference at line {first + 1}:\nharness {a[first]}\nup      {b[first]}"
 
 
+def _at_rate(toml: str, rate_hz: float) -> str:
+    """A scenario's TOML with its control rate set to rate_hz (Hz)."""
+    lines = toml.splitlines()
+    k = next(i for i, ln in enumerate(lines) if ln.startswith("control_rate_hz"))
+    lines[k] = f"control_rate_hz = {rate_hz}"
+    return "\n".join(lines) + "\n"
+
+
 def _wrap(deg: np.ndarray | float) -> np.ndarray:
     return (np.asarray(deg) + 180.0) % 360.0 - 180.0
 
@@ -313,6 +321,10 @@ async def test_per_formation_leader_and_swarm_commands_reach_that_formation_only
 # ---------------------------------------------------------------------- 3. a formation cut off
 
 CUT_S = 4.0  # shorter than the Zenoh lease (10 s): no liveliness loss, no succession
+#: The cut-off run's control rate: six realtime agents at the shipped 50 Hz sit near what 2
+#: cores carry (issue 15: ~15 agents at 20 Hz), so any other load on the machine made them
+#: miss ticks and the run fail; at 20 Hz (the benchmark's realtime rate) they use ~40 %.
+CUT_RATE_HZ = 20.0
 SLOT_OK_M = 3.0
 ALT_OK_M = 1.2  # the paper's altitude-gap bound
 
@@ -355,12 +367,8 @@ async def _b_settled(gs, *, hold_s: float, timeout_s: float, what: str) -> tuple
 
 @pytest.mark.slow
 @pytest.mark.timeout(150)
-@pytest.mark.xfail(strict=False, reason=(
-    "load-sensitive (realtime, link shaper): passed alone twice, failed twice on 2026-12-17 while another "
-    "real-process run shared the 2 cores (B seen 74 m from its slot after the heal, its states apparently "
-    "stale); reported as xfail/xpass until made robust (issue 16 closing note)"))
 async def test_formation_cut_off_from_the_lead_holds_its_command_and_rejoins_on_the_heal(tmp_path: Path) -> None:
-    """GIVEN two_triangles in realtime, every UAV-UAV Zenoh link through the link shaper
+    """GIVEN two_triangles in realtime at 20 Hz (CUT_RATE_HZ), every UAV-UAV Zenoh link through the link shaper
     (20 ms; MAVLink 5 ms), B in its slot 40 m right of A's leader
     WHEN every mesh link between A (1, 2, 3) and B (4, 5, 6) is partitioned for 4 s
     THEN nothing crosses them; B's leader 4 has no path to its leader, says so, and holds
@@ -368,12 +376,15 @@ async def test_formation_cut_off_from_the_lead_holds_its_command_and_rejoins_on_
     +- 3 m, heading 0 +- 5 deg, no pair within the contact radius; B's followers keep their
     slots around 4; no liveliness loss and no succession; after the heal 4 and its
     followers are back in their slots (< 3 m) and 4 at A's altitude (< 1.2 m) for 1 s within
-    15 s. (Meanwhile A's leader sees B's silent airframes as hazards: it climbs above them
-    and holds its course, `AgentCore.hazard_separation`, so B's altitude gap grows.)"""
-    sc = config.load_scenario("two_triangles")
+    15 s. Meanwhile A's leader avoids B's silent airframes but does not climb over them
+    (`AgentCore.separation_hazards`: they follow its altitude, a climb would be a chase):
+    it holds 600 m +- 3 m too."""
+    case = tmp_path / "two_triangles_20hz.toml"
+    case.write_text(_at_rate((SCENARIOS / "two_triangles.toml").read_text(), CUT_RATE_HZ))
+    sc = config.load_scenario(str(case))
     opts = dataclasses.replace(
         up_options(tmp_path, port_offset=free_port_offset(shifts=(0, AGENT_PORT_SHIFT)), duration_s=60.0,
-                   scenario="two_triangles"),
+                   scenario=str(case)),
         net="mesh:delay=20ms;mavlink:delay=5ms")
     cut_links = [f"mesh/{a}-{b}" for a in (1, 2, 3) for b in (4, 5, 6)]
     async with live_run(opts) as run, watch(run) as gs, ShaperClient(run.net.control_port) as shaper:
@@ -391,7 +402,7 @@ async def test_formation_cut_off_from_the_lead_holds_its_command_and_rejoins_on_
             t4 = gs.view.uavs[4].truth
             if snap is not None and t4 is not None:
                 flown.append((t4.h_m, t4.heading_deg, t4.airspeed_mps, min_distance_m(snap), _b_errors(snap)[1],
-                              snap[1].heading_deg, _b_errors(snap)[0]))
+                              snap[1].heading_deg, _b_errors(snap)[0], snap[1].h_m))
             if status is None and time.monotonic() - t_cut > 1.5:
                 status = await gs.query_status(timeout_s=1.0)
             await asyncio.sleep(0.05)
@@ -407,6 +418,7 @@ async def test_formation_cut_off_from_the_lead_holds_its_command_and_rejoins_on_
                  for lk in [*cut_links, "mesh/1-2", "mesh/4-5"]}
         before = {lk: sum(s0[lk][d].get("bytes_out", 0) for d in ("fwd", "rev")) for lk in cut_links}
         hs = [f[0] for f in flown]
+        h1s = [f[7] for f in flown]
         hd = [float(_wrap(f[1])) for f in flown]
         vs = [f[2] for f in flown]
         notes4 = status[4].notes if status and 4 in status else ()
@@ -415,7 +427,7 @@ async def test_formation_cut_off_from_the_lead_holds_its_command_and_rejoins_on_
         print(f"\n[cut] settled {t_cut - t_start:.1f} s after start; "
               f"B cut off {CUT_S:g} s: bytes across "
               f"{ {k: v for k, v in moved.items() if v} }; 4 flew h {min(hs):.2f}..{max(hs):.2f} m, heading "
-              f"{min(hd):.2f}..{max(hd):.2f} deg (1's {flown[0][5]:.1f}..{flown[-1][5]:.1f}, 4's slot error "
+              f"{min(hd):.2f}..{max(hd):.2f} deg (1's h {min(h1s):.2f}..{max(h1s):.2f} m, 1's {flown[0][5]:.1f}..{flown[-1][5]:.1f}, 4's slot error "
               f"{flown[0][6]:.1f}..{flown[-1][6]:.1f} m), airspeed {min(vs):.1f}..{max(vs):.1f} m/s; B's followers max slot "
               f"error {max(f[4] for f in flown):.2f} m; min 3D {min(f[3] for f in flown):.2f} m; 4's notes {notes4}; "
               f"at the heal 4's slot error {e_cut:.2f} m, |h4 - h1| {gap_cut:.2f} m; back in slot {back - t_heal:.2f} s after the heal (worst "
@@ -430,8 +442,8 @@ async def test_formation_cut_off_from_the_lead_holds_its_command_and_rejoins_on_
         assert max(abs(v - 56.0) for v in vs) < 3.0
         assert min(f[3] for f in flown) > sc.safety.contact_radius_m
         assert max(f[4] for f in flown) < SLOT_OK_M  # B flies on in shape around its leader
-        assert gap_cut > ALT_OK_M  # A climbed above B's (silent) airframes meanwhile ...
-        assert back - t_heal < 15.0  # ... B in its slot, at A's altitude, after the heal
+        assert max(abs(h - 600.0) for h in h1s) < 3.0  # A does not climb over B's silent airframes
+        assert back - t_heal < 15.0  # B in its slot, at A's altitude, after the heal
         assert lost_lines == 0 and leaders == {1: 1, 2: 1, 3: 1, 4: 1, 5: 4, 6: 4}, leaders
         codes = await run.stop()
     assert codes and all(c == 0 for c in codes.values()), codes

@@ -558,6 +558,33 @@ class AgentCore:
             out.append(tr.predict(t_s, self.lost_model_of(uid)))
         return sorted(out, key=lambda h: h.state.uav_id)
 
+    def led_group(self) -> frozenset[int]:
+        """The UAVs whose altitude follows this UAV's, directly or through the leaders' graph
+        (Eqs. 18-21 one level up): every UAV of a single formation for its leader; with
+        several formations, every member of the group this UAV leads (its lead formation and
+        the formations following it); empty for a UAV that leads no group."""
+        fs = self.formations
+        if fs is None:
+            return frozenset(self.graph.uav_ids) if self.is_leader else frozenset()
+        own = fs.formation_of(self.uav_id)
+        if not (own.is_lead and own.leader_id == self.uav_id):
+            return frozenset()
+        return frozenset(u for fid in fs.group_of(own.id) for u in fs.get(fid).members)
+
+    def separation_hazards(self, hazards: list[Hazard]) -> list[Hazard]:
+        """The hazards a leader keeps its formation's altitude clear of (`hazard_separation`):
+        every airframe whose agent is lost (a track: its autopilot holds altitude), and every
+        silent live peer outside the group it leads. A silent but live member of its own
+        group (a partition, a starved process) is still avoided by everyone (the vertical APF
+        and the repulsion from its uncertainty disc: `hazards`), and keeps its slot, but does
+        not move the formation: its agent still flies the law, following this leader's
+        altitude whenever it hears it, so climbing over it is a chase (seen on a loaded
+        machine: a realtime lead leader climbed 160 m in 12 s over its starved followers, who
+        followed it up). An agent that stalls outright loses its liveliness within the Zenoh
+        lease (10 s) and becomes a track."""
+        group = self.led_group()
+        return [h for h in hazards if h.state.uav_id in self.tracks or h.state.uav_id not in group]
+
     def lost_model_of(self, uav_id: int) -> LostLinkModel:
         """How peer uav_id's airframe is predicted once its agent is silent (its autopilot's
         failsafe delay)."""
@@ -846,7 +873,7 @@ class AgentCore:
         if self.is_leader:
             # called on every tick, hazards or not: a tick without one ends the separation,
             # so the next hazard starts a new one (with its turn hold) from the course flown then
-            cmd = self.hazard_separation(cmd, own, hazards, peers)
+            cmd = self.hazard_separation(cmd, own, self.separation_hazards(hazards) if hazards else hazards, peers)
         if self.lost_policy == "avoid" and (self.tracks or self.blocks):
             self._update_blocks(leader_state, hazards, len(live_followers))
         if self.fixed_slot is not None:  # a following formation's leader: its formation-level slot
