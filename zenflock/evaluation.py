@@ -228,33 +228,14 @@ def formation_errors(tr: Trajectories, *, shape: str, spacing_m: float,
 
 def formations_after_loss(fs: Any, uav_id: int, *, lost: Collection[int]) -> Any:
     """The FormationSet the agents fly after UAV uav_id's agent is lost, `lost` the UAVs
-    lost so far (uav_id included): `AgentCore._formation_leader_lost`'s rule, by the same
-    `onboard.core.formations` calls. A lost follower changes no set (it drops out of its
-    formation's slot plan: `formation_set_errors` re-slots its formation). A formation's
-    leader lost: the formation's lowest member not lost leads it (`FormationSet.with_leader`),
-    anchored at that successor's start slot in the formation (`law_terms(fs, successor).slot_m`,
-    (along_m, right_m) in the lost leader's frame: what every agent knows alike, not a
-    measured position) added to a following formation's slot_m; if it led a group of
-    several formations, the group's lead passes to its first following formation by id,
-    which the former lead formation follows at its place moved by the same anchor
-    (`FormationSet.rerooted`). A UAV outside fs, or no longer leading, leaves fs as it is."""
-    from onboard.core.formations import law_terms
+    lost so far: the agents' own rule, `onboard.core.formations.after_leader_loss` (the
+    function AgentCore calls). A lost follower changes no set (it drops out of its
+    formation's slot plan: `formation_set_errors` re-slots its formation). The anchor is the
+    successor's start slot, known to every agent alike: where the successor really was (off
+    its slot in a turn, moved by an earlier loss) may differ by its slot error then."""
+    from onboard.core.formations import after_leader_loss
 
-    uid = int(uav_id)
-    if uid not in fs.uav_ids:
-        return fs
-    f = fs.formation_of(uid)
-    if uid != f.leader_id:
-        return fs
-    live = [u for u in f.members if u != uid and u not in lost]
-    successor = min(live) if live else None
-    terms = law_terms(fs, successor) if successor is not None else None
-    anchor = terms.slot_m if terms is not None else (0.0, 0.0)
-    new = fs.with_leader(f.id, successor, anchor_m=anchor) if successor is not None else fs
-    group = fs.group_of(f.id)
-    if f.is_lead and len(group) > 1:
-        new = new.rerooted(group[1], anchor_m=anchor)
-    return new
+    return after_leader_loss(fs, int(uav_id), lost=lost)
 
 
 def structures_in_force(fs: Any, *, lost_at_s: Mapping[int, float] | None = None,

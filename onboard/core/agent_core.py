@@ -24,7 +24,7 @@ from onboard.core import horizontal as hz
 from onboard.core.controller import ControlOutput, FlightController
 from onboard.core.delay import DelayLine
 from onboard.core.estimator import OwnStateEstimator
-from onboard.core.formations import MAIN, Deconflictor, FormationSet, law_terms
+from onboard.core.formations import MAIN, Deconflictor, FormationSet, after_leader_loss
 from onboard.core.graph import FormationGraph
 from onboard.core.hazards import AirframeTrack, Hazard, LostLinkModel
 from onboard.core.measurements import AirspeedMeas, BaroAltitude, GpsFix, HeadingMeas, TrafficReport
@@ -371,20 +371,7 @@ class AgentCore:
         Every agent applies the same rule to the same liveliness events."""
         fs = self.formations
         assert fs is not None
-        f = fs.formation_of(uav_id)
-        if uav_id != f.leader_id:
-            return
-        lost = self.neighbours.lost
-        live = [u for u in f.members if u != uav_id and u not in lost]
-        successor = min(live) if live else None
-        # the successor's start slot in its formation (known to every agent alike) anchors the
-        # formation's place: it flies on where it is, the lost airframe holds its course
-        terms = law_terms(fs, successor) if successor is not None else None
-        anchor = terms.slot_m if terms is not None else (0.0, 0.0)
-        new = fs.with_leader(f.id, successor, anchor_m=anchor) if successor is not None else fs
-        group = fs.group_of(f.id)
-        if f.is_lead and len(group) > 1:
-            new = new.rerooted(group[1], anchor_m=anchor)
+        new = after_leader_loss(fs, uav_id, lost=self.neighbours.lost)
         if new is not fs:
             self._set_formations(new)
 

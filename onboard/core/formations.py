@@ -584,6 +584,38 @@ def law_terms(fs: FormationSet, uav_id: int) -> VerticalTerms | None:
     return VerticalTerms(uid, lead.leader_id, f.altitude_offset_m, nb, f.slot_m, "leader")
 
 
+def after_leader_loss(fs: FormationSet, uav_id: int, *, lost: Iterable[int]) -> FormationSet:
+    """The formations flown after UAV uav_id's agent is lost (liveliness), `lost` the UAVs
+    lost so far (uav_id may be among them): the brief's succession rule per formation, which
+    every agent applies alike to the same event (`AgentCore._formation_leader_lost`) and the
+    reports reproduce (`zenflock.evaluation.formations_after_loss`).
+
+    A lost follower, a UAV outside fs or one no longer leading changes nothing (fs itself is
+    returned). A formation's leader lost: its lowest-numbered member not lost leads it
+    (`FormationSet.with_leader`), the formation's place anchored at that successor's start
+    slot in the formation (`law_terms(fs, successor).slot_m`, (along_m, right_m) in the lost
+    leader's frame: known to every agent alike, not a measured position), so the successor
+    flies on where it is and the lost airframe holds its course there. If the formation led a
+    group of several, the group's lead (the leaders' graph and the command) passes to the
+    first following formation by id, which the former lead formation then follows at the
+    place it had (`FormationSet.rerooted`, the same anchor)."""
+    if uav_id not in fs.uav_ids:
+        return fs
+    f = fs.formation_of(uav_id)
+    if uav_id != f.leader_id:
+        return fs
+    gone = set(lost)
+    live = [u for u in f.members if u != uav_id and u not in gone]
+    successor = min(live) if live else None
+    terms = law_terms(fs, successor) if successor is not None else None
+    anchor = terms.slot_m if terms is not None else (0.0, 0.0)
+    new = fs.with_leader(f.id, successor, anchor_m=anchor) if successor is not None else fs
+    group = fs.group_of(f.id)
+    if f.is_lead and len(group) > 1:
+        new = new.rerooted(group[1], anchor_m=anchor)
+    return new
+
+
 def vertical_accels(
     fs: FormationSet, h: Mapping[int, float], vh: Mapping[int, float], gamma0: float, gamma1: float
 ) -> dict[int, float]:
