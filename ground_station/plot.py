@@ -499,6 +499,13 @@ def plot_mcap(path: str | Path, out_dir: str | Path, *, scenario: Any = None,
                              slot_reports=dict(data.slot_reports), events=events)
 
 
+def scripted_marks(scenario: Any) -> list[tuple[float, str]]:
+    """The scenario's scripted splits and merges as plot marks [(at_s, "split" | "merge")]
+    (run time, s): what `zenflock up` and `zenflock sim` mark on their figures."""
+    return [(c.at_s, c.message.action) for c in scenario.commands
+            if c.kind == "swarm" and c.message.action in ("split", "merge")]
+
+
 TRUTH_COLUMNS = ("t_s", "uav_id", "x_m", "y_m", "h_m", "vx_mps", "vy_mps", "vh_mps")
 
 

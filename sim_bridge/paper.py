@@ -412,6 +412,16 @@ def sim_main(ns: argparse.Namespace, *, generated: Scenario | None = None) -> in
     s = res.summary()
     flown_s = ns.duration if ns.duration is not None else sc.duration_s
     s = {**s, "harness": kind, "uavs": len(sc.uavs), "wall_s": wall_s, "rtf": flown_s / wall_s if wall_s > 0 else None}
+    if isinstance(harness, Harness) and not getattr(ns, "no_plots", False):
+        # the figures `zenflock up` draws of a run, from the same truth.csv format
+        from ground_station.plot import plot_truth_csv, scripted_marks
+
+        t_plot = time.perf_counter()
+        marks = scripted_marks(sc)
+        s["plots"] = plot_truth_csv(out / "truth.csv", out, scenario=sc, events=marks or None)
+        print(f"[sim] plots in {time.perf_counter() - t_plot:.1f} s: "
+              f"{', '.join(sorted(str(v) for v in s['plots'].get('figures', {}).values())) or 'none'}",
+              file=sys.stderr)
     write_json(out / "summary.json", s)
     print(json.dumps(jsonable({k: s[k] for k in ("min_distance_m", "contacts", "min_obstacle_clearance_m",
                                                  "max_formation_error_m", "harness", "uavs", "rtf")}), indent=2))

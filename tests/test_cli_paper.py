@@ -160,3 +160,24 @@ def test_sim_flies_a_generated_v_on_the_array_harness(tmp_path: Path) -> None:
         bad = subprocess.run([*ZENFLOCK, "sim", *args, "--out", str(tmp_path / "b")], capture_output=True,
                              text=True, timeout=60)
         assert bad.returncode == 2 and names in bad.stderr, (args, bad.stderr)
+
+
+def test_sim_draws_the_figures_of_a_run_from_its_truth(tmp_path: Path) -> None:
+    """GIVEN `zenflock sim --scenario two_triangles --duration 4 --out DIR` THEN DIR holds
+    the figures `zenflock up` draws (trajectories, separations, one panel per formation)
+    listed in figures.json and summary.json's `plots`; with --no-plots none is drawn."""
+    out = tmp_path / "s"
+    r = subprocess.run([*ZENFLOCK, "sim", "--scenario", "two_triangles", "--duration", "4", "--out", str(out)],
+                       capture_output=True, text=True, timeout=180)
+    assert r.returncode == 0, r.stderr
+    figs = json.loads((out / "figures.json").read_text())
+    assert set(figs["figures"]) >= {"trajectories", "separations", "formation"}, figs["figures"]
+    assert set(figs["formations"]) == {"A", "B"}
+    for name in figs["figures"].values():
+        assert (out / name).stat().st_size > 10_000, name
+    assert json.loads((out / "summary.json").read_text())["plots"]["figures"] == figs["figures"]
+    bare = tmp_path / "n"
+    r = subprocess.run([*ZENFLOCK, "sim", "--duration", "1", "--no-plots", "--out", str(bare)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert not list(bare.glob("*.png")) and (bare / "summary.json").exists()

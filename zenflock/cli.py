@@ -88,6 +88,8 @@ def build_parser() -> argparse.ArgumentParser:
     ss.add_argument("--duration", type=float, default=None, help="seconds of simulated flight")
     ss.add_argument("--seed", type=int, default=None)
     ss.add_argument("--out", required=True, help="output folder")
+    ss.add_argument("--no-plots", action="store_true",
+                    help="no figures (exact harness: trajectories, separations, formation(s) from truth.csv)")
     ss.set_defaults(func=_sim)
 
     # subcommands that live in their own modules register themselves

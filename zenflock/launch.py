@@ -996,10 +996,9 @@ async def up(opts: UpOptions) -> int:
     summary["interrupted"] = interrupted
     write_json(opts.out / "summary.json", summary)
     try:
-        from ground_station.plot import plot_truth_csv
+        from ground_station.plot import plot_truth_csv, scripted_marks
 
-        marks = [(c.at_s, c.message.action) for c in opts.scenario.commands
-                 if c.kind == "swarm" and c.message.action in ("split", "merge")]
+        marks = scripted_marks(opts.scenario)
         summary["plots"] = plot_truth_csv(opts.out / "truth.csv", opts.out, scenario=opts.scenario,
                                           events=marks or None)
     except (ZenflockError, OSError, ValueError) as e:
