@@ -102,14 +102,15 @@ class HarnessResult:
         lost airframe against the live UAVs; `safety_failures` is the scenario's verdict
         (any safe-region overlap with a lost airframe fails it)."""
         from zenflock.evaluation import (
+            final_formations,
             formation_events,
             formation_set_errors,
             formation_summaries,
             judged_samples,
             leader_segments,
             lost_airframe_separations,
-            reform_times,
             safety_failures,
+            structure_events,
         )
 
         sc = self.scenario
@@ -157,12 +158,11 @@ class HarnessResult:
                 contact_radius_m=s.contact_radius_m),
         }
         if multi:
-            final = self.structures[-1][1] if self.structures else sc.formation_set()
+            start = sc.formation_set()
+            final = final_formations(start, lost_at_s=self.lost_at_s, structures=self.structures)
             out.update(formation_summaries(self.truth, final, fe, settled, pairs))
-            out["structure_events"] = [
-                {**r, "formations": sorted(f.id for f in fs.formations)}
-                for r, (_, fs) in zip(reform_times(self.truth.t_s, fe["slot_error_m"],
-                                                   [t for t, _ in self.structures]), self.structures, strict=True)]
+            out["structure_events"] = structure_events(self.truth.t_s, fe["slot_error_m"], start,
+                                                       lost_at_s=self.lost_at_s, structures=self.structures)
         out["safety_failures"] = safety_failures(out, expect=sc.expect, max_formation_error_m=s.max_formation_error_m)
         out["passed"] = not out["safety_failures"]
         return out

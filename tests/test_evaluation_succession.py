@@ -261,3 +261,23 @@ def test_without_losses_the_errors_are_bit_identical_to_before() -> None:
     n_samples = len(r.truth.t_s)
     assert measured[0] == 5 * n_samples
     assert 4 * n_samples < measured[1] < 5 * n_samples
+
+
+def test_a_succession_is_a_structure_event_and_the_summary_names_the_new_leader(b_leader_lost) -> None:
+    """GIVEN B's leader 4 lost at 2 s (harness) THEN the summary's structure_events hold the
+    succession (cause "succession", at the loss, re-formed within the run) and the
+    per-formation figures name B's leader of the end, 5; a lost follower is no event; the
+    launcher's way (losses alone, no recorded structures) gives the same events."""
+    from zenflock.evaluation import structure_events
+
+    h, r = b_leader_lost
+    s = r.summary()
+    ev = s["structure_events"]
+    assert [(e["cause"], e["at_s"]) for e in ev] == [("succession", pytest.approx(LOSS_S, abs=0.05))], ev
+    assert ev[0]["reform_s"] is not None and ev[0]["reform_s"] < RUN_S - LOSS_S
+    assert s["formations"]["B"]["leader"] == 5, s["formations"]["B"]
+    fe = _errors(r)
+    assert structure_events(r.truth.t_s, fe["slot_error_m"], r.scenario.formation_set(),
+                            lost_at_s=r.lost_at_s) == ev
+    _, rf = _fly("two_triangles", 5, duration_s=4.0)
+    assert rf.summary()["structure_events"] == []

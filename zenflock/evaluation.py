@@ -428,6 +428,34 @@ def reform_times(t_s: np.ndarray, slot_err: np.ndarray, events_s: Sequence[float
     return out
 
 
+def structure_events(t_s: np.ndarray, slot_err: np.ndarray, fs: Any, *,
+                     lost_at_s: Mapping[int, float] | None = None,
+                     structures: Sequence[tuple[float, Any]] = ()) -> list[dict[str, Any]]:
+    """Each change of the formations flown (`structures_in_force`) with how long the
+    formations took to re-form after it (`reform_times`, s): {"at_s", "reform_s",
+    "cause": "split/merge" | "succession", "formations": the ids in force after it}. A
+    split or merge is a given structure; a succession a formation leader's loss that changed
+    the set (a lost follower changes none and is no event here). The harness's recorded
+    structures (which hold the successions too) and `zenflock up`'s scripted ones give the
+    same events."""
+    changes: list[tuple[float, Any, str]] = []
+    prev = fs
+    for t, st, cause in structures_in_force(fs, lost_at_s=lost_at_s, structures=structures)[1:]:
+        if cause == "loss" and st is prev:
+            continue
+        changes.append((t, st, "split/merge" if cause == "structure" else "succession"))
+        prev = st
+    times = reform_times(t_s, slot_err, [t for t, _, _ in changes])
+    return [{**r, "cause": cause, "formations": sorted(f.id for f in st.formations)}
+            for r, (_, st, cause) in zip(times, changes, strict=True)]
+
+
+def final_formations(fs: Any, *, lost_at_s: Mapping[int, float] | None = None,
+                     structures: Sequence[tuple[float, Any]] = ()) -> Any:
+    """The formations in force at the end of a run (`structures_in_force`'s last)."""
+    return structures_in_force(fs, lost_at_s=lost_at_s, structures=structures)[-1][1]
+
+
 def formation_summaries(tr: Trajectories, fs: Any, fe: Mapping[str, np.ndarray], settled: np.ndarray,
                         pairs: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
     """Per formation of a multi-formation swarm: its leader, members, what it follows, the

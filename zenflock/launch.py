@@ -849,6 +849,7 @@ def summarise(opts: UpOptions, run: Run, codes: dict[str, int | None]) -> dict[s
     (the one cmd/leader commands), from its members' states."""
     from zenflock.evaluation import (
         Trajectories,
+        final_formations,
         formation_errors,
         formation_set_errors,
         formation_summaries,
@@ -856,9 +857,9 @@ def summarise(opts: UpOptions, run: Run, codes: dict[str, int | None]) -> dict[s
         lost_airframe_separations,
         obstacle_clearances,
         pair_separations,
-        reform_times,
         safety_failures,
         scripted_structures,
+        structure_events,
     )
 
     sc, out = opts.scenario, opts.out
@@ -951,12 +952,11 @@ def summarise(opts: UpOptions, run: Run, codes: dict[str, int | None]) -> dict[s
         "bridge": bridge,
     }
     if multi or structures:
-        summary.update(formation_summaries(tr, structures[-1][1] if structures else fs, fe, settled, pairs))
-    if structures:  # each split / merge and how long the formations took to re-form
-        summary["structure_events"] = [
-            {**r, "formations": sorted(f.id for f in st.formations)}
-            for r, (_, st) in zip(reform_times(ts, fe["slot_error_m"], [t for t, _ in structures]), structures,
-                                  strict=True)]
+        summary.update(formation_summaries(tr, final_formations(fs, lost_at_s=lost, structures=structures),
+                                           fe, settled, pairs))
+        # each split, merge or succession and how long the formations took to re-form
+        summary["structure_events"] = structure_events(ts, fe["slot_error_m"], fs, lost_at_s=lost,
+                                                       structures=structures)
     if run.net is not None:
         summary["net"] = run.net.summary(run.logs)
     summary["safety_failures"] = safety_failures(summary, expect=sc.expect,
