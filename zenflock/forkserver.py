@@ -20,6 +20,14 @@ socket or thread before forking; a Python thread found running (after the preloa
 request) is a refusal that names it and the import that started it. Native threads that
 are not Python's (OpenBLAS's pool: it registers its own fork handlers) are only counted.
 
+Memory: a forked child's RSS counts every anonymous page the server holds at the fork (the
+preload's Python objects and malloc heap, ~70 MB for the agent) plus what the child touches
+and allocates itself. The server limits glibc's malloc arenas (`tune_malloc`, inherited by
+the children: an agent's ~20 threads would otherwise take an arena each) and gives the free
+pages of its heap back before each fork (`trim_malloc`); `ZENFLOCK_FORKSERVER_MALLOC=0`
+leaves malloc as glibc sets it. ``ZENFLOCK_FORKSERVER_MEMORY=S[:trace]`` in a child's
+environment makes it report its own memory S seconds after the fork (`memory_report`).
+
 The server ends at EOF on its socket (the requester closed it or died) or at SIGINT/SIGTERM.
 """
 
@@ -56,6 +64,19 @@ MAX_REQUEST_BYTES = 1 << 20
 READY_PREFIX = "FORKSERVER READY"
 #: Set (not 0) in a child's environment: at its exit it names the modules it imported after the fork.
 REPORT_ENV = "ZENFLOCK_FORKSERVER_REPORT"
+#: "S" or "S:trace" in a child's environment: S seconds after the fork it writes one line to
+#: stderr on its memory (`memory_report`); ":trace" also traces the Python allocations made
+#: after the fork (tracemalloc, which costs memory itself) and names the largest sites.
+MEMORY_ENV = "ZENFLOCK_FORKSERVER_MEMORY"
+#: Set to 0 in the fork server's environment: glibc malloc as it comes (no `tune_malloc`).
+MALLOC_ENV = "ZENFLOCK_FORKSERVER_MALLOC"
+#: glibc malloc arenas the server and its children may have (M_ARENA_MAX; glibc's default is
+#: 8 per core). Each thread that allocates gets an arena of its own up to that limit, and an
+#: agent runs ~20 threads (zenoh's runtime, one per Python callback of zenoh-python). With 2
+#: an agent's RSS was 1.1-1.5 MB lower (10-agent runs, 3 interleaved pairs, medians: realtime
+#: 116.4 -> 115.3 MB, lockstep 115.7 -> 114.1 MB) and its CPU per lockstep tick no higher.
+MALLOC_ARENA_MAX = 2
+_M_ARENA_MAX = -8  # mallopt's parameter number (malloc.h)
 _PR_SET_CHILD_SUBREAPER = 36
 _PR_GET_CHILD_SUBREAPER = 37
 
@@ -121,6 +142,117 @@ def set_cmdline(argv: Sequence[str]) -> bool:
     return fits
 
 
+# ---------------------------------------------------------------------- memory
+
+
+def _libc() -> Any:
+    try:
+        return ctypes.CDLL(None)
+    except OSError:
+        return None
+
+
+class _MallInfo2(ctypes.Structure):
+    _fields_ = [(n, ctypes.c_size_t) for n in ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks",
+                                                "fsmblks", "uordblks", "fordblks", "keepcost")]
+
+
+def malloc_stats_mb() -> dict[str, float] | None:
+    """glibc malloc over all its arenas (mallinfo2): "in_use_mb" (allocated chunks, mmapped
+    ones included), "free_mb" (free chunks kept), "mmapped_mb"; None without glibc >= 2.33."""
+    fn = getattr(_libc(), "mallinfo2", None)
+    if fn is None:
+        return None
+    fn.restype = _MallInfo2
+    mi = fn()
+    mb = 1 / 2**20
+    return {"in_use_mb": (mi.uordblks + mi.hblkhd) * mb, "free_mb": mi.fordblks * mb, "mmapped_mb": mi.hblkhd * mb}
+
+
+def tune_malloc(*, arena_max: int = MALLOC_ARENA_MAX) -> str:
+    """Limit glibc's malloc arenas to `arena_max` in this process and so in every process
+    it forks (they inherit malloc's settings), unless the environment sets the limit
+    (MALLOC_ARENA_MAX, GLIBC_TUNABLES) or `MALLOC_ENV` is 0; what was done, in words."""
+    if os.environ.get(MALLOC_ENV, "") == "0":
+        return f"glibc defaults ({MALLOC_ENV}=0)"
+    if "MALLOC_ARENA_MAX" in os.environ or "arena_max" in os.environ.get("GLIBC_TUNABLES", ""):
+        return "arenas as the environment sets them"
+    libc = _libc()
+    if libc is None or not hasattr(libc, "mallopt") or libc.mallopt(_M_ARENA_MAX, arena_max) != 1:
+        return "glibc defaults (no mallopt)"
+    return f"arena_max={arena_max}"
+
+
+def trim_malloc() -> bool:
+    """Give the free pages of glibc malloc's heap back to the kernel (malloc_trim(0)), so
+    that a child forked next does not count them in its RSS; whether any were."""
+    libc = _libc()
+    if libc is None or not hasattr(libc, "malloc_trim") or os.environ.get(MALLOC_ENV, "") == "0":
+        return False
+    return bool(libc.malloc_trim(0))
+
+
+def _rollup_kb() -> dict[str, int]:
+    """/proc/self/smaps_rollup's fields, in kB (empty when unreadable)."""
+    kb: dict[str, int] = {}
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/self/smaps_rollup").read_text().splitlines():
+            parts = line.split()
+            if len(parts) >= 2 and parts[0].endswith(":") and parts[1].isdigit():
+                kb[parts[0][:-1]] = int(parts[1])
+    return kb
+
+
+def memory_report(*, blocks_at_fork: int | None = None, top: int = 0) -> str:
+    """One line on this process's memory: RSS / PSS / anonymous / private MB (smaps_rollup;
+    the benchmark breaks them down by mapping from outside, `zenflock.bench.measure`),
+    Python's allocated blocks (and their growth since the fork), glibc malloc's use, the
+    threads; with `top`, the largest sites of the Python allocations tracemalloc traced
+    (those made since it started)."""
+    import tracemalloc
+
+    kb = _rollup_kb()
+    private = kb.get("Private_Clean", 0) + kb.get("Private_Dirty", 0)
+    parts = [f"rss {kb.get('Rss', 0) / 1024:.1f} pss {kb.get('Pss', 0) / 1024:.1f} anon {kb.get('Anonymous', 0) / 1024:.1f} "
+             f"private {private / 1024:.1f} MB"]
+    blocks = sys.getallocatedblocks()
+    parts.append(f"python blocks {blocks}" + (f" ({blocks - blocks_at_fork:+d} since the fork)" if blocks_at_fork else ""))
+    m = malloc_stats_mb()
+    if m is not None:
+        parts.append(f"malloc in use {m['in_use_mb']:.1f} MB, free {m['free_mb']:.1f} MB")
+    parts.append(f"threads {native_threads()}")
+    if top and tracemalloc.is_tracing():
+        snap = tracemalloc.take_snapshot().filter_traces([tracemalloc.Filter(False, tracemalloc.__file__)])
+        stats = snap.statistics("lineno")
+        parts.append(f"traced since the fork {sum(st.size for st in stats) / 2**20:.2f} MB, largest: "
+                     + "; ".join(f"{st.size / 2**20:.2f} MB {st.count} x {st.traceback[0].filename}:{st.traceback[0].lineno}"
+                                 for st in stats[:top]))
+    return "; ".join(parts)
+
+
+def _start_memory_report(spec: str) -> None:
+    """In a child: `MEMORY_ENV` = "S[:trace]": report `memory_report` to stderr after S s
+    (a daemon thread; the child's own threads are its own business after the fork)."""
+    delay, _, what = spec.partition(":")
+    try:
+        delay_s = float(delay)
+    except ValueError:
+        print(f"zenflock.forkserver: {MEMORY_ENV}={spec!r}: not 'S' or 'S:trace'", file=sys.stderr)
+        return
+    blocks = sys.getallocatedblocks()
+    if what == "trace":
+        import tracemalloc
+
+        tracemalloc.start(1)
+
+    def report() -> None:
+        time.sleep(delay_s)
+        print(f"zenflock.forkserver: memory {delay_s:g} s after the fork: "
+              f"{memory_report(blocks_at_fork=blocks, top=15 if what == 'trace' else 0)}", file=sys.stderr, flush=True)
+
+    threading.Thread(target=report, name="forkserver-memory-report", daemon=True).start()
+
+
 # ---------------------------------------------------------------------- server
 
 
@@ -165,6 +297,8 @@ def _run_child(fn: Callable[[list[str]], int], req: dict[str, Any], out_fd: int,
         if "numpy" in sys.modules:  # a fresh process seeds numpy's global generator anew
             sys.modules["numpy"].random.seed()
         before = set(sys.modules)
+        if os.environ.get(MEMORY_ENV):
+            _start_memory_report(os.environ[MEMORY_ENV])
         code = int(fn(list(req["argv"])) or 0)
         if os.environ.get(REPORT_ENV, "") not in ("", "0"):  # what a better preload would hold
             late = sorted(set(sys.modules) - before)
@@ -194,6 +328,7 @@ def fork_child(fn: Callable[[list[str]], int], req: dict[str, Any], out_fd: int,
     requester, a child subreaper, adopts it); its pid."""
     gc.collect()
     gc.freeze()
+    trim_malloc()
     r, w = os.pipe()
     mid = os.fork()
     if mid == 0:  # the intermediate
@@ -264,6 +399,7 @@ def main(argv: list[str] | None = None) -> int:
     ns = p.parse_args(argv)
     sock = socket.socket(fileno=ns.fd)
     t0 = time.monotonic()
+    malloc = tune_malloc()
     modules = ns.preload or [e.partition(":")[0] for e in ENTRIES.values()]
     try:
         started_by = preload(modules)
@@ -274,7 +410,8 @@ def main(argv: list[str] | None = None) -> int:
     gc.collect()
     gc.freeze()
     print(f"{READY_PREFIX} pid={os.getpid()} preloaded={','.join(modules)} modules={len(sys.modules)} "
-          f"import_s={time.monotonic() - t0:.2f} native_threads={native_threads()}", flush=True)
+          f"import_s={time.monotonic() - t0:.2f} native_threads={native_threads()} malloc={malloc.replace(' ', '_')}",
+          flush=True)
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
     try:
         code = serve(sock, preloaded=modules, started_by=started_by)

@@ -173,3 +173,71 @@ def udp_ports_free(ports: Sequence[int]) -> bool:
             except OSError:
                 return False
     return True
+
+
+#: What a mapping of /proc/PID/smaps is, by its path: (category, substring of the path);
+#: first match wins. Anonymous mappings without a path are "anon" (glibc's thread arenas,
+#: Python's obmalloc arenas, thread stacks, numpy's large buffers).
+SMAPS_CATEGORIES: tuple[tuple[str, str], ...] = (
+    ("heap", "[heap]"),
+    ("stack", "[stack]"),
+    ("kernel", "[v"),  # [vdso], [vvar], [vsyscall]
+    ("libpython", "libpython"),
+    ("zenoh", "zenoh"),
+    ("openblas", "openblas"),
+    ("scipy", "/scipy"),
+    ("numpy", "/numpy"),
+    ("crypto", "libcrypto"),
+    ("crypto", "libssl"),
+    ("crypto", "cryptography"),
+    ("python_ext", "lib-dynload"),
+    ("python_ext", "site-packages"),
+    ("libc", "/libc."),
+    ("libc", "/libm."),
+    ("libc", "/ld-linux"),
+)
+
+
+def smaps_category(path: str) -> str:
+    """The category (`SMAPS_CATEGORIES`) of a mapping's path; "anon" without one, "other"
+    for a file matched by none (other shared libraries, locale data)."""
+    if not path:
+        return "anon"
+    for cat, needle in SMAPS_CATEGORIES:
+        if needle in path:
+            return cat
+    return "other"
+
+
+def smaps_breakdown_mb(pid: int) -> dict[str, dict[str, float]] | None:
+    """Per category of mapping (`smaps_category`) of a live process, from /proc/PID/smaps:
+    {"rss_mb", "pss_mb", "private_mb" (Private_Clean + Private_Dirty), "private_dirty_mb",
+    "shared_mb", "mappings"}; "total" sums them. None once the process is gone. Read line
+    by line: a process can report on itself without a transient copy of its smaps."""
+    fields = {"Rss": ("rss_mb",), "Pss": ("pss_mb",), "Private_Clean": ("private_mb",),
+              "Private_Dirty": ("private_mb", "private_dirty_mb"), "Shared_Clean": ("shared_mb",),
+              "Shared_Dirty": ("shared_mb",)}
+    out: dict[str, dict[str, float]] = {}
+    cur: dict[str, float] | None = None
+    try:
+        with open(f"/proc/{pid}/smaps") as f:
+            for line in f:
+                key, _, rest = line.partition(" ")
+                if key.endswith(":"):
+                    if cur is not None and key[:-1] in fields:
+                        mb = int(rest.split(None, 1)[0]) / 1024
+                        for name in fields[key[:-1]]:
+                            cur[name] += mb
+                    continue
+                if "-" in key:  # a mapping's header: range perms offset dev inode [path]
+                    parts = line.split(None, 5)
+                    cat = smaps_category(parts[5].strip() if len(parts) > 5 else "")
+                    cur = out.setdefault(cat, {"rss_mb": 0.0, "pss_mb": 0.0, "private_mb": 0.0,
+                                               "private_dirty_mb": 0.0, "shared_mb": 0.0, "mappings": 0})
+                    cur["mappings"] += 1
+    except (OSError, ValueError, IndexError):
+        return None
+    total = {k: sum(c[k] for c in out.values()) for k in ("rss_mb", "pss_mb", "private_mb", "private_dirty_mb",
+                                                          "shared_mb", "mappings")}
+    out["total"] = total
+    return out

@@ -16,9 +16,12 @@ MAVLink port offset, and stops all of it, also on error. Plots are not drawn.
   with two safe-region cylinders overlapping (`summary.json` pairs). Each run carries the
   CPU per agent: `cpu.agent_core_mean` (cores, CPU s per wall s) and
   `cpu.agent_cpu_ms_per_s` (ms of CPU per agent per wall second), over the window.
-- `memory`: RSS / PSS / USS of each agent from /proc/<pid>/smaps_rollup during the run,
-  and `memory_floor()`: the same for bare interpreters importing parts of the agent's
-  stack, and for processes forked from one preloaded parent (a forkserver prototype).
+- `memory`: RSS / PSS / USS of each agent from /proc/<pid>/smaps_rollup during the run
+  (medians over the agents), and `by_mapping`: the same split by kind of mapping
+  (`zenflock.bench.measure.smaps_breakdown_mb`: heap, anonymous, zenoh's, numpy's... .so);
+  `memory_floor()`: the same for bare interpreters importing parts of the agent's stack,
+  for processes forked from one preloaded parent, and for forked peers of a secure zenoh
+  mesh (with `by_mapping` too, to hold against the agent's).
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ from zenflock.bench.measure import (
     CpuWindow,
     free_tcp_port,
     proc_cpu_s,
+    smaps_breakdown_mb,
     smaps_rollup_mb,
     udp_ports_free,
 )
@@ -82,6 +86,8 @@ class _Sampler:
         self.period_s = period_s
         self.cpu: dict[str, list[tuple[float, float]]] = {n: [] for n in pids}
         self.mem: dict[str, dict[str, float]] = {}
+        #: the last /proc/PID/smaps breakdown of each agent (`smaps_breakdown_mb`)
+        self.mappings: dict[str, dict[str, dict[str, float]]] = {}
         self.cpu["bench"] = []
 
     def sample(self, *, memory: bool) -> None:
@@ -94,6 +100,9 @@ class _Sampler:
                 m = smaps_rollup_mb(pid)
                 if m is not None:
                     self.mem[name] = m
+                b = smaps_breakdown_mb(pid)
+                if b is not None:
+                    self.mappings[name] = b
         t = os.times()
         self.cpu["bench"].append((now, t.user + t.system))
 
@@ -254,6 +263,7 @@ async def fly(sc: Scenario, scenario_arg: str, *, clock: str, duration_s: float,
         res["memory"] = {k: _median([m[k] for m in mem]) for k in ("rss_mb", "pss_mb", "uss_mb")}
         res["memory"]["max_rss_mb"] = max(m["rss_mb"] for m in mem)
         res["memory"]["agents"] = len(mem)
+        res["memory"]["by_mapping"] = mapping_medians(list(sampler.mappings.values()))
     if realtime_window:
         res["window"] = {k: v for k, v in window.items() if k not in ("t0", "t1")}
         if window_error is not None:
@@ -293,6 +303,14 @@ async def _realtime_window(settings: dict[str, Any], sc: Scenario, duration_s: f
         sampler.sample(memory=False)
         window.update(t0=t0, t1=t1, window_s=t1 - t0,
                       **_window_loop_stats(a, b, t1 - t0, sc.control_rate_hz))
+
+
+def mapping_medians(breakdowns: list[dict[str, dict[str, float]]]) -> dict[str, dict[str, float]]:
+    """Per category of mapping (`smaps_breakdown_mb`): the median over processes of its
+    RSS, PSS and private MB (0 where a process has none of that category)."""
+    cats = sorted({c for b in breakdowns for c in b})
+    return {c: {k: round(_median([b.get(c, {}).get(k, 0.0) for b in breakdowns]), 2)
+                for k in ("rss_mb", "pss_mb", "private_mb")} for c in cats} if breakdowns else {}
 
 
 def _median(v: list[float]) -> float:
@@ -427,7 +445,10 @@ for k in kids:
 """
 
 
-def _probe_memory(code: str, *, expect_lines: int = 1, kids: bool = False) -> list[dict[str, float]]:
+def _probe_memory(code: str, *, expect_lines: int = 1, kids: bool = False,
+                  mappings: list[dict[str, dict[str, float]]] | None = None) -> list[dict[str, float]]:
+    """RSS/PSS/USS of the process running `code` (or of the children it names on its first
+    line, `kids`), once it is up; each one's `smaps_breakdown_mb` appended to `mappings`."""
     p = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                          stderr=subprocess.DEVNULL, text=True, start_new_session=True)
     try:
@@ -437,7 +458,15 @@ def _probe_memory(code: str, *, expect_lines: int = 1, kids: bool = False) -> li
         for _ in range(expect_lines - 1 if not kids else len(pids)):
             p.stdout.readline()
         time.sleep(0.2)
-        out = [m for m in (smaps_rollup_mb(pid) for pid in pids) if m is not None]
+        out = []
+        for pid in pids:
+            m = smaps_rollup_mb(pid)
+            if m is not None:
+                out.append(m)
+                if mappings is not None:
+                    b = smaps_breakdown_mb(pid)
+                    if b is not None:
+                        mappings.append(b)
         p.stdin.write("\n")
         p.stdin.flush()
         p.wait(timeout=20)
@@ -472,13 +501,16 @@ def memory_floor(*, forked: int = 3, sets: tuple[str, ...] = tuple(_FLOOR_SETS),
         from zenflock.security.pki import init_keys
 
         keys_dir = tempfile.mkdtemp(prefix="zfmem-keys-")
+        mesh_maps: list[dict[str, dict[str, float]]] = []
         try:
             init_keys(keys_dir, uav_ids=list(range(1, mesh + 1)))
             ports = [free_tcp_port() for _ in range(mesh)]
-            peers = _probe_memory(_FORKED_MESH.format(ports=ports, keys_dir=keys_dir), kids=True)
+            peers = _probe_memory(_FORKED_MESH.format(ports=ports, keys_dir=keys_dir), kids=True,
+                                  mappings=mesh_maps)
         finally:
             shutil.rmtree(keys_dir, ignore_errors=True)
         if peers:
             out["forked_secure_mesh"] = {k: _median([m[k] for m in peers]) for k in ("rss_mb", "pss_mb", "uss_mb")}
             out["forked_secure_mesh"]["peers"] = len(peers)
+            out["forked_secure_mesh"]["by_mapping"] = mapping_medians(mesh_maps)
     return out
