@@ -270,7 +270,7 @@ def test_a_succession_is_a_structure_event_and_the_summary_names_the_new_leader(
     launcher's way (losses alone, no recorded structures) gives the same events."""
     from zenflock.evaluation import structure_events
 
-    h, r = b_leader_lost
+    _, r = b_leader_lost
     s = r.summary()
     ev = s["structure_events"]
     assert [(e["cause"], e["at_s"]) for e in ev] == [("succession", pytest.approx(LOSS_S, abs=0.05))], ev
