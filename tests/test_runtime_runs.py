@@ -315,9 +315,16 @@ async def check_gcs_status(run: Any) -> None:
                 await p.wait()
         return int(p.returncode or 0), out.decode(), err.decode()
 
-    rc, out, err = await status("--json")
-    assert rc == 0, err
-    rows = json.loads(out)
+    # the status replies are a 1 s query (the CLI's default): right after the swarm starts a
+    # queryable can still be on its way to the router (a CI run saw the leader's health
+    # missing once), so a row without health is asked again, at most 3 times in all
+    for attempt in range(3):
+        rc, out, err = await status("--json")
+        assert rc == 0, err
+        rows = json.loads(out)
+        if all(r.get("health") is not None for r in rows) and len(rows) == len(UAVS):
+            break
+        print(f"[status] attempt {attempt + 1}: a UAV without a status reply: {out}")
     assert ids_of(rows) == list(UAVS), out
     by_id = {r["uav_id"]: r for r in rows}
     assert by_id[LEADER]["role"] == "leader"
