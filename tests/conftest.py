@@ -23,6 +23,7 @@ from collections.abc import Iterator
 import pytest
 
 from tests.helpers_procs import loopback_endpoint, router
+from zenflock.forkserver import set_child_subreaper
 from zenflock.netem.fixtures import link_shaper as link_shaper
 from zenflock.netem.fixtures import nfqueue_required as nfqueue_required
 
@@ -57,3 +58,14 @@ def docker_engine() -> None:
     why = _docker_answers()
     if why is not None:
         pytest.skip(why)
+
+
+@pytest.fixture
+def subreaper() -> Iterator[None]:
+    """This (pytest) process as a child subreaper for the test, as `zenflock up` makes itself."""
+    prev = set_child_subreaper(True)
+    assert prev is not None, "prctl(PR_SET_CHILD_SUBREAPER) refused"
+    try:
+        yield
+    finally:
+        set_child_subreaper(prev)

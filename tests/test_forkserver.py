@@ -11,14 +11,13 @@ import signal
 import subprocess
 import sys
 import textwrap
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 from tests.helpers_procs import free_port_offset
 from tests.helpers_up import zenflock_up, zenflock_up_killing
-from zenflock.forkserver import parent_of, set_child_subreaper
+from zenflock.forkserver import parent_of
 from zenflock.launch import spawn, start_fork_server, stop_child, stop_fork_server
 
 FAKE_AGENT = '''
@@ -47,17 +46,6 @@ def keep_busy():
 
 threading.Thread(target=keep_busy, name="busy-bee", daemon=True).start()
 '''
-
-
-@pytest.fixture
-def subreaper() -> Iterator[None]:
-    """This (pytest) process as a child subreaper for the test, as `zenflock up` makes itself."""
-    prev = set_child_subreaper(True)
-    assert prev is not None, "prctl(PR_SET_CHILD_SUBREAPER) refused"
-    try:
-        yield
-    finally:
-        set_child_subreaper(prev)
 
 
 def _env_with(path: Path) -> dict[str, str]:

@@ -13,7 +13,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -24,7 +23,7 @@ from zenflock.bench.measure import (
     smaps_category,
     smaps_rollup_mb,
 )
-from zenflock.forkserver import MALLOC_ARENA_MAX, MALLOC_ENV, MEMORY_ENV, set_child_subreaper
+from zenflock.forkserver import MALLOC_ARENA_MAX, MALLOC_ENV, MEMORY_ENV
 from zenflock.launch import spawn, start_fork_server, stop_child, stop_fork_server
 
 GLIBC = platform.libc_ver()[0] == "glibc"
@@ -128,16 +127,6 @@ def test_tune_malloc_limits_the_arenas_of_the_threads() -> None:
     assert said.startswith("glibc defaults") and plain >= 4, plain
     said, by_env = _arenas({MALLOC_ENV: "1", "MALLOC_ARENA_MAX": "8"})
     assert said == "arenas as the environment sets them" and by_env >= 4, by_env
-
-
-@pytest.fixture
-def subreaper() -> Iterator[None]:
-    prev = set_child_subreaper(True)
-    assert prev is not None, "prctl(PR_SET_CHILD_SUBREAPER) refused"
-    try:
-        yield
-    finally:
-        set_child_subreaper(prev)
 
 
 @pytest.mark.timeout(60)
