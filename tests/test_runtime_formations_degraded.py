@@ -449,7 +449,7 @@ async def test_formation_cut_off_from_the_lead_holds_its_command_and_rejoins_on_
     assert codes and all(c == 0 for c in codes.values()), codes
 
 
-SPLIT_S, MERGE_S = 1.5, 8.5  # v10_split_merge's 15 s and 45 s, shortened
+SPLIT_S, MERGE_S = 2.5, 9.5  # v10_split_merge's 15 s and 45 s, shortened (sent 2 s ahead: at 0.5 s, not at the start, when a CI run once saw 3 of 10 queryables not yet reached)
 
 
 @pytest.mark.slow
@@ -466,7 +466,7 @@ async def test_split_and_merge_on_cmd_swarm_answered_by_every_agent_and_the_form
     from zenflock.evaluation import Trajectories, formation_set_errors, reform_times
     from zenflock.launch import read_truth_csv
 
-    duration_s = 16.0  # each change re-forms in about 6.5 s (the split's must fit before the merge)
+    duration_s = 17.0  # each change re-forms in about 6.5 s (the split's must fit before the merge)
     base = config.load_scenario("v10_split_merge")
     text = (SCENARIOS / "v10_split_merge.toml").read_text().replace("at_s = 15.0", f"at_s = {SPLIT_S}") \
         .replace("at_s = 45.0", f"at_s = {MERGE_S}")
