@@ -149,3 +149,15 @@ def test_harness_reports_a_command_lost_when_no_live_uav_serves_its_key(tmp_path
     rec = res["resends"][0]
     assert res["lost"] and rec["accepted_by"] is None and rec["reply"] == "no server"
     assert rec["attempts"] == 51  # every tick from 1.4 s to 2.4 s
+
+
+def test_every_holder_lost_before_its_reply_arrived_is_one_resend() -> None:
+    """GIVEN UAVs 3 and 4 lost at 8.5 s WHEN their replies accepting the command for 10 s
+    arrive at 8.6 s THEN it is held by nobody and waits for one resend (one record), not one
+    per lost holder."""
+    w = ScheduleWatch()
+    w.on_lost(3, now_s=8.5)
+    w.on_lost(4, now_s=8.5)
+    c = w.accepted(7, effective_s=10.0, now_s=8.6, by=[3, 4], message=b"m")
+    assert c is not None and c.holders == set()
+    assert [r["after_loss_of"] for r in c.resends] == [3] and w.waiting(now_s=8.6) == [c]

@@ -369,9 +369,9 @@ class ScheduleWatch:
             return None
         w = WatchedCommand(seq=seq, effective_s=effective_s, message=message, to=to, holders=by - self.lost_uavs)
         self.commands[seq] = w
-        for uid in sorted(by & self.lost_uavs):
-            if not w.holders:
-                self._unheld(w, uid, now_s)
+        gone = sorted(by & self.lost_uavs)
+        if gone and not w.holders:  # every holder lost while its reply was on the way: one resend
+            self._unheld(w, gone[0], now_s)
         return w
 
     def on_lost(self, uav_id: int, *, now_s: float) -> list[WatchedCommand]:

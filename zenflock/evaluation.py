@@ -14,14 +14,13 @@ formation is judged around whoever leads at each sample (`leader_segments`), and
 `judged_samples` leaves out the settling transient after the start and after every loss
 or succession. Several formations: `formation_set_errors` measures every UAV against the
 formations flown at each sample, the successions after each loss included
-(`structures_in_force`, `formations_after_loss`: the agents' rule by the same
-`onboard.core.formations` calls).
+(`structures_in_force`, by the agents' own succession rule `formations.after_leader_loss`).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Collection, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -226,23 +225,11 @@ def formation_errors(tr: Trajectories, *, shape: str, spacing_m: float,
     return {"slot_error_m": slot_err, "altitude_error_m": alt_err}
 
 
-def formations_after_loss(fs: Any, uav_id: int, *, lost: Collection[int]) -> Any:
-    """The FormationSet the agents fly after UAV uav_id's agent is lost, `lost` the UAVs
-    lost so far: the agents' own rule, `onboard.core.formations.after_leader_loss` (the
-    function AgentCore calls). A lost follower changes no set (it drops out of its
-    formation's slot plan: `formation_set_errors` re-slots its formation). The anchor is the
-    successor's start slot, known to every agent alike: where the successor really was (off
-    its slot in a turn, moved by an earlier loss) may differ by its slot error then."""
-    from onboard.core.formations import after_leader_loss
-
-    return after_leader_loss(fs, int(uav_id), lost=lost)
-
-
 def structures_in_force(fs: Any, *, lost_at_s: Mapping[int, float] | None = None,
                         structures: Sequence[tuple[float, Any]] = ()) -> list[tuple[float, Any, str]]:
     """The formations flown over a run: [(from_s, FormationSet, cause), ...], the first
     (-inf, fs, "start"), then one entry per change in time order. cause "loss": a loss of
-    `lost_at_s` {uav: t_s}, as `formations_after_loss` of the set in force (a lost follower
+    `lost_at_s` {uav: t_s}, as `formations.after_leader_loss` of the set in force (a lost follower
     too: its formation re-slots, the set stays); "structure": a given (from_s, FormationSet)
     of `structures` (a split or merge), which replaces the set in force. Merged in time
     order, a loss before a structure given at the same time (the harness applies faults
@@ -253,10 +240,12 @@ def structures_in_force(fs: Any, *, lost_at_s: Mapping[int, float] | None = None
     (`HarnessResult.structures`, which holds the successions too): a given set equal to the
     set in force after a loss is no change and is left out. A structure computed without
     the losses (`scripted_structures`, `zenflock up`) may still name a lost UAV as a leader:
-    the losses so far are then applied to it again, in order (`formations_after_loss`, the
+    the losses so far are then applied to it again, in order (`formations.after_leader_loss`, the
     anchor from that set; where the agents applied the split to the succeeded set it can
     differ). A set the recorded cores flew is unchanged by that (a UAV no longer leading
     changes nothing)."""
+    from onboard.core.formations import after_leader_loss
+
     lost = [(float(t), int(u)) for u, t in (lost_at_s or {}).items()]
     losses = sorted(lost, key=lambda e: e[0])  # stable: ties keep lost_at_s' order
     given = sorted(structures, key=lambda x: x[0])
@@ -268,7 +257,7 @@ def structures_in_force(fs: Any, *, lost_at_s: Mapping[int, float] | None = None
             t, uid = losses[i]
             i += 1
             seen.append(uid)
-            cur, derived = formations_after_loss(cur, uid, lost=set(seen)), True
+            cur, derived = after_leader_loss(cur, uid, lost=set(seen)), True
             out.append((t, cur, "loss"))
             continue
         t, st = float(given[j][0]), given[j][1]
@@ -276,7 +265,7 @@ def structures_in_force(fs: Any, *, lost_at_s: Mapping[int, float] | None = None
         if derived and st == cur:
             continue  # the cores' own record of a succession already applied
         for k, uid in enumerate(seen):
-            st = formations_after_loss(st, uid, lost=set(seen[: k + 1]))
+            st = after_leader_loss(st, uid, lost=set(seen[: k + 1]))
         cur, derived = st, False
         out.append((t, cur, "structure"))
     return out
@@ -307,7 +296,7 @@ def formation_set_errors(tr: Trajectories, fs: Any, *,
     follower takes the side of least travel).
 
     So a formation's leader lost: its successor flies the formation's slot (anchored where
-    its start slot was, `formations_after_loss`), measured against it, or NaN when its
+    its start slot was, `formations.after_leader_loss`), measured against it, or NaN when its
     formation now leads the group; its followers around it. The group's lead leader lost:
     every other formation of the group against the new lead formation. NaN only where
     there is nothing to measure: lead leaders, a UAV from the sample its agent was lost on,

@@ -299,8 +299,7 @@ class Run:
         #: the scheduled leader commands and who holds them; resent when the holder is lost
         self.watch = ScheduleWatch()
         self._command_entries: dict[int, dict[str, Any]] = {}  # seq -> its commands_sent entry
-        self._resending: dict[int, asyncio.Task[None]] = {}  # seq -> its resend task
-        self._resend_tasks: list[asyncio.Task[None]] = []
+        self._resending: dict[int, asyncio.Task[None]] = {}  # seq -> its resend task, while it runs
         self.t_run = -math.inf  # the run's clock as the launcher last saw it (s)
         self._last_plain = -math.inf
         self.net: Any = None  # zenflock.netem.runplan.RunNetPlan of a --net run
@@ -499,9 +498,10 @@ class Run:
             if sending:
                 await asyncio.gather(*sending, return_exceptions=True)
                 self.commands_sent.sort(key=lambda e: e["at_s"])
-            for task in self._resend_tasks:
+            still = list(self._resending.values())
+            for task in still:
                 task.cancel()
-            await asyncio.gather(*self._resend_tasks, return_exceptions=True)
+            await asyncio.gather(*still, return_exceptions=True)
             for w in self.watch.waiting(now_s=t_run):  # still resending when the run ended
                 self._command_entries[w.seq]["resend_state"] = "run ended before a live UAV accepted it"
             for c in pending:
@@ -607,9 +607,7 @@ class Run:
     def _start_resend(self, gs: Any, w: WatchedCommand) -> None:
         self._command_entries[w.seq]["resends"] = w.resends  # filled in place as resends go out
         if w.seq not in self._resending:
-            task = asyncio.get_running_loop().create_task(self._resend(gs, w))
-            self._resending[w.seq] = task
-            self._resend_tasks.append(task)
+            self._resending[w.seq] = asyncio.get_running_loop().create_task(self._resend(gs, w))
 
     async def _resend(self, gs: Any, w: WatchedCommand) -> None:
         """Resend `w` (the same message, same seq, to the same key) until a live UAV accepts

@@ -569,6 +569,8 @@ class AgentCore:
         machine: a realtime lead leader climbed 160 m in 12 s over its starved followers, who
         followed it up). An agent that stalls outright loses its liveliness within the Zenoh
         lease (10 s) and becomes a track."""
+        if not hazards:
+            return hazards
         group = self.led_group()
         return [h for h in hazards if h.state.uav_id in self.tracks or h.state.uav_id not in group]
 
@@ -860,7 +862,7 @@ class AgentCore:
         if self.is_leader:
             # called on every tick, hazards or not: a tick without one ends the separation,
             # so the next hazard starts a new one (with its turn hold) from the course flown then
-            cmd = self.hazard_separation(cmd, own, self.separation_hazards(hazards) if hazards else hazards, peers)
+            cmd = self.hazard_separation(cmd, own, self.separation_hazards(hazards), peers)
         if self.lost_policy == "avoid" and (self.tracks or self.blocks):
             self._update_blocks(leader_state, hazards, len(live_followers))
         if self.fixed_slot is not None:  # a following formation's leader: its formation-level slot

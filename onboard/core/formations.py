@@ -588,7 +588,7 @@ def after_leader_loss(fs: FormationSet, uav_id: int, *, lost: Iterable[int]) -> 
     """The formations flown after UAV uav_id's agent is lost (liveliness), `lost` the UAVs
     lost so far (uav_id may be among them): the brief's succession rule per formation, which
     every agent applies alike to the same event (`AgentCore._formation_leader_lost`) and the
-    reports reproduce (`zenflock.evaluation.formations_after_loss`).
+    reports reproduce (`zenflock.evaluation.structures_in_force`).
 
     A lost follower, a UAV outside fs or one no longer leading changes nothing (fs itself is
     returned). A formation's leader lost: its lowest-numbered member not lost leads it
