@@ -455,6 +455,37 @@ class GroundStation:
             raise AgentRejectedError("; ".join(parts), [*good, *problems])
         return good
 
+    async def send_until_answered(self, msg: Message, first: Sequence[CommandReply], *,
+                                  expected: Callable[[], set[int] | None], keep_on: Callable[[], bool],
+                                  formation: str | None = None, attempts: int = 10,
+                                  retry_s: float = 0.02) -> Answered:
+        """`msg` (a command every receiver answers for itself, already sent once and
+        answered by `first`) sent again, unchanged (same seq: a receiver that had it
+        answers with its first reply, marked duplicate, and does not execute it again),
+        while a UAV of expected() (`command_path.expected_repliers` of the live UAVs) has
+        not answered, keep_on() holds (e.g. the command is not due yet) and fewer than
+        `attempts` were made in all, `retry_s` apart. A query can miss a queryable (one
+        declared after the query was routed; a clean-clone run saw 2 of 10 agents' replies
+        to a split missing at a lockstep start, no error reply among the rest).
+        A refusal in a later reply is kept like an acceptance (the caller reads `replies`);
+        an error of a resend is logged and the next attempt made."""
+        out = Answered(replies={r.uav_id: r for r in first})
+        while True:
+            missing = sorted((expected() or set()) - set(out.replies))
+            out.missing = missing
+            if not missing or out.attempts >= attempts or not keep_on():
+                return out
+            out.attempts += 1
+            out.resent_for.append(missing)
+            await asyncio.sleep(retry_s)
+            try:
+                again = await self.send(msg, check=False, formation=formation, restamp=False)
+            except ZenflockError as e:
+                log.warning("resend of seq %s to %s: %s", getattr(msg, "seq", "?"), missing, e)
+                continue
+            for r in again:
+                out.replies.setdefault(r.uav_id, r)
+
     async def leader(
         self,
         *,
@@ -566,6 +597,18 @@ class GroundStation:
             raise CommandRejectedError(f"<command>: a {type(msg).__name__} has no per-formation key")
         return await self._command(command_key(self.swarm_id, kind, formation), msg, reply_type,
                                    check=check, timeout_s=timeout_s)
+
+@dataclass
+class Answered:
+    """What `GroundStation.send_until_answered` heard: the first reply of each UAV by id,
+    the attempts made (1: no resend), each resend's run of the `missing` UAVs, and the
+    UAVs still silent at the end (empty: everyone expected answered)."""
+
+    replies: dict[int, CommandReply] = field(default_factory=dict)
+    attempts: int = 1
+    resent_for: list[list[int]] = field(default_factory=list)
+    missing: list[int] = field(default_factory=list)
+
 
 def _who(r: object) -> str:
     uid = getattr(r, "uav_id", None)

@@ -11,7 +11,9 @@ Leader commands are checked with `zenflock.validate` (as the real agent does), o
 refused with --reject-leader REASON. Repeated seqs get the first answer, duplicate=true.
 
 Stdout: ``FAKE SWARM READY`` once declared; ``QUERY <leaf> <seq>`` for every command
-received (leaf: leader, formation, swarm, sim). SIGTERM/SIGINT end it (exit 0).
+received (leaf: leader, formation, swarm, sim; logged by the first UAV). SIGTERM/SIGINT
+end it (exit 0). --late-swarm UAV: that UAV misses the first cmd/swarm query (its queryable
+is declared when the query reaches the first UAV), as a queryable not yet routed would.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import math
 import signal
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 from onboard.core import horizontal as hz
 from onboard.core.types import KinematicState
@@ -59,6 +61,7 @@ class FakeSwarm:
         self.t0 = time.time()
         self.seen: dict[tuple[str, str, int, int], bytes] = {}  # (leaf, sender, seq, uav) -> reply
         self.obstacles: dict[str, m.ObstacleSpec] = {}
+        self._late: Callable[[], None] | None = None  # declares --late-swarm's cmd/swarm queryable
 
     def _log(self, leaf: str, seq: object) -> None:
         print(f"QUERY {leaf} {seq}", flush=True)
@@ -103,6 +106,8 @@ class FakeSwarm:
                 return self._reply(uav_id, 0, False, f"schema: {e}")
             if uav_id == self.ids[0]:
                 self._log(leaf, msg.seq)  # type: ignore[attr-defined]
+                if leaf == "swarm" and self._late is not None:
+                    self._late()  # this query was routed without it: it misses this one
             try:
                 self.limits.check(msg)
                 if isinstance(msg, m.FormationCommand):
@@ -155,7 +160,15 @@ class FakeSwarm:
                 node.liveliness_token(keys.alive(s, u))
                 node.declare_queryable(keys.status(s, u), self.status_handler(u))
                 node.declare_queryable(keys.cmd_formation(s), self.all_handler("formation", m.FormationCommand, u))
-                node.declare_queryable(keys.cmd_swarm(s), self.all_handler("swarm", m.SwarmCommand, u))
+                if u != self.args.late_swarm:
+                    node.declare_queryable(keys.cmd_swarm(s), self.all_handler("swarm", m.SwarmCommand, u))
+            if self.args.late_swarm is not None:
+                late = self.args.late_swarm
+
+                def declare_late() -> None:
+                    self._late = None
+                    node.declare_queryable(keys.cmd_swarm(s), self.all_handler("swarm", m.SwarmCommand, late))
+                self._late = declare_late
             node.declare_queryable(keys.cmd_leader(s), self.leader_handler())
             if not self.args.no_bridge:
                 node.declare_queryable(keys.sim_cmd(s), self.sim_handler)
@@ -216,6 +229,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-bridge", action="store_true")
     p.add_argument("--stale", action="store_true", help="last UAV reports a stale neighbour, degraded")
     p.add_argument("--garbage", action="store_true", help="also publish undecodable payloads")
+    p.add_argument("--late-swarm", type=int, default=None, metavar="UAV",
+                   help="UAV's cmd/swarm queryable is declared only when the first cmd/swarm query "
+                        "reaches the first UAV: it misses that query (a queryable not yet routed)")
     args = p.parse_args(argv)
 
     async def body() -> None:

@@ -21,7 +21,7 @@ from sim_bridge.harness import Harness
 from zenflock import config
 from zenflock import messages as msgs
 from zenflock.agent_io import core_for
-from zenflock.command_path import COMMAND_KINDS, command_key, serves
+from zenflock.command_path import COMMAND_KINDS, command_key, expected_repliers, serves
 from zenflock.errors import SchemaError
 
 SWARM = "demo"
@@ -93,6 +93,43 @@ def test_after_a_split_the_new_formation_has_its_own_leader_key() -> None:
     t = _table(cores, [None, "main", "rear"])
     assert t[("leader", None)] == {1} and t[("leader", "main")] == {1} and t[("leader", "rear")] == {6}
     assert t[("swarm", "rear")] == {6, 7, 8, 9, 10} and t[("swarm", "main")] == {1, 2, 3, 4, 5}
+
+
+def _sender_expects(cores: dict[int, Any], targets: list[str | None], live: set[int]) -> dict[tuple[str, str | None],
+                                                                                              set[int] | None]:
+    def formation_of(u: int) -> str | None:  # what the UAV's state names (None in one formation)
+        return cores[u].formation_id if cores[u].formations is not None else None
+    return {(kind, to): expected_repliers(kind, to, live, formation_of) for kind in COMMAND_KINDS for to in targets}
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED))
+def test_the_sender_expects_a_reply_from_every_live_uav_that_serves_the_key(name: str) -> None:
+    """GIVEN a shipped scenario's cores, all live and then with UAV 2 lost WHEN the sender
+    asks whom it must hear on each key (`expected_repliers`, from the UAVs' states) THEN it
+    is exactly the live UAVs that serve it, except the leader keys (one reply, from whoever
+    leads: None)."""
+    sc = config.load_scenario(name)
+    cores = {u: core_for(sc, u) for u in sc.uav_ids}
+    targets = _targets(sc)
+    for live in (set(cores), set(cores) - {2}):
+        served = _table({u: c for u, c in cores.items() if u in live}, targets)
+        expects = _sender_expects(cores, targets, live)
+        for (kind, to), who in expects.items():
+            assert who == (None if kind == "leader" else served[(kind, to)]), (kind, to, sorted(live))
+
+
+def test_after_a_split_the_sender_expects_each_formation_s_members_on_its_swarm_key() -> None:
+    """GIVEN v10_split_merge after every core's split WHEN the sender asks THEN
+    formation/rear/cmd/swarm expects 6..10, cmd/swarm all ten, formation/main/cmd/formation all."""
+    sc = config.load_scenario("v10_split_merge")
+    cores = {u: core_for(sc, u) for u in sc.uav_ids}
+    for c in cores.values():
+        c.restructure("split", formation="main", members=(6, 7, 8, 9, 10), new_formation="rear", leader=None)
+    e = _sender_expects(cores, [None, "main", "rear"], set(cores))
+    assert e[("swarm", "rear")] == {6, 7, 8, 9, 10} and e[("swarm", "main")] == {1, 2, 3, 4, 5}
+    assert e[("swarm", None)] == set(range(1, 11)) == e[("formation", "main")]
+    with pytest.raises(SchemaError, match="kind"):
+        expected_repliers("sim", None, {1}, lambda u: None)
 
 
 def test_command_key_names_the_swarm_wide_and_the_formation_keys() -> None:

@@ -259,3 +259,41 @@ async def test_ground_station_api(router_ep: str, swarm: Proc, refusing: Proc) -
         with pytest.raises(CommandRejectedError):
             await gs2.leader(waypoint=(1e7, 0.0))
         assert len(gs2.sent) == n_sent
+
+
+@pytest.fixture(scope="module")
+def late(router_ep: str) -> Iterator[Proc]:
+    """Swarm 'late': UAVs 7, 8, 9; 9 misses the first cmd/swarm query (`--late-swarm`)."""
+    with running_fake_swarm(router_ep, "--swarm", "late", "--uavs", "7,8,9", "--late-swarm", "9",
+                            "--no-bridge") as proc:
+        yield proc
+
+
+async def test_a_receiver_that_missed_a_swarm_command_gets_it_again_with_the_same_seq(
+        router_ep: str, late: Proc) -> None:
+    """GIVEN swarm 'late' whose UAV 9 misses the first cmd/swarm query (no reply, no error)
+    WHEN a hold is sent and then `send_until_answered` expects 7, 8, 9 THEN the first send
+    hears 7 and 8 only; the resend (same seq) brings 9's acceptance after 2 attempts, and 7
+    (which had it) is asked again but executes it once (one seq, two receipts, the second a
+    duplicate); a UAV that never answers (10) is reported `missing` after the attempts."""
+    from ground_station.client import GroundStation
+    from zenflock import messages as msgs
+    from zenflock.security.runtime import NetSecurity
+
+    async with GroundStation(swarm="late", security=NetSecurity.insecure("late"), connect=router_ep) as gs:
+        msg = gs.stamped(msgs.SwarmCommand(seq=0, stamp_s=0.0, sender="x", action="hold"))
+        first = await gs.send(msg, restamp=False)
+        assert sorted(r.uav_id for r in first) == [7, 8]
+        got = await gs.send_until_answered(msg, first, expected=lambda: {7, 8, 9}, keep_on=lambda: True)
+        assert sorted(got.replies) == [7, 8, 9] and got.replies[9].accepted and got.replies[9].seq == msg.seq
+        assert got.attempts == 2 and got.resent_for == [[9]] and got.missing == []
+        assert queries(late, "swarm") == [msg.seq, msg.seq]
+        again = await gs.send(msg, check=False, restamp=False)  # every receiver had it: duplicates
+        assert sorted(r.uav_id for r in again) == [7, 8, 9] and all(r.duplicate for r in again)
+        msg2 = gs.stamped(msgs.SwarmCommand(seq=0, stamp_s=0.0, sender="x", action="resume"))
+        first2 = await gs.send(msg2, restamp=False)
+        got2 = await gs.send_until_answered(msg2, first2, expected=lambda: {7, 8, 9, 10}, keep_on=lambda: True,
+                                            attempts=3)
+        assert got2.attempts == 3 and got2.missing == [10] and sorted(got2.replies) == [7, 8, 9]
+        stopped = await gs.send_until_answered(msg2, first2, expected=lambda: {10}, keep_on=lambda: False)
+        assert stopped.attempts == 1 and stopped.missing == [10]  # not resent once it is due

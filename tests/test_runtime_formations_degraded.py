@@ -449,14 +449,17 @@ async def test_formation_cut_off_from_the_lead_holds_its_command_and_rejoins_on_
     assert codes and all(c == 0 for c in codes.values()), codes
 
 
-SPLIT_S, MERGE_S = 2.5, 9.5  # v10_split_merge's 15 s and 45 s, shortened (sent 2 s ahead: at 0.5 s, not at the start, when a CI run once saw 3 of 10 queryables not yet reached)
+#: v10_split_merge's 15 s and 45 s, shortened; sent 2 s ahead (at 0.5 s). Two clean-clone runs
+#: saw 3 and 2 of 10 agents' replies to the split missing (nobody's error reply): `zenflock up`
+#: now resends a cmd/swarm command while a live agent has not answered (`resent_for`)
+SPLIT_S, MERGE_S = 2.5, 9.5
 
 
 @pytest.mark.slow
 @pytest.mark.timeout(300)
 async def test_split_and_merge_on_cmd_swarm_answered_by_every_agent_and_the_formations_reform(
         tmp_path: Path) -> None:
-    """GIVEN v10_split_merge (a V of ten) with its split at 1.5 s and its merge at 8.5 s
+    """GIVEN v10_split_merge (a V of ten) with its split at 2.5 s and its merge at 9.5 s
     WHEN `zenflock up` flies it (cmd/swarm, scripted) THEN every agent answers both; every
     agent's state names the formations of the moment (6-10 in "rear" led by 6 from the
     split's tick, all in "main" led by 1 from the merge's); each change re-forms (every
@@ -494,7 +497,7 @@ async def test_split_and_merge_on_cmd_swarm_answered_by_every_agent_and_the_form
     reform = reform_times(ts, fe["slot_error_m"], [t_split, t_merge])
     sent = [c for c in s["commands"] if c["sent"]]
     print(f"\nsplit took effect {t_split:.2f} s, merge {t_merge:.2f} s (states); re-formed {reform} (harness "
-          f"{hd['structure_events']}); replies {[(c['at_s'], len(c['replied_by'])) for c in sent]}; min distance "
+          f"{hd['structure_events']}); replies {[(c['at_s'], len(c['replied_by']), c.get('resent_for')) for c in sent]}; min distance "
           f"{s['min_distance_m']:.2f} m, contacts {s['contacts']}; wall {s['wall_time_s']:.1f} s")
     # THEN every agent answered both, on cmd/swarm
     assert [(c["at_s"], c["kind"], c["accepted"], c["replied_by"]) for c in sent] == [

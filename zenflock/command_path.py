@@ -46,7 +46,7 @@ from zenflock.validate import (
 )
 
 __all__ = ["COMMAND_KINDS", "COMMAND_LEAD_S", "SEQ_MEMORY", "AgentCommands", "CommandServer", "NotLeadingError",
-           "ScheduleWatch", "WatchedCommand", "command_key", "mark_duplicate", "resend_record", "serves"]
+           "ScheduleWatch", "WatchedCommand", "command_key", "expected_repliers", "mark_duplicate", "resend_record", "serves"]
 
 #: How far ahead of its time (s of run clock) a scripted command is sent with effective_s
 #: = its at_s (`zenflock up` and the harness alike).
@@ -323,6 +323,27 @@ def serves(core: Any, kind: str, to: str | None = None) -> bool:
     if fs is None or core.formation_id != to:
         return False
     return kind == "swarm" or (core.is_leader and fs.formation_of(core.uav_id).is_lead)
+
+
+def expected_repliers(kind: str, to: str | None, live: Iterable[int],
+                      formation_of: Callable[[int], str | None]) -> set[int] | None:
+    """The live UAVs that each answer a command of `kind` addressed to formation `to` (the
+    table of `serves`, seen from the sender): every live UAV on `cmd/formation`,
+    `cmd/swarm` and `formation/<to>/cmd/formation`; the live UAVs whose latest state names
+    formation `to` on `formation/<to>/cmd/swarm`; None for the leader keys, answered by
+    one UAV (whoever leads: the sender cannot know it before the reply).
+    formation_of(uav_id): the formation the UAV's latest state names (None: not known).
+    A sender resends (same seq: dedupe makes it safe) to a UAV of this set that did not
+    answer: a query can miss a queryable (dropped on a congested link, or declared after
+    the query was routed)."""
+    if kind not in COMMAND_KINDS:
+        raise SchemaError("kind", f"{kind!r} is not one of {COMMAND_KINDS}")
+    if kind == "leader":
+        return None
+    live = set(live)
+    if to is None or kind == "formation":
+        return live
+    return {u for u in live if formation_of(u) == to}
 
 
 # ---------------------------------------------------------------------- scheduled commands

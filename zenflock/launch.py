@@ -66,7 +66,7 @@ import numpy as np
 from onboard.core.horizontal import Avoidance
 from zenflock import keys
 from zenflock import messages as msgs
-from zenflock.command_path import COMMAND_LEAD_S, ScheduleWatch, WatchedCommand
+from zenflock.command_path import COMMAND_LEAD_S, ScheduleWatch, WatchedCommand, expected_repliers
 from zenflock.config import FaultSpec, Scenario, load_scenario
 from zenflock.errors import ConfigError, ZenflockError
 from zenflock.forkserver import READY_PREFIX as FORKSERVER_READY
@@ -88,6 +88,9 @@ log = logging.getLogger("zenflock.up")
 
 #: times `zenflock up` sends a scripted command nobody answered (same message, same seq)
 SCRIPTED_ATTEMPTS = 2
+#: attempts in all at a scripted cmd/formation or cmd/swarm command while a live UAV that
+#: serves its key has not answered (`_until_every_receiver_answered`)
+RECEIVER_ATTEMPTS = 10
 #: wall seconds between resends of a scheduled leader command no live UAV accepted yet
 #: (its holder lost: the successor's queryable may not be declared yet)
 RESEND_RETRY_S = 0.02
@@ -565,6 +568,8 @@ class Run:
                 entry.pop("reason", None)
                 if c.kind == "leader":
                     self._watch_accepted(gs, msg, c, entry)
+                else:
+                    await self._until_every_receiver_answered(gs, msg, c, entry, replies)
                 break
             except ZenflockError as e:
                 entry["accepted"] = False
@@ -583,6 +588,49 @@ class Run:
                 log.warning("scripted %s command at %.1f s: %s; sending it again (same seq)", c.kind, c.at_s, e)
         self.commands_sent.append(entry)
         self._say(f"t={c.at_s:.1f} s: {c.kind} command -> {entry.get('replies', entry.get('reason'))}")
+
+    async def _until_every_receiver_answered(self, gs: Any, msg: Any, c: Any, entry: dict[str, Any],
+                                             first: list[Any]) -> None:
+        """A scripted command every receiver answers for itself (cmd/formation, cmd/swarm)
+        was accepted: sent again (same seq; `GroundStation.send_until_answered`) while a
+        running agent that serves its key (`command_path.expected_repliers`) has not
+        answered, at most RECEIVER_ATTEMPTS times in all and only before it is due (run
+        clock): a UAV that misses a split would fly the old formations. The resends are in
+        its summary entry (`attempts`, `resent_for`), who stayed silent in `missing`, warned."""
+        def formation_of(uid: int) -> str | None:
+            v = gs.view.uavs.get(uid)
+            return None if v is None or v.state is None else v.state.formation
+
+        got = await gs.send_until_answered(
+            msg, first, formation=c.to, attempts=RECEIVER_ATTEMPTS, retry_s=RESEND_RETRY_S,
+            expected=lambda: expected_repliers(c.kind, c.to, self._live_agents(gs), formation_of),
+            keep_on=lambda: self.t_run < c.at_s)
+        if got.attempts > 1:
+            entry["attempts"] = got.attempts
+            entry["resent_for"] = got.resent_for
+            later = [r for u, r in sorted(got.replies.items()) if u not in entry["replied_by"]]
+            entry["replies"] += [r.reason for r in later]
+            entry["replied_by"] = sorted(got.replies)
+            refused = [r for r in later if not r.accepted]
+            if refused:
+                entry["accepted"] = False
+                entry["reason"] = "; ".join(f"uav {r.uav_id}: {r.reason}" for r in refused)
+        if got.missing:
+            entry["missing"] = got.missing
+            log.warning("scripted %s command at %.1f s: no reply from running agent(s) %s after %d attempt(s)",
+                        c.kind, c.at_s, got.missing, got.attempts)
+            self._say(f"t={c.at_s:.1f} s: {c.kind} command: NO REPLY from UAV(s) {got.missing}")
+
+    def _live_agents(self, gs: Any) -> list[int]:
+        """The UAVs whose agent process runs and whose liveliness the ground station has
+        not seen end (one never seen yet counts: its token may still be on its way)."""
+        out = []
+        for u in self.o.scenario.uav_ids:
+            child = self.children.get(f"agent{u}")
+            v = gs.view.uavs.get(u)
+            if child is not None and child.running and (v is None or v.alive is not False):
+                out.append(u)
+        return out
 
     # ------------------------------------------------------------------ scheduled leader commands
     def _watch_accepted(self, gs: Any, msg: Any, c: Any, entry: dict[str, Any]) -> None:
