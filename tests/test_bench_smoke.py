@@ -418,8 +418,9 @@ def test_failed_swarm_sections_are_missing_figures_and_exit_1(tmp_path, monkeypa
 
     monkeypatch.setattr(swarm, "lockstep", broken)
     monkeypatch.setattr(swarm, "realtime", broken)
+    # (the transport skeleton, which does not fail here, is not flown: 80 s of the suite)
     sizes = runner.Sizes(lockstep=((3, 1.0),), lockstep_insecure=((3, 1.0),), lockstep_repeats=(), realtime_steps=(3,),
-                         realtime_goal_agents=0)
+                         realtime_goal_agents=0, skeleton_lockstep=(), skeleton_realtime=())
     # WHEN the swarm part runs
     doc = runner.run_all(sizes, budget_s=600.0, workdir=tmp_path, parts=("swarm",))
     # THEN each figure is named missing with the error of the section that should make it
