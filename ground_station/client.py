@@ -38,7 +38,7 @@ from typing import Any
 from ground_station.formation_view import formation_table, is_multi_formation
 from onboard.core.formations import FormationSet
 from zenflock import keys
-from zenflock.command_path import command_key
+from zenflock.command_path import command_key, expected_repliers
 from zenflock.errors import CommandRejectedError, ConfigError, SchemaError, ZenflockError
 from zenflock.messages import (
     CommandReply,
@@ -67,6 +67,9 @@ from zenflock.validate import Limits
 log = logging.getLogger(__name__)
 
 SENDER = "gcs"
+#: sends in all of a cmd/formation or cmd/swarm command while a live UAV that serves its key
+#: has not answered (`GroundStation.formation`, `.swarm`; same seq each time)
+COMMAND_ATTEMPTS = 3
 class NoReplyError(ZenflockError):
     """Nobody answered a command within the timeout (no leader, agents down, no router)."""
 
@@ -456,7 +459,8 @@ class GroundStation:
         return good
 
     async def send_until_answered(self, msg: Message, first: Sequence[CommandReply], *,
-                                  expected: Callable[[], set[int] | None], keep_on: Callable[[], bool],
+                                  expected: Callable[[], set[int] | None],
+                                  keep_on: Callable[[], bool] = lambda: True,
                                   formation: str | None = None, attempts: int = 10,
                                   retry_s: float = 0.02) -> Answered:
         """`msg` (a command every receiver answers for itself, already sent once and
@@ -529,8 +533,7 @@ class GroundStation:
         )
         key = command_key(self.swarm_id, "formation", only)
         replies = await self._command(key, msg, CommandReply, check=check, timeout_s=timeout_s)
-        self._warn_missing(replies)
-        return replies
+        return await self._answered_by_all(msg, replies, "formation", only, check=check)
 
     async def swarm(self, action: str, *, check: bool = True, timeout_s: float | None = None,
                     only: str | None = None, **structure: Any) -> list[CommandReply]:
@@ -542,14 +545,32 @@ class GroundStation:
                            **structure)
         key = command_key(self.swarm_id, "swarm", only)
         replies = await self._command(key, msg, CommandReply, check=check, timeout_s=timeout_s)
-        if only is None:
-            self._warn_missing(replies)
-        return replies
+        return await self._answered_by_all(msg, replies, "swarm", only, check=check)
 
-    def _warn_missing(self, replies: Sequence[CommandReply]) -> None:
-        missing = set(self.view.alive_ids()) - {r.uav_id for r in replies}
-        if missing:
-            log.warning("no reply from live UAV(s) %s", ", ".join(map(str, sorted(missing))))
+    async def _answered_by_all(self, msg: Message, replies: list[CommandReply], kind: str, to: str | None, *,
+                               check: bool) -> list[CommandReply]:
+        """`replies` of a command every receiver answers for itself, completed by
+        `send_until_answered` (at most COMMAND_ATTEMPTS sends in all) from the live UAVs this
+        station knows (`view`: liveliness, and the formation each one's state names) that
+        serve its key; who is still silent is warned about. check: a refusal among the
+        later replies raises AgentRejectedError like one among the first."""
+        if not self.view.alive_ids():
+            return replies  # nobody known (no watch): nothing to expect
+        got = await self.send_until_answered(
+            msg, replies, formation=to, attempts=COMMAND_ATTEMPTS,
+            expected=lambda: expected_repliers(kind, to, self.view.alive_ids(), self._formation_of))
+        out = sorted(got.replies.values(), key=lambda r: r.uav_id)
+        if got.missing:
+            log.warning("no reply from live UAV(s) %s after %d attempt(s)", ", ".join(map(str, got.missing)),
+                        got.attempts)
+        refused = [r for r in out if not r.accepted]
+        if check and refused:
+            raise AgentRejectedError("; ".join(f"{_who(r)}: {r.reason}" for r in refused), out)
+        return out
+
+    def _formation_of(self, uav_id: int) -> str | None:
+        v = self.view.uavs.get(uav_id)
+        return None if v is None or v.state is None else v.state.formation
 
     async def _sim(self, msg: SimCommand, *, check: bool, timeout_s: float | None) -> SimReply:
         replies = await self._command(keys.sim_cmd(self.swarm_id), msg, SimReply, check=check, timeout_s=timeout_s)

@@ -297,3 +297,22 @@ async def test_a_receiver_that_missed_a_swarm_command_gets_it_again_with_the_sam
         assert got2.attempts == 3 and got2.missing == [10] and sorted(got2.replies) == [7, 8, 9]
         stopped = await gs.send_until_answered(msg2, first2, expected=lambda: {10}, keep_on=lambda: False)
         assert stopped.attempts == 1 and stopped.missing == [10]  # not resent once it is due
+
+
+async def test_the_swarm_command_of_a_watching_station_reaches_the_receiver_that_missed_it(
+        router_ep: str) -> None:
+    """GIVEN a fresh swarm whose UAV 9 misses the first cmd/swarm query, and a ground
+    station that watches it (as `zenflock-gcs hold` does: it waits for states first) WHEN
+    `hold` is sent THEN the station's own resend (same seq) gets 9's reply too: the command
+    returns the replies of 7, 8 and 9."""
+    from ground_station.client import GroundStation
+    from zenflock.security.runtime import NetSecurity
+
+    with running_fake_swarm(router_ep, "--swarm", "late2", "--uavs", "7,8,9", "--late-swarm", "9", "--no-bridge") as p:
+        async with GroundStation(swarm="late2", security=NetSecurity.insecure("late2"), connect=router_ep) as gs:
+            await gs.wait_for_states(2.0)
+            assert gs.view.alive_ids() == [7, 8, 9]
+            replies = await gs.swarm("hold")
+            assert [r.uav_id for r in replies] == [7, 8, 9] and all(r.accepted for r in replies)
+            seq = gs.sent[-1].seq
+            assert queries(p, "swarm") == [seq, seq]  # asked twice, the same seq
