@@ -39,6 +39,13 @@ def test_closed_loop_structure():
     np.testing.assert_array_equal(A[2:, 2:], -G1 * M)
 
 
+def _as_multiset(z: np.ndarray) -> np.ndarray:
+    """Eigenvalues in an order that roundoff cannot flip: by real then imaginary part, each
+    rounded to 1e-9 (np.sort_complex on the raw values put a conjugate pair whose real parts
+    differed by 1e-15 in opposite orders on two machines)."""
+    return z[np.lexsort((np.round(z.imag, 9), np.round(z.real, 9)))]
+
+
 def test_random_connected_graphs_give_pd_m_and_hurwitz_loop():
     """GIVEN random graphs with a spanning tree rooted at the leader, 2 to 20 followers (seeded)
     WHEN M and Eq. 27 are analysed
@@ -56,7 +63,7 @@ def test_random_connected_graphs_give_pd_m_and_hurwitz_loop():
             assert is_hurwitz(M, gamma0=G0, gamma1=G1)
             lam = closed_loop_eigenvalues(M, gamma0=G0, gamma1=G1)
             expected = np.concatenate([np.roots([1.0, G1 * m, G0 * m]) for m in mu])
-            np.testing.assert_allclose(np.sort_complex(lam), np.sort_complex(expected), atol=1e-7)
+            np.testing.assert_allclose(_as_multiset(lam), _as_multiset(expected), atol=1e-7)
 
 
 def test_component_without_path_to_leader_makes_m_singular():
