@@ -203,6 +203,13 @@ def test_bad_commands(tmp_path: Path):
     assert err.field == "command[0].obstacle"
     err = _fails(tmp_path, MINIMAL + '\n[[command]]\nat_s = 99\nkind = "swarm"\naction = "hold"\n')
     assert err.field == "command[0].at_s" and "after the end" in err.reason
+    # one formation: nobody serves formation/main/cmd/leader|swarm, so 'to' would reach no agent
+    for kind, body in (("leader", "altitude_m = 620"), ("swarm", 'action = "hold"')):
+        err = _fails(tmp_path, MINIMAL + f'\n[[command]]\nat_s = 5\nkind = "{kind}"\nto = "main"\n{body}\n')
+        assert err.field == "command[0].to" and "one formation" in err.reason and "leave out 'to'" in err.reason
+    ok = MINIMAL + '\n[[command]]\nat_s = 5\nkind = "formation"\nto = "main"\nshape = "v"\nspacing_m = 12\n'
+    (tmp_path / "ok.toml").write_text(ok)
+    assert config.load_scenario(str(tmp_path / "ok.toml")).commands[0].to == "main"  # every agent serves it
 
 
 def test_sim_command_loads(tmp_path: Path):

@@ -601,11 +601,18 @@ def _resolve(sc: Scenario, source: str | None) -> Scenario:
     if lost_seen and lost_seen >= ids:
         raise _err("fault", "every agent is lost: nothing would fly the formation", source)
     known = {f.id for f in sc.formations} or {"main"}
+    several = bool(sc.formations)  # one formation: its keys are the swarm-wide ones until a split
     for k, c in sorted(enumerate(sc.commands), key=lambda kc: kc[1].at_s):
         if c.at_s > sc.duration_s:
             raise _err(f"command[{k}].at_s", f"{c.at_s:g} s is after the end of the run ({sc.duration_s:g} s)", source)
+        if c.to is not None and not several and c.kind in ("leader", "swarm"):
+            # nobody serves formation/<id>/cmd/leader|swarm in a swarm of one formation
+            # (`command_path.serves`): the command would reach no agent
+            raise _err(f"command[{k}].to", f"at {c.at_s:g} s the swarm flies one formation: a {c.kind} command "
+                       "goes swarm-wide (leave out 'to')", source)
         if c.kind == "swarm" and c.message.action == "split" and c.message.new_formation is not None:
             known.add(c.message.new_formation)  # a later command may address it
+            several = True
         if c.to is not None and c.kind == "swarm" and c.message.action in ("split", "merge"):
             raise _err(f"command[{k}].to", f"a {c.message.action} changes every formation: it goes to every agent "
                        "(leave out 'to')", source)
