@@ -433,3 +433,35 @@ def test_router_process_exits_zero_on_signal(sig: int) -> None:
         proc.signal(sig)
         rc = proc.popen.wait(timeout=5)
     assert rc == 0 and time.monotonic() - t0 < 3.0
+
+
+async def test_direct_callbacks_deliver_samples_and_liveliness_and_a_bad_mode_is_named(
+        router_ep: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """GIVEN ZENFLOCK_ZENOH_CALLBACKS=direct (callbacks on zenoh's receive thread) WHEN a
+    peer publishes 50 samples and declares a token THEN the other gets every sample in
+    order and the token's appearance, through no subscriber thread of its own; an unknown
+    mode is refused naming the variable."""
+    from zenflock.net.node import CALLBACKS_ENV, _handler
+
+    monkeypatch.setenv(CALLBACKS_ENV, "direct")
+    async with (
+        ZenohNode(peer_settings(connect=[router_ep]), name="a") as a,
+        ZenohNode(peer_settings(connect=[router_ep]), name="b") as b,
+    ):
+        await wait_linked(a, b)
+        threads_before = threading.active_count()
+        sub = b.subscribe("zf/test/direct/data")
+        alive = b.liveliness_subscribe("zf/test/direct/alive/*")
+        assert threading.active_count() == threads_before  # no Python thread per subscriber
+        await wait_flowing(a, sub, "zf/test/direct/data")
+        pub = a.publisher("zf/test/direct/data", congestion="block")
+        for i in range(50):
+            pub.put(f"m{i}".encode())
+        got = [await asyncio.wait_for(sub.get(), STEP_S) for _ in range(50)]
+        assert [s.payload for s in got] == [f"m{i}".encode() for i in range(50)]
+        a.liveliness_token("zf/test/direct/alive/1")
+        ev = await asyncio.wait_for(alive.get(), STEP_S)
+        assert ev.kind == "put" and ev.key == "zf/test/direct/alive/1"
+    monkeypatch.setenv(CALLBACKS_ENV, "fast")
+    with pytest.raises(Exception, match=CALLBACKS_ENV):
+        _handler(lambda _s: None)

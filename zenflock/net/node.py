@@ -21,6 +21,7 @@ import asyncio
 import collections
 import concurrent.futures
 import logging
+import os
 import threading
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable, Mapping
@@ -34,6 +35,23 @@ from zenflock.net.zconfig import to_config
 log = logging.getLogger(__name__)
 
 T = TypeVar("T")
+
+#: ``ZENFLOCK_ZENOH_CALLBACKS=direct`` runs the subscriptions' callbacks on zenoh's own
+#: receive thread (`zenoh.handlers.Callback(indirect=False)`, unstable in zenoh-python 1.x)
+#: instead of one Python thread per subscriber (the default, "thread"): one thread hop less
+#: per sample; the callback only converts and queues, it never blocks. A measured option
+#: (issue 15), not the default.
+CALLBACKS_ENV = "ZENFLOCK_ZENOH_CALLBACKS"
+
+
+def _handler(fn: Callable[[Any], None]) -> Any:
+    """The zenoh handler of a subscription callback, as CALLBACKS_ENV asks."""
+    mode = os.environ.get(CALLBACKS_ENV, "thread")
+    if mode == "thread":
+        return fn
+    if mode == "direct":
+        return zenoh.handlers.Callback(fn, indirect=False)
+    raise ZenflockError(f"{CALLBACKS_ENV}={mode!r}: expected 'thread' or 'direct'")
 
 QueryHandler = Callable[[str, bytes], Awaitable[bytes]]
 
@@ -620,7 +638,7 @@ class ZenohNode:
         )
         try:
             zsub = session.declare_subscriber(
-                key_expr, sub._on_zenoh,
+                key_expr, _handler(sub._on_zenoh),
                 allowed_origin=zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY)
         except zenoh.ZError as exc:
             raise NetError(f"cannot subscribe to {key_expr}: {exc}") from exc
@@ -653,7 +671,7 @@ class ZenohNode:
             counters=self._counters,
         )
         try:
-            zsub = session.liveliness().declare_subscriber(key_expr, sub._on_zenoh, history=history)
+            zsub = session.liveliness().declare_subscriber(key_expr, _handler(sub._on_zenoh), history=history)
         except zenoh.ZError as exc:
             raise NetError(f"cannot watch liveliness of {key_expr}: {exc}") from exc
         sub._undeclare = zsub.undeclare
