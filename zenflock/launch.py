@@ -568,7 +568,7 @@ class Run:
                 entry.pop("reason", None)
                 if c.kind == "leader":
                     self._watch_accepted(gs, msg, c, entry)
-                else:
+                elif c.kind in ("formation", "swarm"):  # every receiver answers (sim: the bridge)
                     await self._until_every_receiver_answered(gs, msg, c, entry, replies)
                 break
             except ZenflockError as e:
