@@ -51,6 +51,18 @@ def _endpoint(text: str) -> str:
     return text
 
 
+def _uav_at(text: str) -> tuple[int, float]:
+    """K@T (UAV id, run time in s) of --await-loss."""
+    k, sep, t = text.partition("@")
+    try:
+        uav, at = int(k), float(t)
+    except ValueError:
+        uav, at = -1, math.nan
+    if not sep or uav < 1 or not math.isfinite(at) or at < 0:
+        raise argparse.ArgumentTypeError(f"expected UAV@SECONDS (e.g. 2@30), got {text!r}")
+    return uav, at
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="zenflock-bridge", description=__doc__.splitlines()[0])
     p.add_argument("--scenario", required=True, metavar="NAME|FILE", help="shipped scenario name or TOML file")
@@ -98,6 +110,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "ticks and setpoints the rest")
     p.add_argument("--clock-offset", type=_number(), default=0.0, metavar="S",
                    help="realtime: seconds added to the wall clock in every stamp")
+    p.add_argument("--await-loss", type=_uav_at, action="append", default=[], metavar="K@T",
+                   help="lockstep: agent K is killed at run time T s (zenflock up's faults): the tick at T "
+                        "publishes its truth and waits for K's liveliness to end before its MAVLink goes out")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"),
                    type=str.upper, help="logging level on stderr (default INFO)")
     return p
@@ -158,6 +173,7 @@ def options_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser)
         exit_at_end=bool(args.exit_at_end),
         clock_offset_s=float(args.clock_offset),
         loop_delay_ticks=int(args.loop_delay_ticks),
+        await_losses=tuple(args.await_loss),
         mav_bind=args.mav_bind,
         agent_host=args.agent_host,
         gcs_host=args.gcs_host,

@@ -116,6 +116,8 @@ LOOPBACK = "127.0.0.1"
 READY_LINE = "BRIDGE READY"
 CLOCK_PRIORITY = "interactive_high"  # sim/clock and sim/obstacle/* (one lane: they stay in order)
 TRUTH_RATE_HZ = 20.0
+#: wall seconds a lockstep tick waits for an announced agent loss (`BridgeOptions.await_losses`)
+LOSS_WAIT_S = 10.0
 OBSTACLE_RATE_HZ = 5.0
 HEARTBEAT_PERIOD_S = 1.0
 STATUS_PERIOD_S = 1.0
@@ -182,6 +184,12 @@ class BridgeOptions:
     #: unsigned (--insecure); gcs_passphrase_file: where the passphrase is (for the log)
     gcs_signing_key: bytes | None = None
     gcs_passphrase_file: Path | None = None
+    #: lockstep: (uav, t_s) of the agents the launcher kills at run time t_s (its faults):
+    #: at the first tick at or after t_s the bridge publishes that tick's truth, then waits
+    #: (at most LOSS_WAIT_S of wall time) for the agent's liveliness to end before it sends the
+    #: tick's MAVLink, so the agent never starts that tick and every run loses it on the same
+    #: tick as the harness does (`_await_losses`)
+    await_losses: tuple[tuple[int, float], ...] = ()
 
 
 #: MAVLink counters of packets the signing check refused
@@ -289,6 +297,7 @@ class Bridge:
         self.started = False
         self.finished = False
         self.nondeterminism: list[str] = []
+        self._losses_ahead: list[tuple[int, float]] = sorted(opts.await_losses, key=lambda ua: (ua[1], ua[0]))
         self.live_at_start: list[int] = []
         self.liveliness_events: list[dict[str, Any]] = []
         self.sim_commands: list[dict[str, Any]] = []
@@ -542,7 +551,14 @@ class Bridge:
             t = k * dt
             self.tick, self.t_s = k, t
             self._start_tick(t)
-            self._publish_tick(k, t, every_tick=True)
+            due = [uid for uid, at in self._losses_ahead if at <= t + 1e-9]
+            self._publish_tick(k, t, every_tick=True, truth=bool(due))
+            lost_before: set[int] = set()  # lost before this tick's wait: held from this tick
+            if due:
+                self._losses_ahead = [(u, at) for u, at in self._losses_ahead if u not in due]
+                lost_before = {u for u in due if u in self.live}
+                await self._await_losses(k, due)
+                lost_before -= self.live
             if k == self.steps:
                 break
             ms = round(t * 1000.0)
@@ -561,7 +577,7 @@ class Bridge:
             for uid in self.world.ids:
                 self._send_system_time(self.links[uid], t)
             timed_out: set[int] = set()
-            lost: set[int] = set()
+            lost: set[int] = set(lost_before)
             if fut is not None:
                 w = self._wait
                 assert w is not None
@@ -571,7 +587,7 @@ class Bridge:
                 finally:
                     handle.cancel()
                     self._wait = None
-                timed_out, lost = set(w.pending), set(w.lost)
+                timed_out, lost = set(w.pending), lost | set(w.lost)
                 if timed_out:
                     self._note_nondeterminism(f"lockstep timeout at tick {k} for {sorted(timed_out)}")
             else:
@@ -579,6 +595,20 @@ class Bridge:
             self._apply_lockstep(t, timed_out, lost)
             self.world.step(dt)
         self._tick_ms = -1
+
+    async def _await_losses(self, k: int, uids: list[int]) -> None:
+        """Lockstep tick k, its truth published, its MAVLink not yet sent: wait until the
+        agents of `uids` (killed by the launcher on seeing this tick's truth) are no longer
+        live, at most LOSS_WAIT_S of wall time (then noted as nondeterminism and flown on)."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + LOSS_WAIT_S
+        while any(u in self.live for u in uids):
+            if loop.time() >= deadline:
+                still = sorted(u for u in uids if u in self.live)
+                log.warning("tick %d: agent(s) %s still live %.0f s after their loss was due", k, still, LOSS_WAIT_S)
+                self._note_nondeterminism(f"agent(s) {still} not lost at tick {k} as announced")
+                return
+            await asyncio.sleep(0.001)
 
     def _apply_lockstep(self, t: float, timed_out: set[int], lost: set[int]) -> None:
         setpoints = {}
@@ -634,7 +664,9 @@ class Bridge:
 
     # ---------------------------------------------------------------- per tick output
 
-    def _publish_tick(self, k: int, t: float, *, every_tick: bool) -> None:
+    def _publish_tick(self, k: int, t: float, *, every_tick: bool, truth: bool = False) -> None:
+        """Tick k's obstacles, ClockTick, truth (TRUTH_RATE_HZ, or `truth`: this tick's
+        anyway) and truth.csv row."""
         stamp = self.stamp(t)
         obstacles = self.world.live_obstacles(t)
         if every_tick or self._obstacles_dirty or self._obstacle_sched.due(t):
@@ -643,9 +675,9 @@ class Bridge:
                 self._publish_obstacle(ob, stamp)
         if self.lockstep and self._clock_pub is not None:
             self._put(self._clock_pub, msgs.ClockTick(tick=k, stamp_s=stamp, dt_s=self.dt_s))
-        truth = {uid: self.world.truth(uid, t) for uid in self.world.ids}
-        if self._truth_sched.due(t):
-            for uid, ks in truth.items():
+        states = {uid: self.world.truth(uid, t) for uid in self.world.ids}
+        if self._truth_sched.due(t) or truth:
+            for uid, ks in states.items():
                 st = self.world.airframes[uid].state
                 self._put(self._truth_pubs[uid], msgs.Truth(
                     uav_id=uid, stamp_s=stamp, x_m=ks.x_m, y_m=ks.y_m, h_m=ks.h_m,

@@ -87,6 +87,9 @@ def run_cli(*args: str, insecure: bool = True) -> subprocess.CompletedProcess[st
     (("--clock", "lockstep"), "--scenario"),
     (("--scenario", "default", "--router", "tls/127.0.0.1:7447"), "--router"),  # tls/ needs keys
     (("--scenario", "default", "--keys", "/nonexistent/keys"), "--keys"),
+    (("--scenario", "default", "--await-loss", "2"), "--await-loss"),
+    (("--scenario", "default", "--await-loss", "x@3"), "--await-loss"),
+    (("--scenario", "default", "--await-loss", "2@-1"), "--await-loss"),
 ])
 def test_bad_argument_exits_2_naming_it(args: tuple[str, ...], named: str) -> None:
     # GIVEN a bad command line WHEN the bridge starts THEN exit 2, the argument named

@@ -401,6 +401,8 @@ class Run:
                                  "record", "--out", str(o.out / "run.mcap")),
             logs=self.logs, ready_prefix=None, timeout_s=20)
         bridge_args = [*common, "--duration", str(o.duration_s), "--out", str(o.out), "--exit-at-end"]
+        if o.clock == "lockstep":  # the fault's tick waits for the kill: every run loses it on that tick
+            bridge_args += [a for f in sc.faults for a in ("--await-loss", f"{f.uav}@{f.at_s!r}")]
         if o.seed is not None:
             bridge_args += ["--seed", str(o.seed)]
         self._say("bridge")
