@@ -558,7 +558,7 @@ class GroundStation:
             return replies  # nobody known (no watch): nothing to expect
         got = await self.send_until_answered(
             msg, replies, formation=to, attempts=COMMAND_ATTEMPTS,
-            expected=lambda: expected_repliers(kind, to, self.view.alive_ids(), self._formation_of))
+            expected=lambda: expected_repliers(kind, to, self.view.alive_ids(), self.formation_of))
         out = sorted(got.replies.values(), key=lambda r: r.uav_id)
         if got.missing:
             log.warning("no reply from live UAV(s) %s after %d attempt(s)", ", ".join(map(str, got.missing)),
@@ -568,7 +568,8 @@ class GroundStation:
             raise AgentRejectedError("; ".join(f"{_who(r)}: {r.reason}" for r in refused), out)
         return out
 
-    def _formation_of(self, uav_id: int) -> str | None:
+    def formation_of(self, uav_id: int) -> str | None:
+        """The formation UAV uav_id's latest state names (None: no state, or one formation)."""
         v = self.view.uavs.get(uav_id)
         return None if v is None or v.state is None else v.state.formation
 

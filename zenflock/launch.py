@@ -599,13 +599,9 @@ class Run:
         answered, at most RECEIVER_ATTEMPTS times in all and only before it is due (run
         clock): a UAV that misses a split would fly the old formations. The resends are in
         its summary entry (`attempts`, `resent_for`), who stayed silent in `missing`, warned."""
-        def formation_of(uid: int) -> str | None:
-            v = gs.view.uavs.get(uid)
-            return None if v is None or v.state is None else v.state.formation
-
         got = await gs.send_until_answered(
             msg, first, formation=c.to, attempts=RECEIVER_ATTEMPTS, retry_s=RESEND_RETRY_S,
-            expected=lambda: expected_repliers(c.kind, c.to, self._live_agents(gs), formation_of),
+            expected=lambda: expected_repliers(c.kind, c.to, self._live_agents(gs), gs.formation_of),
             keep_on=lambda: self.t_run < c.at_s)
         if got.attempts > 1:
             entry["attempts"] = got.attempts
