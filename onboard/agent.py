@@ -192,6 +192,8 @@ class OnboardAgent:
         self._scenario_ids = frozenset(opts.scenario.uav_ids)
         self._sender_of: dict[str, int] = {}  # state key -> UAV id (`keys.uav_id_from_key`)
         self.latest_tick_s = -math.inf  # lockstep: the stamp of the last ClockTick (sim/clock)
+        self._tick_obstacles: int | None = None  # lockstep: the last ClockTick's obstacle count
+        self._obstacle_stamps: dict[str, float] = {}  # oid -> stamp_s of its last sample taken
         self._wake = asyncio.Event()
         self._leader_q: Any = None
         self._formation_qs: dict[str, tuple[str, Any]] = {}  # kind -> (key, queryable) of the own formation
@@ -346,6 +348,7 @@ class OnboardAgent:
             return
         if sample.kind == "delete":
             self.core.remove_obstacle(oid)
+            self._obstacle_stamps.pop(oid, None)
             return
         try:
             ob = msgs.decode(sample.payload, msgs.ObstacleMsg)
@@ -359,12 +362,16 @@ class OnboardAgent:
             self._ratelog.warning("obs-oid", "obstacle on %s claims oid %r", sample.key, ob.oid)
             return
         self.core.set_obstacle(msgs.to_obstacle(ob))
+        self._obstacle_stamps[oid] = ob.stamp_s
+        self._wake.set()  # a lockstep tick may be waiting for it (_wait_for_neighbours)
 
     async def _clock_task(self, sub: Any) -> None:
         """Lockstep: the bridge's ClockTick k (sim/clock) follows tick k's obstacle samples
-        and deletions on the same session and priority, so when it is here they are too:
-        the obstacles queued so far are taken in now, and tick k may run (the barrier
-        `_wait_for_neighbours` waits for it). Obstacles never race the MAVLink tick."""
+        and deletions on the same session and priority, but zenoh hands each subscription
+        over on a thread of its own, so they may reach the loop after it: the obstacles
+        queued so far are taken in now, and the ClockTick's count of the tick's obstacle
+        samples (`ClockTick.obstacles`) tells `_wait_for_neighbours` whether they are all
+        in before tick k may run. Obstacles never race the MAVLink tick."""
         async for sample in sub:
             try:
                 tick = msgs.decode(sample.payload, msgs.ClockTick)
@@ -379,7 +386,9 @@ class OnboardAgent:
                     self._on_obstacle(obs.get_nowait())
                 except IndexError:
                     break
-            self.latest_tick_s = max(self.latest_tick_s, tick.stamp_s)
+            if tick.stamp_s >= self.latest_tick_s:
+                self.latest_tick_s = tick.stamp_s
+                self._tick_obstacles = tick.obstacles
             self._wake.set()
 
     def _on_leader_change(self, previous: int) -> None:
@@ -696,6 +705,22 @@ class OnboardAgent:
             self._record_ages()
             self.timer.done(started, self.dt_s)
 
+    def _obstacles_of_tick(self, t: float) -> bool | None:
+        """Lockstep: are all the obstacle samples of the tick of t in (None: the ClockTick
+        of t did not count them, or is not here)?"""
+        n = self._tick_obstacles
+        if n is None or abs(self.latest_tick_s - t) > 1e-9:
+            return None
+        return sum(1 for s in self._obstacle_stamps.values() if s >= t - 1e-9) >= n
+
+    def _drop_obstacles_before(self, t: float) -> None:
+        """Lockstep, with every obstacle of the tick of t in: an obstacle the bridge did not
+        publish at t is no longer live (its delete may still be on its way), as the harness
+        removes it on the same tick."""
+        for oid in [o for o, s in self._obstacle_stamps.items() if s < t - 1e-9]:
+            del self._obstacle_stamps[oid]
+            self.core.remove_obstacle(oid)
+
     async def _wait_for_neighbours(self, t: float) -> None:
         """Lockstep: hold the tick until every live UAV's state stamped >= t is in,
         bounded by --lockstep-timeout (liveliness loss ends the wait at once). The first
@@ -707,7 +732,11 @@ class OnboardAgent:
             missing: list[Any] = [u for u in expected if self.latest_stamp.get(u, -math.inf) < t - 1e-9]
             if self.latest_tick_s < t - 1e-9:
                 missing.append("sim/clock")  # the tick's obstacles are not all in yet
+            elif self._obstacles_of_tick(t) is False:
+                missing.append("sim/obstacle")  # the ClockTick came before some of them
             if not missing:
+                if self._obstacles_of_tick(t):
+                    self._drop_obstacles_before(t)
                 break
             remaining = deadline - time.monotonic()
             if remaining <= 0:

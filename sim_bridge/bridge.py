@@ -674,7 +674,8 @@ class Bridge:
             for ob in obstacles:
                 self._publish_obstacle(ob, stamp)
         if self.lockstep and self._clock_pub is not None:
-            self._put(self._clock_pub, msgs.ClockTick(tick=k, stamp_s=stamp, dt_s=self.dt_s))
+            self._put(self._clock_pub, msgs.ClockTick(tick=k, stamp_s=stamp, dt_s=self.dt_s,
+                                                      obstacles=len(obstacles) if every_tick else None))
         states = {uid: self.world.truth(uid, t) for uid in self.world.ids}
         if self._truth_sched.due(t) or truth:
             for uid, ks in states.items():

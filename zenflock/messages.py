@@ -452,11 +452,18 @@ class ClockPong(Message, tag="zenflock.ClockPong/1"):
 
 
 class ClockTick(Message, tag="zenflock.ClockTick/1"):
-    """Lockstep tick k (sim/clock): the control period [stamp_s, stamp_s + dt_s]."""
+    """Lockstep tick k (sim/clock): the control period [stamp_s, stamp_s + dt_s].
+
+    obstacles: how many obstacle samples the bridge published for this tick on
+    sim/obstacle/* (every live obstacle, each stamped stamp_s), so that an agent knows
+    when it has the tick's obstacles: the samples come on another subscription, which
+    zenoh hands over on another thread than this one, so their arrival order is not the
+    publication order. None (a sender that does not count): take what has come."""
 
     tick: Seq
     stamp_s: Stamp
     dt_s: Annotated[float, quantity("s", "control period", ge=0.0)]
+    obstacles: Count | None = None
 
 
 class LeaderAnnouncement(Message, tag="zenflock.LeaderAnnouncement/1"):
