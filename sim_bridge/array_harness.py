@@ -126,6 +126,10 @@ _HALF_NEIGHBOURHOOD = ((0, 0), (1, -1), (1, 0), (1, 1), (0, 1))
 GRID_MIN_UAVS = 100
 #: up to this many UAVs the plant is integrated on Python floats, UAV by UAV
 SCALAR_PLANT_MAX_UAVS = 12
+#: up to this many UAVs the followers' decisions are computed on Python floats, pair by
+#: pair (`ArrayHarness._followers_scalar`): below it ~45 array operations of ~1-2 us each
+#: cost more than the loops (measured, default scenario: issue 15's closing note)
+SCALAR_DECIDE_MAX_UAVS = 12
 
 
 # ---------------------------------------------------------------------------- pairs
@@ -240,6 +244,9 @@ class ArrayHarness:
               if a != self.leader_id and b != self.leader_id]
         self.ea = np.array([a for a, _ in fe], dtype=np.intp)
         self.eb = np.array([b for _, b in fe], dtype=np.intp)
+        self._fi_list = [index[u] for u in self.followers]
+        self._edge_list = fe
+        self._pair_list = [(i, j) for i in range(n) for j in range(i + 1, n)]
         self.formation = sc.formation
         self.vertical = sc.vertical
         self.controller = FlightController(uav_id=self.leader_id, graph=self.graph, vertical=sc.vertical,
@@ -301,6 +308,9 @@ class ArrayHarness:
             if u != self.leader_id:
                 d[k] = self.controller.offset_of(u, self.leader_id)
         self.d = d
+        # the same as Python lists, for `_followers_scalar`
+        self._d_list = d.tolist()
+        self._slot_list = list(zip(self.slot_along.tolist(), self.slot_right.tolist(), strict=True))
 
     def _setup_pairs(self) -> None:
         v = self.vertical
@@ -469,6 +479,9 @@ class ArrayHarness:
             # the exact agents would drop each other's invalid states: not modelled, refused
             raise ValueError(f"ArrayHarness: the estimates are not valid at t = {t:g} s (position sigma above "
                              f"max_pos_sigma_m after a long GPS dropout): not supported")
+        if n <= SCALAR_DECIDE_MAX_UAVS:
+            self._followers_scalar(leader, live_obs, out, fca)
+            return out, fca
         fi = self.fi
         px, py, ph, vx, vy, vh = x[:, 0], x[:, 1], x[:, 2], x[:, 3], x[:, 4], x[:, 5]
         # ---- vertical: Eqs. 18/19/21 over the graph and the leader link
@@ -551,6 +564,124 @@ class ArrayHarness:
         out[fi, 1] = ay * scale
         out[fi, 2] = ah
         return out, fca
+
+    def _followers_scalar(self, leader: KinematicState, live_obs: list[Obstacle], out: np.ndarray,
+                          fca: np.ndarray) -> None:
+        """`_decide`'s follower part on Python floats, for a small swarm: the same equations
+        in the same order of operations and summation (`np.bincount` adds a row's terms in
+        pair order from 0.0, as the loops here do); the only difference is `math.hypot` for
+        `np.hypot` (they differ by an ulp on ~0.6 % of arguments: setpoints agree to ~1e-15
+        m/s^2). Writes the followers' rows of out (N, 3) m/s^2 and
+        fca (N,); the pairs are every pair (n < GRID_MIN_UAVS). tests/test_array_harness.py
+        holds both paths together."""
+        sc = self.scenario
+        g, v, sf = sc.guidance, self.vertical, sc.safety
+        n, li = self.n, self.li
+        hypot = math.hypot
+        rows = self.x.tolist()
+        px = [r[0] for r in rows]
+        py = [r[1] for r in rows]
+        ph = [r[2] for r in rows]
+        vx = [r[3] for r in rows]
+        vy = [r[4] for r in rows]
+        vh = [r[5] for r in rows]
+        fi = self._fi_list
+        # ---- vertical: Eqs. 18/19/21 over the graph and the leader link
+        hh = [h - d for h, d in zip(ph, self._d_list, strict=True)]
+        e_pos = [hh[i] - hh[li] for i in fi]
+        e_vel = [vh[i] - vh[li] for i in fi]
+        if self._edge_list:
+            sp_a, sp_b, sv_a, sv_b = [0.0] * n, [0.0] * n, [0.0] * n, [0.0] * n
+            for a, b in self._edge_list:
+                dp, dv = hh[a] - hh[b], vh[a] - vh[b]
+                sp_a[a] += dp
+                sp_b[b] += dp
+                sv_a[a] += dv
+                sv_b[b] += dv
+            e_pos = [e + (sp_a[i] - sp_b[i]) for e, i in zip(e_pos, fi, strict=True)]
+            e_vel = [e + (sv_a[i] - sv_b[i]) for e, i in zip(e_vel, fi, strict=True)]
+        g0, g1 = v.gamma0, v.gamma1
+        ah = [-(g0 * ep + g1 * ev) for ep, ev in zip(e_pos, e_vel, strict=True)]
+        # ---- every pair i < j (row order, as `all_pairs`)
+        pairs = [(i, j, px[i] - px[j], py[i] - py[j], ph[i] - ph[j]) for i, j in self._pair_list]
+        dists = [hypot(dx, dy) for _, _, dx, dy, _ in pairs]
+        self.counters["pairs_max"] = max(self.counters["pairs_max"], len(pairs))
+        dh_safe = v.safe_height_m
+        if self.avoidance == "composite" and pairs:
+            # Eq. 9's overlap test, then -dU_ij/dh_i of Eq. 13 (pair_force_unchecked)
+            two_r = 2.0 * v.safe_radius_m
+            fa, fb = [0.0] * n, [0.0] * n
+            acted = False
+            for (i, j, _, _, dh), dist in zip(pairs, dists, strict=True):
+                vert, horiz = abs(dh) <= dh_safe, dist <= two_r
+                if (vert or horiz) if self.literal_or else (vert and horiz):
+                    s1 = abs(dh) + 1.0
+                    mag = v.k_h * (1.0 / s1 - 1.0 / (dh_safe + 1.0)) / (s1 * s1)
+                    f = mag if dh > 0.0 else -mag
+                    fa[i] += f
+                    fb[j] += f
+                    acted = True
+            if acted:
+                # Eq. 13 with Eqs. 10-12: U_ij counted in U_i and U_j, each over N_all - 1
+                c = 2.0 / (n - 1)
+                for k, i in enumerate(fi):
+                    f_ca = c * (fa[i] - fb[i])
+                    fca[i] = f_ca
+                    ah[k] = ah[k] + f_ca
+        amax = v.max_accel_mps2
+        ah = [min(max(a, -amax), amax) for a in ah]
+        # ---- horizontal: slot tracking (horizontal.slot_accel)
+        (fx, fy), (rx_, ry_) = hz.forward_right(leader.heading_deg)
+        w = -math.radians(self.leader_turn.rate_dps)
+        kp, kd = g.slot_kp, g.slot_kd
+        ax, ay = [], []
+        for i, (along, right) in zip(fi, self._slot_list, strict=True):
+            rx = along * fx + right * rx_
+            ry = along * fy + right * ry_
+            vsx = leader.vx_mps - w * ry
+            vsy = leader.vy_mps + w * rx
+            ax.append(kp * (leader.x_m + rx - px[i]) + kd * (vsx - vx[i]) - w * vsy)
+            ay.append(kp * (leader.y_m + ry - py[i]) + kd * (vsy - vy[i]) + w * vsx)
+        if self.avoidance != "off":
+            # ---- the follower's radial last-resort obstacle field (horizontal.classic_obstacle_accel)
+            rho0 = g.follower_obstacle_influence_m
+            for ob in live_obs:
+                lo, hi = ob.base_m - dh_safe, ob.top_m + dh_safe
+                for k, i in enumerate(fi):
+                    ox, oy = px[i] - ob.x_m, py[i] - ob.y_m
+                    d = hypot(ox, oy)
+                    rho = d - ob.radius_m
+                    if not (rho < rho0 and rho <= sf.sensing_range_m and lo <= ph[i] <= hi and d >= _EPS):
+                        continue
+                    rr = max(rho, 1.0)
+                    mag = g.obstacle_gain * (1.0 / rr - 1.0 / rho0) / (rr * rr)
+                    dd = max(d, _EPS)
+                    ax[k] = ax[k] + mag * ox / dd
+                    ay[k] = ay[k] + mag * oy / dd
+            # ---- neighbour repulsion (horizontal.neighbour_accel), followers only
+            margin, gain = g.neighbour_margin_m, g.neighbour_gain
+            nxa, nxb, nya, nyb = [0.0] * n, [0.0] * n, [0.0] * n, [0.0] * n
+            near = False
+            for (a, b, dxn, dyn, dh), dn in zip(pairs, dists, strict=True):
+                if abs(dh) <= dh_safe and dn < margin:
+                    rho = max(dn, 0.5)
+                    mag = gain * (1.0 / rho - 1.0 / margin) / (rho * rho)
+                    # coincident: the larger id (b) is pushed east, a west
+                    ux, uy = (-1.0, 0.0) if dn < _EPS else (dxn / dn, dyn / dn)
+                    nxa[a] += mag * ux
+                    nxb[b] += mag * ux
+                    nya[a] += mag * uy
+                    nyb[b] += mag * uy
+                    near = True
+            if near:
+                for k, i in enumerate(fi):
+                    ax[k] = ax[k] + (nxa[i] - nxb[i])
+                    ay[k] = ay[k] + (nya[i] - nyb[i])
+        # saturate (horizontal.saturate)
+        lat = g.max_lateral_accel_mps2
+        for k, i in enumerate(fi):
+            scale = min(1.0, lat / max(hypot(ax[k], ay[k]), _EPS))
+            out[i] = (ax[k] * scale, ay[k] * scale, ah[k])
 
     # ------------------------------------------------------------------ plant
     def _air_velocity(self) -> np.ndarray:

@@ -30,7 +30,7 @@ from sim_bridge.harness import Harness
 from sim_bridge.plant import Airframe, AirframeState
 from zenflock import messages as msgs
 from zenflock.bench.scenarios import v_scenario
-from zenflock.config import FaultSpec, Scenario, ScriptedCommand, load_scenario
+from zenflock.config import FaultSpec, Scenario, ScenarioObstacle, ScriptedCommand, load_scenario
 
 #: Largest truth position difference (m) allowed between the array and the exact harness,
 #: noise-free. Measured (this tree): 0.039 m on `default` over 30 s (climb at 20 s included),
@@ -164,6 +164,37 @@ def test_grid_path_equals_all_pairs_path(monkeypatch: pytest.MonkeyPatch) -> Non
     # THEN bit-identical (the same pairs, summed in the same order), and the pairs acted
     assert np.array_equal(grid.truth.pos_m, every.truth.pos_m)
     assert np.abs(grid.f_ca).max() > 0.0
+
+
+@pytest.mark.parametrize("overlap", ["and", "or"])
+def test_scalar_decisions_equal_the_array_decisions(monkeypatch: pytest.MonkeyPatch, overlap: str) -> None:
+    # GIVEN a V of 10 squeezed to 6 m (the vertical APF and the neighbour repulsion act), its
+    # right arm flying past an obstacle (the followers' radial field acts), a formation
+    # command with new gains at 1 s and a climb at 0.5 s, under either overlap reading
+    base = v_scenario(10)
+    sq = tuple(dataclasses.replace(u, x_m=u.x_m * 0.6, y_m=u.y_m * 0.6, h_m=600.0 + 0.5 * (u.id % 3))
+               for u in base.uavs)
+    post = ScenarioObstacle(oid="post", x_m=40.0, y_m=40.0, radius_m=15.0, base_m=500.0, height_m=200.0)
+    spacing = msgs.FormationCommand(seq=0, stamp_s=1.0, sender="script", shape="v", spacing_m=7.0,
+                                    gains=msgs.Gains(gamma0=0.9))
+    sc = dataclasses.replace(base, uavs=sq, obstacles=(post,),
+                             vertical=dataclasses.replace(base.vertical, overlap_test=overlap),
+                             commands=(_leader_cmd(0.5, altitude_m=605.0),
+                                       ScriptedCommand(at_s=1.0, kind="formation", message=spacing)))
+    # WHEN it is flown with the followers' decisions on Python floats and as arrays
+    monkeypatch.setattr(ah, "SCALAR_DECIDE_MAX_UAVS", 12)
+    scalar = ArrayHarness(sc).run(3.0)
+    monkeypatch.setattr(ah, "SCALAR_DECIDE_MAX_UAVS", 0)
+    array = ArrayHarness(sc).run(3.0)
+    # THEN the same to the last bits (the same terms summed in the same order; math.hypot
+    # and np.hypot differ by an ulp now and then: measured 8.9e-16 m/s^2 at most), and
+    # every term acted
+    np.testing.assert_allclose(scalar.accel_cmd, array.accel_cmd, rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(scalar.f_ca, array.f_ca, rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(scalar.truth.pos_m, array.truth.pos_m, rtol=0.0, atol=1e-9)
+    assert np.abs(scalar.f_ca).max() > 0.0
+    no_post = ArrayHarness(dataclasses.replace(sc, obstacles=())).run(3.0)
+    assert not np.array_equal(no_post.accel_cmd[:, 1:], scalar.accel_cmd[:, 1:])  # the followers felt the post
 
 
 def _leader_cmd(at_s: float, **kw: float) -> ScriptedCommand:

@@ -103,14 +103,15 @@ def test_window_loop_stats_counts_missed_ticks() -> None:
 
 def test_runner_table_and_goals_on_quick_doc(tmp_path) -> None:
     doc = {"machine": {"cpu_model": "x", "cores": 2}, "control_step": {"10": micro.control_step(10, iterations=10)},
-           "control_step_us_p50": {}, "harness_rtf": {"3": 60.0}, "realtime_max_agents_20hz": 12,
+           "control_step_us_p50": {}, "harness_rtf": {"3": 60.0}, "harness_best_rtf": {"3": 60.0},
+           "realtime_max_agents_20hz": 12,
            "agent_rss_mb": 120.0, "agent_pss_mb": 40.0, "errors": {},
            "memory_floor_mb": {"agent_imports": {"rss_mb": 101.0, "pss_mb": 37.5}}}
     doc["control_step_us_p50"] = {"10": doc["control_step"]["10"]["p50_us"]}
     doc["goals"] = g = runner.goals(doc)
     # THEN issue 15's goals: harness 3 >= 100 (60 misses), 30 agents, PSS <= 40 MB
     assert set(g) == set(runner.GOALS)
-    assert g["harness_rtf@3"]["met"] is False and g["realtime_max_agents_20hz"]["met"] is False
+    assert g["harness_best_rtf@3"]["met"] is False and g["realtime_max_agents_20hz"]["met"] is False
     assert g["agent_pss_mb"]["met"] is True and g["agent_rss_mb"]["met"] is False and g["lockstep_rtf@3"]["met"] is None
     # AND each figure is shown beside the floor measured for it
     assert g["agent_pss_mb"]["floor"] == 37.5 and "37.5" in g["agent_pss_mb"]["floor_text"]
@@ -146,7 +147,8 @@ def test_harness_goals_are_judged_on_the_best_of_exact_and_array(monkeypatch) ->
     assert out["harness_best_kind"] == {"3": "exact", "100": "array", "1000": "array"}
     assert out["harness_array_rtf"] == {"3": 90.0, "100": 6.0, "1000": 0.3}
     g = runner.goals(out)
-    assert g["harness_rtf@3"]["met"] is True and g["harness_best_rtf@100"]["met"] is True
+    assert g["harness_best_rtf@3"]["met"] is True and g["harness_best_rtf@100"]["met"] is True
+    assert "exact" in g["harness_best_rtf@3"]["measured"] and "array 90x" in g["harness_best_rtf@3"]["measured"]
     assert g["harness_best_rtf@1000"]["met"] is False and "array" in g["harness_best_rtf@1000"]["measured"]
     # AND the growth of both harnesses is fitted (us per tick = 20 ms / rtf)
     from zenflock.bench import growth

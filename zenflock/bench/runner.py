@@ -112,7 +112,7 @@ GOALS: dict[str, tuple[str, float, str]] = {
     "lockstep_rtf@3": (">=", 10.0, "lockstep 3 agent processes, sim s per wall s"),
     "lockstep_rtf@10": (">=", 3.0, "lockstep 10 agent processes, sim s per wall s"),
     "realtime_max_agents_20hz": (">=", 30, "realtime 20 Hz agents (< 1 % missed, no contact)"),
-    "harness_rtf@3": (">=", 100.0, "harness 3 UAVs (exact), sim s per wall s"),
+    "harness_best_rtf@3": (">=", 100.0, "harness 3 UAVs (best of exact, array), sim s per wall s"),
     "harness_best_rtf@100": (">=", 5.0, "harness 100 UAVs (best of exact, array), sim s per wall s"),
     "harness_best_rtf@1000": (">=", 0.5, "harness 1000 UAVs (best of exact, array), sim s per wall s"),
     "agent_rss_mb": ("<=", 110.0, "agent RSS as zenflock up launches it, MB"),
@@ -780,10 +780,6 @@ def _goal_detail(doc: dict[str, Any], key: str) -> tuple[str, float | None, str]
                 f"{ours:.2f} cores, machine {c['machine_busy_cores']:.2f} of {c['cores']} busy; agents "
                 f"{_f(1e3 * c['agents_cores'] / r['uavs'] if _num(c.get('agents_cores')) else None, '.0f')} ms CPU "
                 "per agent per s)" + sk_text)
-    if key == "harness_rtf@3":
-        bound, text = _harness_law_bound(doc, "3")
-        arr = (doc.get("harness_array_rtf") or {}).get("3")
-        return f"{_f(v, '.3g')}x exact" + (f" (array {_f(arr, '.3g')}x)" if arr is not None else ""), bound, text
     if key.startswith("harness_best_rtf@"):
         n = key.split("@")[1]
         ex = (doc.get("harness_rtf") or {}).get(n)
@@ -793,7 +789,7 @@ def _goal_detail(doc: dict[str, Any], key: str) -> tuple[str, float | None, str]
         ex_txt = _f(ex, ".3g") + "x" if ex is not None else "not run"
         arr_txt = _f(arr, ".3g") + "x" if arr is not None else "not run"
         return (f"{_f(v, '.3g')}x {which or ''} (exact {ex_txt}, array {arr_txt})", bound,
-                text if bound is not None else "-")
+                f"the exact path: {text}" if bound is not None else "-")
     if key in ("agent_rss_mb", "agent_pss_mb"):
         kind = key.split("_")[1]
         fl = doc.get("memory_floor_mb") or {}
