@@ -283,6 +283,15 @@ class ArrayHarness:
         self._sigma_b0, self._max_pos_sigma = est.baro_bias_sigma0_m, est.max_pos_sigma_m
         self.x = np.zeros((n, DIM_X))
         self.P = np.zeros((DIM_X, DIM_X))
+        # the GPS noise sigmas (6,), the R of its accuracy fields (m, m/s; HIL_GPS carries
+        # eph/epv in cm) as (6,) and (6, 6), None when update_gps would refuse it; baro R (1, 1)
+        hacc, vacc = round(s.gps_pos_sigma_m * 100.0) / 100.0, round(s.gps_alt_sigma_m * 100.0) / 100.0
+        sacc = s.gps_vel_sigma_mps
+        r_gps = np.array([hacc, hacc, vacc, sacc, sacc, sacc]) ** 2
+        self._gps_noise = (np.array([s.gps_pos_sigma_m, s.gps_pos_sigma_m, s.gps_alt_sigma_m, s.gps_vel_sigma_mps,
+                                     s.gps_vel_sigma_mps, s.gps_vel_sigma_mps]), r_gps,
+                           np.diag(r_gps) if hacc > 0.0 and vacc > 0.0 and sacc > 0.0 else None)
+        self._baro_R = np.array([[s.baro_sigma_m**2]])
         self.initialised = False
         self._est_t: float | None = None
         self._model_dt: float | None = None
@@ -388,20 +397,16 @@ class ArrayHarness:
         self._est_t = t if self._est_t is None else max(self._est_t, t)
         if self._gps.due(t) and not any(a <= t <= b for a, b in s.gps_dropouts_s):
             noise = self.rng.standard_normal((n, 6))
-            sig = np.array([s.gps_pos_sigma_m, s.gps_pos_sigma_m, s.gps_alt_sigma_m,
-                            s.gps_vel_sigma_mps, s.gps_vel_sigma_mps, s.gps_vel_sigma_mps])
+            sig, r, R = self._gps_noise
             z = np.hstack([truth_pos, truth_vel]) + noise * sig
-            hacc, vacc = round(s.gps_pos_sigma_m * 100.0) / 100.0, round(s.gps_alt_sigma_m * 100.0) / 100.0
-            sacc = s.gps_vel_sigma_mps
-            if hacc > 0.0 and vacc > 0.0 and sacc > 0.0:  # else refused, as update_gps does
-                r = np.array([hacc, hacc, vacc, sacc, sacc, sacc]) ** 2
+            if R is not None:  # else refused, as update_gps does
                 if not self.initialised:
                     # x0 = [z_gps, 0] ;  P0 = diag(R_gps, sigma_b0^2)
                     self.x[:, :6] = z
                     self.P = np.diag([*r, self._sigma_b0**2])
                     self.initialised = True
                 else:
-                    self._update(z, _H_GPS, np.diag(r))
+                    self._update(z, _H_GPS, R)
         if self._baro.due(t):
             noise = self.rng.standard_normal((n, 2))
             if self._baro_bias_t is not None:
@@ -410,7 +415,7 @@ class ArrayHarness:
             self._baro_bias_t = t
             if self.initialised and s.baro_sigma_m > 0.0:
                 z = (truth_pos[:, 2] + self.baro_bias + s.baro_sigma_m * noise[:, 1])[:, None]
-                self._update(z, _H_BARO, np.array([[s.baro_sigma_m**2]]))
+                self._update(z, _H_BARO, self._baro_R)
         if self._airspeed.due(t):
             tas = self.v + s.airspeed_sigma_mps * self.rng.standard_normal(n)
             if np.isnan(self.airspeed_est[0]):
@@ -461,9 +466,8 @@ class ArrayHarness:
         li = self.li
         out = np.zeros((n, 3))
         fca = np.zeros(n)
-        lx = x[li]
-        leader = KinematicState(self.leader_id, t, float(lx[0]), float(lx[1]), float(lx[2]), float(lx[3]),
-                                float(lx[4]), float(lx[5]), valid=valid)
+        lx = x[li].tolist()
+        leader = KinematicState(self.leader_id, t, lx[0], lx[1], lx[2], lx[3], lx[4], lx[5], valid=valid)
         if valid:
             self._track_leader_turn(leader)
         # ---- the leader: the core's own controller (peers unused by a leader without hazards)
