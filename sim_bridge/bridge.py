@@ -298,6 +298,7 @@ class Bridge:
         self.finished = False
         self.nondeterminism: list[str] = []
         self._losses_ahead: list[tuple[int, float]] = sorted(opts.await_losses, key=lambda ua: (ua[1], ua[0]))
+        self._awaiting_loss: set[int] = set()  # the announced losses the current tick waits for
         self.live_at_start: list[int] = []
         self.liveliness_events: list[dict[str, Any]] = []
         self.sim_commands: list[dict[str, Any]] = []
@@ -599,16 +600,22 @@ class Bridge:
     async def _await_losses(self, k: int, uids: list[int]) -> None:
         """Lockstep tick k, its truth published, its MAVLink not yet sent: wait until the
         agents of `uids` (killed by the launcher on seeing this tick's truth) are no longer
-        live, at most LOSS_WAIT_S of wall time (then noted as nondeterminism and flown on)."""
+        live, at most LOSS_WAIT_S of wall time (then noted as nondeterminism and flown on).
+        A loss seen in this wait falls on its announced tick in every run: not nondeterminism."""
         loop = asyncio.get_running_loop()
         deadline = loop.time() + LOSS_WAIT_S
-        while any(u in self.live for u in uids):
-            if loop.time() >= deadline:
-                still = sorted(u for u in uids if u in self.live)
-                log.warning("tick %d: agent(s) %s still live %.0f s after their loss was due", k, still, LOSS_WAIT_S)
-                self._note_nondeterminism(f"agent(s) {still} not lost at tick {k} as announced")
-                return
-            await asyncio.sleep(0.001)
+        self._awaiting_loss = set(uids)
+        try:
+            while any(u in self.live for u in uids):
+                if loop.time() >= deadline:
+                    still = sorted(u for u in uids if u in self.live)
+                    log.warning("tick %d: agent(s) %s still live %.0f s after their loss was due", k, still,
+                                LOSS_WAIT_S)
+                    self._note_nondeterminism(f"agent(s) {still} not lost at tick {k} as announced")
+                    return
+                await asyncio.sleep(0.001)
+        finally:
+            self._awaiting_loss = set()
 
     def _apply_lockstep(self, t: float, timed_out: set[int], lost: set[int]) -> None:
         setpoints = {}
@@ -907,7 +914,8 @@ class Bridge:
                         _resolve(w.future)
             if self.started and not self.finished:
                 self.liveliness_events.append({"uav_id": uid, "kind": ev.kind, "tick": self.tick, "t_s": self.t_s})
-                self._note_nondeterminism(f"agent {uid} liveliness {ev.kind} at tick {self.tick}")
+                if not (ev.kind == "delete" and uid in self._awaiting_loss):  # an announced loss, on its tick
+                    self._note_nondeterminism(f"agent {uid} liveliness {ev.kind} at tick {self.tick}")
 
     def _note_nondeterminism(self, reason: str) -> None:
         if len(self.nondeterminism) < 100:

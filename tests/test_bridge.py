@@ -236,6 +236,31 @@ async def test_lockstep_lost_liveliness_ends_the_wait_at_once(router_ep: str, tm
     assert s["deterministic"] is False
 
 
+async def test_lockstep_announced_loss_holds_the_tick_until_the_liveliness_ends(router_ep: str,
+                                                                                 tmp_path: Path) -> None:
+    # GIVEN a lockstep run told that UAV 2 is lost at 0.4 s (`--await-loss 2@0.4`, as `zenflock
+    # up` passes an agent_lost fault), UAV 2's stub silent from that tick as a killed agent
+    swarm, off = swarm_id("await"), free_port_offset()
+    with bridge(router_ep, swarm, off, "--clock", "lockstep", "--duration", "1.0", "--out", str(tmp_path),
+                "--exit-at-end", "--lockstep-timeout", "5", "--await-loss", "2@0.4") as proc:
+        async with stubs(router_ep, swarm, off, per_uav={2: {"silent_from_tick": 20}}) as (_node, agents):
+            await wait_until(lambda: agents[1].ticks >= 20, 20, "tick 19 done")
+            # WHEN its liveliness lasts 1 s beyond the tick of the loss
+            await asyncio.sleep(1.0)
+            # THEN no UAV has had tick 20's MAVLink (the tick waits for the loss to be seen) ...
+            held = {u: a.ticks for u, a in agents.items()}
+            agents[2].drop_token()
+            rc = await wait_exit(proc, 30)
+            assert rc == 0, proc.stderr_text()
+    assert held == {1: 20, 2: 20, 3: 20}, held
+    s = read_json(tmp_path / "bridge.json")
+    # ... and once it is, the run goes on without a timeout, UAV 2's airframe held from the
+    # tick of its loss, the run still deterministic (the loss fell on its announced tick)
+    assert s["ticks"] == 50 and s["timeouts"] == {"1": 0, "2": 0, "3": 0}
+    assert s["failsafe_entries"] == {"1": 0, "2": 1, "3": 0} and s["holding_at_end"] == [2]
+    assert s["deterministic"] is True, s.get("nondeterminism")
+
+
 async def test_lockstep_signed_links(router_ep: str, tmp_path: Path) -> None:
     # GIVEN a signing key file for the bridge, and agents signing with the same key
     key_file = tmp_path / "swarm.key"
