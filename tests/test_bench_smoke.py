@@ -464,3 +464,20 @@ def test_lockstep_plan_pairs_each_insecure_run_after_its_secure_run() -> None:
     assert [(p.n, p.secure) for p in plan[12:]] == [(20, True), (30, True)]
     assert plan[1].section == "lockstep 3 agents, insecure, run 1 of 5" and plan[10].section == "lockstep 10 agents"
     assert runner.lockstep_plan(runner.Sizes(lockstep=(), lockstep_insecure=((5, 1.0),))) == [(5, 1.0, False, 0, 1)]
+
+
+def test_life_loop_stats_from_the_agents_final_books(tmp_path) -> None:
+    # GIVEN two agents' final books: 2 lived 10 s at 20 Hz with 3 overruns and every tick
+    # (201 ticks, mean period 0.05 s); 3 lived as long but ticked only 181 times; 4 wrote none
+    for uid, ticks, over in ((2, 201, 3), (3, 181, 0)):
+        loop = {"ticks": ticks, "overruns": over, "period_mean_s": 10.0 / (ticks - 1), "period_max_s": 0.2,
+                "compute_max_s": 0.1, "rate_hz": 20.0, "compute_mean_s": 0.01}
+        (tmp_path / f"agent{uid}.json").write_text(json.dumps({"loop": loop}))
+    # WHEN the whole lives are judged at 20 Hz
+    r = swarm._life_loop_stats(tmp_path, (2, 3, 4), 20.0)
+    # THEN 200 expected each: 2 missed 3 (its overruns), 3 missed the 19 ticks it never ran
+    assert r["agents_reporting"] == 2 and r["per_agent"]["2"]["expected"] == 200
+    assert r["per_agent"]["2"]["miss_rate"] == pytest.approx(3 / 200)
+    assert r["per_agent"]["3"]["miss_rate"] == pytest.approx(19 / 200)
+    assert r["miss_rate"] == pytest.approx(22 / 400) and r["worst_agent_miss_rate"] == pytest.approx(19 / 200)
+    assert swarm._life_loop_stats(tmp_path / "none", (2,), 20.0)["miss_rate"] is None

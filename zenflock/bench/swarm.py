@@ -36,6 +36,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -167,6 +168,36 @@ def _window_loop_stats(a: dict[int, Any], b: dict[int, Any], window_s: float, ra
             "per_agent": per}
 
 
+def _life_loop_stats(out: Path, uav_ids: Sequence[int], rate_hz: float) -> dict[str, Any]:
+    """`_window_loop_stats` over each agent's whole life, from the loop figures of its
+    final `agent<k>.json` (ticks, overruns, mean period): expected ticks = its life (mean
+    period x (ticks - 1)) x rate_hz. Agents without the file are not reporting."""
+    from types import SimpleNamespace
+
+    finals: dict[int, Any] = {}
+    for uid in uav_ids:
+        try:
+            loop = json.loads((out / f"agent{uid}.json").read_text())["loop"]
+            finals[uid] = SimpleNamespace(**loop)
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+    if not finals:
+        return {"agents_reporting": 0, "miss_rate": None}
+    zero = SimpleNamespace(ticks=0, overruns=0, period_mean_s=0.0)
+    life_s = max(f.period_mean_s * max(f.ticks - 1, 0) for f in finals.values())
+    per = {}
+    for uid, f in finals.items():  # each agent against its own life, not the longest one
+        own_s = f.period_mean_s * max(f.ticks - 1, 0)
+        per.update(_window_loop_stats({uid: zero}, {uid: f}, own_s, rate_hz)["per_agent"])
+    total_exp = sum(p["expected"] for p in per.values())
+    total_miss = sum(p["miss_rate"] * p["expected"] for p in per.values())
+    return {"agents_reporting": len(per), "miss_rate": total_miss / total_exp if total_exp else None,
+            "worst_agent_miss_rate": max((p["miss_rate"] for p in per.values()), default=None),
+            "overruns": sum(p["overruns"] for p in per.values()),
+            "min_rate_hz": min((p["rate_hz"] for p in per.values()), default=None),
+            "window_s": life_s, "per_agent": per}
+
+
 async def fly(sc: Scenario, scenario_arg: str, *, clock: str, duration_s: float, out: Path,
               realtime_window: bool = False, lockstep_timeout_s: float = 2.0, secure: bool = True) -> dict[str, Any]:
     """One `zenflock up` run; returns timing, CPU, memory, loop and separation figures.
@@ -285,11 +316,23 @@ async def fly(sc: Scenario, scenario_arg: str, *, clock: str, duration_s: float,
 
 async def _realtime_window(settings: dict[str, Any], sc: Scenario, duration_s: float, cpu: CpuWindow,
                            window: dict[str, Any], sampler: _Sampler, node_cls: Any, keys: Any) -> None:
-    """Snapshot the agents' loop stats 1 s after the first truth and 1 s before the end."""
+    """Snapshot the agents' loop stats 1 s after the flight's start and 1 s before its end.
+
+    The start is the first truth sample, or the watcher's own start when none comes within
+    TRUTH_ANCHOR_WAIT_S (`window["anchor"]` says which): this runs after `zenflock up`'s
+    start has seen every agent ready, so the bridge flies by then, but an overloaded router
+    drops the truth (congestion control "drop": a 15-agent run on a slow hour of these VMs
+    delivered 62 of ~2400 truth samples to the recorder and none to this watcher, and the
+    window, so the figure, was lost)."""
     async with node_cls(settings, name="bench-watch") as node:
         sub = node.subscribe(keys.all_truth(sc.swarm), maxsize=64)
-        await asyncio.wait_for(sub.get(), timeout=120.0)
         t_first = time.monotonic()
+        try:
+            await asyncio.wait_for(sub.get(), timeout=TRUTH_ANCHOR_WAIT_S)
+            window["anchor"] = "first truth"
+            t_first = time.monotonic()
+        except TimeoutError:
+            window["anchor"] = f"watcher start (no truth within {TRUTH_ANCHOR_WAIT_S:g} s)"
         sub.close()
         await asyncio.sleep(max(0.0, t_first + 1.0 - time.monotonic()))
         a = await _status_snapshot(node, sc.swarm)
@@ -316,6 +359,10 @@ def mapping_medians(breakdowns: list[dict[str, dict[str, float]]]) -> dict[str, 
 def _median(v: list[float]) -> float:
     s = sorted(v)
     return s[len(s) // 2] if len(s) % 2 else 0.5 * (s[len(s) // 2 - 1] + s[len(s) // 2])
+
+
+#: wall seconds the realtime window waits for the first truth before it anchors on itself
+TRUTH_ANCHOR_WAIT_S = 3.0
 
 
 class BenchRunError(RuntimeError):
@@ -357,6 +404,14 @@ def realtime(n: int, *, duration_s: float, workdir: Path, secure: bool = True) -
                           realtime_window=True, secure=secure))
     w = res.get("window", {})
     miss = w.get("miss_rate")
+    if miss is None and res.get("window_error"):
+        # the live window was lost (an overloaded machine starves the watcher, which shares
+        # the launcher's loop): the agents' own books of their whole lives instead, said so
+        life = _life_loop_stats(out, sc.uav_ids, sc.control_rate_hz)
+        if life.get("miss_rate") is not None:
+            life["anchor"] = f"whole agent lives (agent<k>.json): the live window failed ({res['window_error']})"
+            res["window"] = w = {k: v for k, v in life.items() if k != "per_agent"} | {"per_agent": life["per_agent"]}
+            miss = w["miss_rate"]
     if miss is None:
         raise BenchRunError(f"realtime {n} ({'secure' if secure else 'insecure'}): no deadline window "
                             f"({res.get('window_error') or 'no agent status'}; exit codes {res.get('exit_codes')})"
