@@ -63,7 +63,12 @@ agreement): simulated s per wall s on 2 shared cores, array (median of 5 interle
 with its load (simulated s per CPU s of the run, medians: 26, 23, 15, 11, 7.9, 5.1). The
 cost per tick grows as N^0.4 from 100
 to 1000 UAVs; below ~300 it is the fixed cost of some 400 small array operations
-(~1-2 us each) and the leader's scalar controller, not N.
+(~1-2 us each) and the leader's scalar controller, not N. Up to SCALAR_DECIDE_MAX_UAVS the
+followers' decisions run on Python floats (`_followers_scalar`): at 3 UAVs 30 % less CPU per
+tick than the array operations (5 interleaved pairs, 2026-12-17; `make bench` of that day, a
+slow hour of the VM: 55.6 array / 11.6 exact at 3 UAVs). What is left at 3 UAVs, per tick:
+the decisions ~35 % (the leader's `FlightController` ~12 %), the batched filter ~28 % (small
+7 x 7 matrix products, ~2-3 us each), the plant ~16 %.
 
 Deviations from the exact path (stated, measured in tests/test_array_harness.py):
 * no MAVLink or JSON in between: the exact path's sensor messages carry lat/lon in 1e-7
