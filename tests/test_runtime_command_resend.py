@@ -71,7 +71,9 @@ async def test_successor_executes_the_leader_command_its_lost_leader_had_schedul
     assert cmd["accepted"] and cmd["replied_by"] == [1] and cmd["replies"][0].startswith("accepted for t = ")
     f = s["faults"][0]
     assert (f["uav"], f["killed_at_s"], f["exit_code"]) == (1, LOST_S, -9)
-    assert "agent 1 liveliness delete at tick 150" in s["bridge"]["nondeterminism"]
+    # the bridge saw the announced loss on its tick (--await-loss): the run stays deterministic
+    assert [(e["uav_id"], e["kind"], e["tick"]) for e in s["bridge"]["liveliness_events"]] == [(1, "delete", 150)]
+    assert s["bridge"]["deterministic"] is True, s["bridge"]["nondeterminism"]
     # THEN the launcher resent it and the successor 2 accepted it for T
     (rec,) = cmd["resends"]
     assert rec["after_loss_of"] == 1 and rec["accepted_by"] == 2 and not cmd.get("lost")

@@ -176,7 +176,9 @@ async def test_following_formation_leader_lost_its_lowest_member_leads_it_within
     assert lost["overlap_s"] == 0.0 and lost["contacts"] == 0, lost
     assert all(p["overlap_time_s"] == 0.0 for p in s["pairs"].values())
     # AND the processes flew the harness's flight, to the last bit
-    assert "agent 4 liveliness delete at tick 100" in s["bridge"]["nondeterminism"], s["bridge"]["nondeterminism"]
+    # the bridge saw the announced loss on its tick (--await-loss): the run stays deterministic
+    assert [(e["uav_id"], e["kind"], e["tick"]) for e in s["bridge"]["liveliness_events"]] == [(4, "delete", 100)]
+    assert s["bridge"]["deterministic"] is True, s["bridge"]["nondeterminism"]
     _same_truth(tmp_path / "harness_truth.csv", run.out / "truth.csv", 6, duration_s)
 
 
