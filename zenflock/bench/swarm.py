@@ -159,6 +159,11 @@ def _window_loop_stats(a: dict[int, Any], b: dict[int, Any], window_s: float, ra
         per[str(uid)] = {"ticks": dticks, "expected": expected, "overruns": dover, "rate_hz": rate,
                          "miss_rate": missed / expected, "compute_max_ms": lb.compute_max_s * 1e3,
                          "period_max_ms": lb.period_max_s * 1e3}
+    return _loop_totals(per)
+
+
+def _loop_totals(per: dict[str, Any]) -> dict[str, Any]:
+    """The swarm's figures of per-agent missed-tick books (`_window_loop_stats`)."""
     total_exp = sum(p["expected"] for p in per.values())
     total_miss = sum(p["miss_rate"] * p["expected"] for p in per.values())
     return {"agents_reporting": len(per), "miss_rate": total_miss / total_exp if total_exp else None,
@@ -189,13 +194,7 @@ def _life_loop_stats(out: Path, uav_ids: Sequence[int], rate_hz: float) -> dict[
     for uid, f in finals.items():  # each agent against its own life, not the longest one
         own_s = f.period_mean_s * max(f.ticks - 1, 0)
         per.update(_window_loop_stats({uid: zero}, {uid: f}, own_s, rate_hz)["per_agent"])
-    total_exp = sum(p["expected"] for p in per.values())
-    total_miss = sum(p["miss_rate"] * p["expected"] for p in per.values())
-    return {"agents_reporting": len(per), "miss_rate": total_miss / total_exp if total_exp else None,
-            "worst_agent_miss_rate": max((p["miss_rate"] for p in per.values()), default=None),
-            "overruns": sum(p["overruns"] for p in per.values()),
-            "min_rate_hz": min((p["rate_hz"] for p in per.values()), default=None),
-            "window_s": life_s, "per_agent": per}
+    return {**_loop_totals(per), "window_s": life_s}
 
 
 async def fly(sc: Scenario, scenario_arg: str, *, clock: str, duration_s: float, out: Path,
