@@ -730,12 +730,13 @@ class OnboardAgent:
         while True:
             expected = self.live | self.not_seen_yet  # not_seen_yet is empty after the first tick
             missing: list[Any] = [u for u in expected if self.latest_stamp.get(u, -math.inf) < t - 1e-9]
+            complete = self._obstacles_of_tick(t)
             if self.latest_tick_s < t - 1e-9:
                 missing.append("sim/clock")  # the tick's obstacles are not all in yet
-            elif self._obstacles_of_tick(t) is False:
+            elif complete is False:
                 missing.append("sim/obstacle")  # the ClockTick came before some of them
             if not missing:
-                if self._obstacles_of_tick(t):
+                if complete:
                     self._drop_obstacles_before(t)
                 break
             remaining = deadline - time.monotonic()
